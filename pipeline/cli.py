@@ -1,0 +1,65 @@
+"""The ``ttpipe`` command line: a thin dispatcher over :mod:`pipeline.commands`."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from pipeline import __version__
+from pipeline.errors import TtpipeError
+
+#: (command, module under pipeline.commands, one-line help), in the order ``--help`` lists.
+COMMANDS: tuple[tuple[str, str, str], ...] = (
+    ("run", "run", "process MCAP recordings into angle, phase and statistics tables"),
+    ("report", "report", "write Table 2, Fig. 4 and an HTML report from a run's output"),
+    ("query", "query", "run read-only SQL (DuckDB) over a run's output tables"),
+    ("simulate", "simulate", "simulate a wheelchair-sprint cohort as MCAP files + ground truth"),
+    ("ingest", "ingest", "convert C3D and SmartWheel files into a trial MCAP"),
+    ("inspect", "inspect", "summarise an MCAP recording: topics, rates, occlusion, gaps"),
+    ("config", "config", "print the effective configuration (TOML)"),
+    ("cache", "cache", "cache housekeeping: stats and gc"),
+    ("gimbal-lock-demo", "demo", "Experiment 1: rotation with the arm at the side (Fig. 3)"),
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ttpipe",
+        description="Shoulder Tilt-and-Torsion and ISB Euler YXY angles from MCAP recordings "
+        "of wheelchair propulsion.",
+    )
+    parser.add_argument("--version", action="version", version=f"ttpipe {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, module_name, help_text in COMMANDS:
+        try:
+            module = importlib.import_module(f"pipeline.commands.{module_name}")
+        except ModuleNotFoundError as exc:  # command not part of this build
+            if exc.name != f"pipeline.commands.{module_name}":
+                raise
+            continue
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "_run", None) is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except TtpipeError as exc:
+        print(f"ttpipe {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("ttpipe: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

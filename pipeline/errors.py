@@ -1,0 +1,214 @@
+"""The project's exception and warning types.
+
+Every error a user can meet derives from :class:`TtpipeError`. Errors about an input file
+derive from :class:`InputError`, which carries the file, the channel (topic, marker label,
+metadata key or column) and the problem, and builds its message from them, so that a nightly
+log always says *which file*, *which channel* and *what is wrong*.
+
+Examples
+--------
+>>> err = MissingChannelError("s1.mcap", "/markers")
+>>> str(err)
+'s1.mcap: channel /markers: missing (the recording has no such topic)'
+>>> isinstance(err, InputError), err.file, err.channel
+(True, 's1.mcap', '/markers')
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+
+__all__ = [
+    "CacheError",
+    "ConfigError",
+    "CorruptFileError",
+    "DataQualityError",
+    "InputError",
+    "LockError",
+    "MappingError",
+    "MetadataError",
+    "MissingChannelError",
+    "NotMcapError",
+    "PartialDataWarning",
+    "SchemaError",
+    "ShapeError",
+    "StreamLayoutError",
+    "TimestampError",
+    "TruncatedFileError",
+    "TtpipeError",
+    "TtpipeWarning",
+    "UnsafeNameError",
+]
+
+
+class TtpipeError(Exception):
+    """Base class of every error raised by ttpipe."""
+
+
+class TtpipeWarning(UserWarning):
+    """Base class of ttpipe's warnings (data problems that still allow a result)."""
+
+
+class PartialDataWarning(TtpipeWarning):
+    """A result was produced from part of the input only (for example a truncated file)."""
+
+
+class ShapeError(TtpipeError, ValueError):
+    """An array argument has the wrong shape or dtype (programming error at the API edge)."""
+
+
+class ConfigError(TtpipeError):
+    """An invalid configuration value.
+
+    Parameters
+    ----------
+    key
+        Dotted configuration key, e.g. ``"landmarks.max_gap_frames"``.
+    problem
+        What is wrong with it.
+    source
+        The configuration file, if any.
+    """
+
+    def __init__(self, key: str, problem: str, source: str | os.PathLike[str] | None = None):
+        self.key = key
+        self.problem = problem
+        self.source = None if source is None else str(source)
+        where = f"{self.source}: " if self.source else ""
+        super().__init__(f"{where}config {key}: {problem}")
+
+
+class InputError(TtpipeError):
+    """A problem with an input file, located by file and channel.
+
+    Parameters
+    ----------
+    file
+        Path of the input file.
+    channel
+        Topic, marker label, metadata key or column concerned; ``None`` for the whole file.
+    problem
+        Human-readable description of the problem.
+    """
+
+    kind = "input"
+
+    def __init__(
+        self, file: str | os.PathLike[str], channel: str | None, problem: str
+    ) -> None:
+        self.file = str(file)
+        self.channel = channel
+        self.problem = problem
+        where = f"{self.file}: channel {channel}: " if channel else f"{self.file}: "
+        super().__init__(where + problem)
+
+    def __reduce__(self):  # keep the fields when sent between processes
+        return (_rebuild_input_error, (type(self), self.file, self.channel, self.problem))
+
+
+def _rebuild_input_error(cls, file, channel, problem):
+    err = InputError.__new__(cls)
+    InputError.__init__(err, file, channel, problem)
+    return err
+
+
+class NotMcapError(InputError):
+    """The file is empty or does not start with the MCAP magic bytes."""
+
+    def __init__(self, file: str | os.PathLike[str], problem: str = "not an MCAP file") -> None:
+        super().__init__(file, None, problem)
+
+
+class CorruptFileError(InputError):
+    """Bytes that cannot be trusted: CRC mismatch, undecompressable chunk, bad summary."""
+
+
+class TruncatedFileError(InputError):
+    """The file ends early (writer crashed before the footer) and strict mode is on."""
+
+
+class MissingChannelError(InputError):
+    """A required topic is absent."""
+
+    def __init__(
+        self,
+        file: str | os.PathLike[str],
+        channel: str,
+        problem: str = "missing (the recording has no such topic)",
+    ) -> None:
+        super().__init__(file, channel, problem)
+
+
+class SchemaError(InputError):
+    """Unknown schema, schema encoding or message encoding on a channel."""
+
+
+class StreamLayoutError(InputError):
+    """A stream whose shape changes mid-recording (e.g. the marker count)."""
+
+
+class TimestampError(InputError):
+    """Timestamps that go backwards on a device clock, or are otherwise unusable."""
+
+
+class DataQualityError(InputError):
+    """Values that cannot be physical (absurd coordinates, all-NaN streams, bad rates)."""
+
+
+class MetadataError(InputError):
+    """Missing or invalid trial metadata (the channel is the metadata key)."""
+
+
+class MappingError(InputError):
+    """The marker mapping lacks what the chosen definitions need.
+
+    Parameters
+    ----------
+    file
+        The recording (or mapping file) concerned.
+    missing
+        Landmarks or labels that are required but absent.
+    needed_by
+        What needs them, e.g. ``"trunk 'paper' and humerus (ISB)"``.
+    """
+
+    def __init__(
+        self,
+        file: str | os.PathLike[str],
+        missing: Iterable[str],
+        needed_by: str,
+        channel: str | None = "mapping",
+    ) -> None:
+        self.missing = tuple(missing)
+        self.needed_by = needed_by
+        super().__init__(
+            file,
+            channel,
+            f"{needed_by} need(s) {', '.join(self.missing)}, which the mapping does not provide",
+        )
+
+    def __reduce__(self):
+        return (_rebuild_mapping_error, (self.file, self.missing, self.needed_by, self.channel))
+
+
+def _rebuild_mapping_error(file, missing, needed_by, channel):
+    return MappingError(file, missing, needed_by, channel)
+
+
+class UnsafeNameError(InputError):
+    """An identifier from file metadata that cannot safely become a path component."""
+
+
+class CacheError(TtpipeError):
+    """A cache entry that cannot be read or written (damaged entries are recomputed)."""
+
+
+class LockError(TtpipeError):
+    """Another ``ttpipe run`` holds the output folder's lock."""
+
+    def __init__(self, path: str | os.PathLike[str], holder: str = "") -> None:
+        self.path = str(path)
+        self.holder = holder
+        extra = f" (held by {holder})" if holder else ""
+        super().__init__(f"{self.path}: locked by another ttpipe run{extra}")

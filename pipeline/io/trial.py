@@ -1,0 +1,293 @@
+"""In-memory model of one recorded trial: marker frames, SmartWheel samples, metadata.
+
+This is the contract between the readers (MCAP, C3D, SmartWheel), the simulator and the
+stages. Arrays are numpy, float64 for physical values, int64 for counters and timestamps.
+
+Clocks
+------
+``device_time_ns`` is each device's own clock (the MCAP ``publish_time``): the mocap
+system's frame clock for markers, the SmartWheel's sample clock for a wheel. ``log_time_ns``
+is the recorder's clock (the MCAP ``log_time``). The two wheels and the markers may run on
+different device clocks; the sync stage puts them on the marker clock.
+
+Units
+-----
+Marker positions in metres (NaN where occluded), in the laboratory frame. Forces in N,
+moments in N m, wheel angle in radians, raw strain channels as recorded (12-bit counts).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from pipeline.errors import MetadataError, ShapeError
+
+__all__ = ["MarkerStream", "Trial", "TrialInfo", "WheelStream", "SIDES", "REQUIRED_KEYS"]
+
+SIDES = ("left", "right")
+
+#: Keys the MCAP ``trial`` metadata record must hold (see schemas/README.md).
+REQUIRED_KEYS = (
+    "participant",
+    "session",
+    "trial",
+    "sprint",
+    "side",
+    "marker_rate_hz",
+    "wheel_rate_hz",
+    "inter_acromial_distance_m",
+    "mapping",
+)
+
+#: Default inter-acromial distance (m) when a participant's is unknown: adult mean
+#: biacromial breadth is about 0.36-0.41 m; we take 0.38 m.
+DEFAULT_INTER_ACROMIAL_DISTANCE_M = 0.38
+
+
+def _as_1d(name: str, a: Any, dtype: type, n: int | None = None) -> np.ndarray:
+    arr = np.ascontiguousarray(a, dtype=dtype)
+    if arr.ndim != 1 or (n is not None and arr.shape[0] != n):
+        raise ShapeError(f"{name} must have shape ({n if n is not None else 'N'},), got {arr.shape}")
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class MarkerStream:
+    """Marker frames of one motion-capture stream.
+
+    Attributes
+    ----------
+    labels
+        Marker labels, in column order (M).
+    positions
+        (N, M, 3) float64 positions in metres, laboratory frame; NaN where occluded.
+    frame
+        (N,) int64 device frame numbers.
+    device_time_ns
+        (N,) int64 device timestamps (ns).
+    log_time_ns
+        (N,) int64 recorder timestamps (ns).
+    rate_hz
+        Nominal frame rate (Hz).
+    """
+
+    labels: tuple[str, ...]
+    positions: np.ndarray
+    frame: np.ndarray
+    device_time_ns: np.ndarray
+    log_time_ns: np.ndarray
+    rate_hz: float
+
+    def __post_init__(self) -> None:
+        labels = tuple(str(x) for x in self.labels)
+        pos = np.ascontiguousarray(self.positions, dtype=np.float64)
+        if pos.ndim != 3 or pos.shape[2] != 3 or pos.shape[1] != len(labels):
+            raise ShapeError(f"positions must be (N, {len(labels)}, 3), got {pos.shape}")
+        n = pos.shape[0]
+        object.__setattr__(self, "labels", labels)
+        object.__setattr__(self, "positions", pos)
+        object.__setattr__(self, "frame", _as_1d("frame", self.frame, np.int64, n))
+        for name in ("device_time_ns", "log_time_ns"):
+            object.__setattr__(self, name, _as_1d(name, getattr(self, name), np.int64, n))
+        object.__setattr__(self, "rate_hz", float(self.rate_hz))
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.positions.shape[0])
+
+    def index(self, label: str) -> int:
+        """Column of ``label`` (raises ``KeyError`` naming the label)."""
+        try:
+            return self.labels.index(label)
+        except ValueError:
+            raise KeyError(label) from None
+
+    def get(self, label: str) -> np.ndarray:
+        """(N, 3) positions of one marker (a view)."""
+        return self.positions[:, self.index(label), :]
+
+    def time_s(self) -> np.ndarray:
+        """(N,) device time in seconds from the first frame."""
+        if self.n_frames == 0:
+            return np.zeros(0)
+        return (self.device_time_ns - self.device_time_ns[0]) * 1e-9
+
+
+@dataclass(frozen=True, eq=False)
+class WheelStream:
+    """SmartWheel samples of one wheel.
+
+    Attributes
+    ----------
+    side
+        ``"left"`` or ``"right"``.
+    sample
+        (N,) int64 sample numbers.
+    device_time_ns, log_time_ns
+        (N,) int64 timestamps (ns) on the wheel's clock and the recorder's clock.
+    forces
+        (N, 3) float64 Fx, Fy, Fz in N (wheel frame).
+    moments
+        (N, 3) float64 Mx, My, Mz in N m; Mz is the propulsive moment.
+    angle_rad
+        (N,) float64 wheel angle in radians (cumulative, unwrapped).
+    channels
+        (N, 6) float64 raw strain channels.
+    rate_hz
+        Nominal sample rate (Hz).
+    """
+
+    side: str
+    sample: np.ndarray
+    device_time_ns: np.ndarray
+    log_time_ns: np.ndarray
+    forces: np.ndarray
+    moments: np.ndarray
+    angle_rad: np.ndarray
+    channels: np.ndarray
+    rate_hz: float
+
+    def __post_init__(self) -> None:
+        if self.side not in SIDES:
+            raise ShapeError(f"side must be one of {SIDES}, got {self.side!r}")
+        n = np.asarray(self.sample).shape[0]
+        object.__setattr__(self, "sample", _as_1d("sample", self.sample, np.int64, n))
+        for name in ("device_time_ns", "log_time_ns"):
+            object.__setattr__(self, name, _as_1d(name, getattr(self, name), np.int64, n))
+        object.__setattr__(self, "angle_rad", _as_1d("angle_rad", self.angle_rad, np.float64, n))
+        for name, width in (("forces", 3), ("moments", 3), ("channels", 6)):
+            arr = np.ascontiguousarray(getattr(self, name), dtype=np.float64)
+            if arr.shape != (n, width):
+                raise ShapeError(f"{name} must be ({n}, {width}), got {arr.shape}")
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "rate_hz", float(self.rate_hz))
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.sample.shape[0])
+
+    @property
+    def total_force(self) -> np.ndarray:
+        """(N,) |F| in N."""
+        return np.sqrt(np.sum(self.forces**2, axis=1))
+
+
+@dataclass(frozen=True)
+class TrialInfo:
+    """The trial description stored as the MCAP metadata record named ``trial``.
+
+    ``mapping`` is the JSON-compatible marker mapping (see :mod:`pipeline.mapping` and
+    schemas/README.md); ``extra`` holds any further string keys, kept verbatim.
+    """
+
+    participant: str
+    session: str = "1"
+    trial: str = "1"
+    sprint: int = 1
+    side: str = "right"
+    marker_rate_hz: float = 120.0
+    wheel_rate_hz: float = 240.0
+    inter_acromial_distance_m: float = DEFAULT_INTER_ACROMIAL_DISTANCE_M
+    mapping: Mapping[str, Any] = field(default_factory=dict)
+    extra: Mapping[str, str] = field(default_factory=dict)
+
+    def to_record(self) -> dict[str, str]:
+        """The string-to-string MCAP metadata record."""
+        rec = {str(k): str(v) for k, v in self.extra.items()}
+        rec.update(
+            participant=self.participant,
+            session=self.session,
+            trial=self.trial,
+            sprint=str(int(self.sprint)),
+            side=self.side,
+            marker_rate_hz=repr(float(self.marker_rate_hz)),
+            wheel_rate_hz=repr(float(self.wheel_rate_hz)),
+            inter_acromial_distance_m=repr(float(self.inter_acromial_distance_m)),
+            mapping=json.dumps(self.mapping, sort_keys=True, separators=(",", ":")),
+        )
+        return rec
+
+    @classmethod
+    def from_record(cls, record: Mapping[str, str], file: str = "<memory>") -> TrialInfo:
+        """Parse and validate a metadata record; raise :class:`MetadataError` naming the key."""
+        missing = [k for k in REQUIRED_KEYS if k not in record]
+        if missing:
+            raise MetadataError(file, missing[0], f"trial metadata lacks key(s) {', '.join(missing)}")
+
+        def num(key: str, kind: type = float) -> Any:
+            try:
+                value = kind(record[key])
+            except (TypeError, ValueError):
+                raise MetadataError(file, key, f"not a number: {record[key]!r}") from None
+            if kind is float and not (math.isfinite(value) and value > 0):
+                raise MetadataError(file, key, f"must be a positive finite number, got {value!r}")
+            return value
+
+        side = record["side"]
+        if side not in SIDES:
+            raise MetadataError(file, "side", f"must be 'left' or 'right', got {side!r}")
+        try:
+            mapping = json.loads(record["mapping"]) if record["mapping"] else {}
+        except json.JSONDecodeError as exc:
+            raise MetadataError(file, "mapping", f"invalid JSON ({exc.msg})") from None
+        if not isinstance(mapping, dict):
+            raise MetadataError(file, "mapping", "must be a JSON object")
+        for key in ("participant", "session", "trial"):
+            if not str(record[key]).strip():
+                raise MetadataError(file, key, "is empty")
+        extra = {k: v for k, v in record.items() if k not in REQUIRED_KEYS}
+        return cls(
+            participant=str(record["participant"]),
+            session=str(record["session"]),
+            trial=str(record["trial"]),
+            sprint=num("sprint", int),
+            side=side,
+            marker_rate_hz=num("marker_rate_hz"),
+            wheel_rate_hz=num("wheel_rate_hz"),
+            inter_acromial_distance_m=num("inter_acromial_distance_m"),
+            mapping=mapping,
+            extra=extra,
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class Trial:
+    """One recorded trial.
+
+    Attributes
+    ----------
+    info
+        Trial description (participant, side, rates, mapping, ...).
+    markers
+        The ``/markers`` stream.
+    wheels
+        SmartWheel streams by side (``"left"``, ``"right"``); may be empty.
+    source
+        Path of the file read, for messages.
+    partial
+        True if the reader salvaged only part of the file (e.g. truncated before the footer).
+    notes
+        Warnings raised while reading, kept for the run manifest.
+    """
+
+    info: TrialInfo
+    markers: MarkerStream
+    wheels: Mapping[str, WheelStream] = field(default_factory=dict)
+    source: str = "<memory>"
+    partial: bool = False
+    notes: tuple[str, ...] = ()
+
+    @property
+    def metadata(self) -> TrialInfo:
+        """Alias of :attr:`info` (the trial metadata record)."""
+        return self.info
+
+    def with_info(self, **changes: Any) -> Trial:
+        """A copy with some :class:`TrialInfo` fields replaced."""
+        return replace(self, info=replace(self.info, **changes))

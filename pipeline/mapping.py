@@ -1,0 +1,251 @@
+"""Marker mapping: which marker label is which anatomical or wheelchair landmark.
+
+A mapping is stored as JSON in each MCAP file's ``trial`` metadata (key ``mapping``) and is
+written by hand as TOML for ingest (``ttpipe ingest --mapping``); schemas/README.md documents
+it, examples/ has one per real data set. Canonical landmark names are snake_case:
+
+=======================  ================================================================
+``c7``, ``t12``          spinous processes (trunk, paper's definition)
+``acromion``             acromion of the recorded side (glenohumeral centre is estimated)
+``lateral_epicondyle``   humeral epicondyles of the recorded side
+``medial_epicondyle``
+``ulnar_styloid``        ulnar styloid of the recorded side
+``wheel_centre_left``    rear wheel centres (their line is the wheelchair mediolateral axis,
+``wheel_centre_right``   left to right)
+``wheelchair_rear_right``, ``wheelchair_rear_left``, ``wheelchair_front``
+                         wheelchair markers, for the ``wheelchair`` trunk definition
+=======================  ================================================================
+
+A *cluster* is a rigid set of at least three markers that carries landmarks: a landmark
+occluded in a frame is rebuilt from the cluster. A cluster may hold its own calibration
+(``reference``: marker coordinates, ``calibration``: landmark coordinates, in one common
+frame, metres), e.g. from a static trial; otherwise it is calibrated on the frames where the
+landmark and the cluster are both seen.
+
+Examples
+--------
+>>> m = MarkerMapping.from_dict({
+...     "landmarks": {"c7": "C7", "t12": "T12", "acromion": "AcrR",
+...                   "lateral_epicondyle": "ELR", "medial_epicondyle": "EMR",
+...                   "ulnar_styloid": "USR", "wheel_centre_left": "WL",
+...                   "wheel_centre_right": "WR"},
+...     "clusters": {"arm": {"markers": ["A1", "A2", "A3"],
+...                          "landmarks": ["lateral_epicondyle", "medial_epicondyle"]}}})
+>>> m.trunk, m.label("c7"), m.clusters[0].markers
+('paper', 'C7', ('A1', 'A2', 'A3'))
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pipeline.errors import MappingError, MetadataError
+
+__all__ = [
+    "HUMERUS_LANDMARKS",
+    "LANDMARKS",
+    "TRUNK_DEFINITIONS",
+    "Cluster",
+    "MarkerMapping",
+]
+
+LANDMARKS = (
+    "c7",
+    "t12",
+    "acromion",
+    "lateral_epicondyle",
+    "medial_epicondyle",
+    "ulnar_styloid",
+    "wheel_centre_left",
+    "wheel_centre_right",
+    "wheelchair_rear_right",
+    "wheelchair_rear_left",
+    "wheelchair_front",
+)
+
+#: Landmarks each trunk definition needs.
+TRUNK_DEFINITIONS: dict[str, tuple[str, ...]] = {
+    "paper": ("c7", "t12", "wheel_centre_left", "wheel_centre_right"),
+    "wheelchair": ("wheelchair_rear_right", "wheelchair_rear_left", "wheelchair_front"),
+}
+
+#: Landmarks the ISB humerus frame (with the forearm) needs.
+HUMERUS_LANDMARKS = ("acromion", "lateral_epicondyle", "medial_epicondyle", "ulnar_styloid")
+
+
+@dataclass(frozen=True)
+class Cluster:
+    """A rigid marker cluster and the landmarks it carries.
+
+    ``reference`` and ``calibration``, when given, are coordinates (m) in one common frame of
+    the cluster's markers and of its landmarks (e.g. measured in a static trial).
+    """
+
+    name: str
+    markers: tuple[str, ...]
+    landmarks: tuple[str, ...] = ()
+    reference: Mapping[str, tuple[float, float, float]] = field(default_factory=dict)
+    calibration: Mapping[str, tuple[float, float, float]] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"markers": list(self.markers), "landmarks": list(self.landmarks)}
+        if self.reference:
+            out["reference"] = {k: list(v) for k, v in self.reference.items()}
+        if self.calibration:
+            out["calibration"] = {k: list(v) for k, v in self.calibration.items()}
+        return out
+
+
+@dataclass(frozen=True)
+class MarkerMapping:
+    """Landmark-to-label mapping, clusters, wheel marker sets and the trunk definition.
+
+    Attributes
+    ----------
+    landmarks
+        Canonical landmark name -> marker label.
+    clusters
+        Rigid clusters carrying landmarks.
+    wheels
+        Side -> labels of markers fixed on that wheel (they turn with it); used by the
+        ``wheel-angle`` sync.
+    trunk
+        ``"paper"`` (C7, T12, wheelchair mediolateral axis) or ``"wheelchair"`` (angles of the
+        humerus relative to the wheelchair frame).
+    """
+
+    landmarks: Mapping[str, str] = field(default_factory=dict)
+    clusters: tuple[Cluster, ...] = ()
+    wheels: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    trunk: str = "paper"
+
+    # -- construction -------------------------------------------------------------------
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], file: str = "<mapping>") -> MarkerMapping:
+        """Validate a JSON/TOML-decoded mapping; raise :class:`MetadataError` on bad shape."""
+
+        def bad(key: str, problem: str) -> MetadataError:
+            return MetadataError(file, f"mapping.{key}", problem)
+
+        if not isinstance(data, Mapping):
+            raise bad("", "must be a table/object")
+        unknown = set(data) - {"landmarks", "clusters", "wheels", "trunk", "side", "participant"}
+        if unknown:
+            raise bad(sorted(unknown)[0], "unknown key")
+        trunk = str(data.get("trunk", "paper"))
+        if trunk not in TRUNK_DEFINITIONS:
+            raise bad("trunk", f"must be one of {sorted(TRUNK_DEFINITIONS)}, got {trunk!r}")
+        lm_raw = data.get("landmarks", {})
+        if not isinstance(lm_raw, Mapping):
+            raise bad("landmarks", "must be a table of landmark = label")
+        landmarks: dict[str, str] = {}
+        for name, label in lm_raw.items():
+            if name not in LANDMARKS:
+                raise bad(f"landmarks.{name}", f"unknown landmark (known: {', '.join(LANDMARKS)})")
+            if not isinstance(label, str) or not label:
+                raise bad(f"landmarks.{name}", "label must be a non-empty string")
+            landmarks[name] = label
+        clusters = []
+        cl_raw = data.get("clusters", {})
+        if not isinstance(cl_raw, Mapping):
+            raise bad("clusters", "must be a table of clusters")
+        for cname, cdef in cl_raw.items():
+            if not isinstance(cdef, Mapping) or "markers" not in cdef:
+                raise bad(f"clusters.{cname}", "needs a 'markers' list")
+            markers = tuple(str(x) for x in cdef["markers"])
+            if len(markers) < 3 or len(set(markers)) != len(markers):
+                raise bad(f"clusters.{cname}.markers", "needs at least 3 distinct markers")
+            carried = tuple(str(x) for x in cdef.get("landmarks", ()))
+            for lm in carried:
+                if lm not in LANDMARKS:
+                    raise bad(f"clusters.{cname}.landmarks", f"unknown landmark {lm!r}")
+
+            def coords(key: str, cname: str = cname, cdef: Mapping = cdef) -> dict:
+                raw = cdef.get(key, {})
+                out = {}
+                for k, v in raw.items():
+                    try:
+                        xyz = tuple(float(c) for c in v)
+                    except (TypeError, ValueError):
+                        raise bad(f"clusters.{cname}.{key}.{k}", "must be 3 numbers") from None
+                    if len(xyz) != 3:
+                        raise bad(f"clusters.{cname}.{key}.{k}", "must be 3 numbers")
+                    out[str(k)] = xyz
+                return out
+
+            reference, calibration = coords("reference"), coords("calibration")
+            if reference and set(reference) != set(markers):
+                raise bad(f"clusters.{cname}.reference", "must give every cluster marker")
+            if calibration and not reference:
+                raise bad(f"clusters.{cname}.calibration", "needs 'reference' beside it")
+            clusters.append(Cluster(str(cname), markers, carried, reference, calibration))
+        wh_raw = data.get("wheels", {})
+        wheels: dict[str, tuple[str, ...]] = {}
+        for side, wdef in (wh_raw or {}).items():
+            if side not in ("left", "right"):
+                raise bad(f"wheels.{side}", "side must be 'left' or 'right'")
+            labels = wdef.get("markers", ()) if isinstance(wdef, Mapping) else wdef
+            wheels[side] = tuple(str(x) for x in labels)
+        return cls(landmarks, tuple(clusters), wheels, trunk)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> MarkerMapping:
+        """Read a TOML mapping file (never executes anything from it)."""
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError) as exc:
+            raise MetadataError(path, "mapping", f"cannot read ({exc})") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise MetadataError(path, "mapping", f"invalid TOML ({exc})") from None
+        return cls.from_dict(data, str(path))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-compatible form (inverse of :meth:`from_dict`)."""
+        out: dict[str, Any] = {"trunk": self.trunk, "landmarks": dict(self.landmarks)}
+        if self.clusters:
+            out["clusters"] = {c.name: c.to_dict() for c in self.clusters}
+        if self.wheels:
+            out["wheels"] = {s: {"markers": list(v)} for s, v in self.wheels.items()}
+        return out
+
+    # -- queries --------------------------------------------------------------------------
+    def label(self, landmark: str) -> str | None:
+        """Marker label of ``landmark`` or None if it has no marker of its own."""
+        return self.landmarks.get(landmark)
+
+    def clusters_for(self, landmark: str) -> tuple[Cluster, ...]:
+        """Clusters that carry ``landmark``."""
+        return tuple(c for c in self.clusters if landmark in c.landmarks)
+
+    def required(self) -> tuple[str, ...]:
+        """Landmarks needed by the trunk definition and the ISB humerus frame."""
+        return TRUNK_DEFINITIONS[self.trunk] + HUMERUS_LANDMARKS
+
+    def check(self, labels: Iterable[str], file: str = "<mapping>") -> None:
+        """Raise one :class:`MappingError` listing every required landmark that cannot be had.
+
+        A landmark can be had if its own label is among ``labels``, or if a cluster carrying
+        it has all its markers among ``labels`` and either a stored calibration for it or
+        the landmark's own label (calibration from the frames where both are seen).
+        """
+        present = set(labels)
+        missing = []
+        for lm in self.required():
+            own = self.label(lm)
+            if own is not None and own in present:
+                continue
+            ok = any(
+                set(c.markers) <= present and lm in c.calibration for c in self.clusters_for(lm)
+            )
+            if not ok:
+                why = f"{lm} (label {own!r} not in the recording)" if own else lm
+                missing.append(why)
+        if missing:
+            raise MappingError(
+                file, missing, f"trunk {self.trunk!r} and the ISB humerus frame"
+            )
