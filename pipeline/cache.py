@@ -1,0 +1,230 @@
+"""Content-addressed cache of stage results (Arrow tables stored as Parquet, never pickle).
+
+A stage's key is the SHA-256 of its name, its version, its canonical parameters and the keys of
+its inputs (for ``load``: the MCAP file's content digest). Same inputs and parameters, same
+key: the stored table is reused. Entries are written atomically (temp file + rename) and carry a
+sidecar with their length and SHA-256; an entry whose bytes do not match its sidecar (damaged
+or tampered with) is discarded and recomputed.
+
+Layout::
+
+    CACHE/<stage>/<key[:2]>/<key>.parquet
+    CACHE/<stage>/<key[:2]>/<key>.json      {"size": ..., "sha256": ..., "stage": ...}
+    CACHE/digests.json                      input-file digests by (path, size, mtime, inode)
+
+Examples
+--------
+>>> key = stage_key("sync", "1", {"method": "recorder"}, ["abc"])
+>>> len(key), key == stage_key("sync", "1", {"method": "recorder"}, ["abc"])
+(64, True)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from pipeline.errors import CacheError
+from pipeline.io.tables import atomic_write_bytes
+
+__all__ = ["Cache", "CacheStats", "DigestMemo", "canonical", "file_digest", "stage_key"]
+
+_CHUNK = 1 << 20
+
+
+def canonical(value: Any) -> Any:
+    """A JSON-stable form of parameters: dataclasses to dicts, tuples to lists, floats by repr."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: canonical(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, Mapping):
+        return {str(k): canonical(v) for k, v in sorted(value.items(), key=lambda kv: str(kv[0]))}
+    if isinstance(value, (list, tuple)):
+        return [canonical(v) for v in value]
+    if isinstance(value, float):
+        return repr(value) if not math.isfinite(value) else float(repr(value))
+    if value is None or isinstance(value, (bool, int, str)):
+        return value
+    return str(value)
+
+
+def stage_key(stage: str, version: str, params: Any, inputs: Sequence[str]) -> str:
+    """SHA-256 hex key of a stage run."""
+    blob = json.dumps(
+        {"stage": stage, "version": version, "params": canonical(params), "inputs": list(inputs)},
+        sort_keys=True,
+        separators=(",", ":"),
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def file_digest(path: str | os.PathLike[str]) -> str:
+    """SHA-256 of a file's content (streamed)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(_CHUNK):
+            h.update(block)
+    return h.hexdigest()
+
+
+class DigestMemo:
+    """Input digests remembered by (absolute path, size, mtime_ns, inode), like git's index.
+
+    A nightly re-run then stats each file instead of re-reading it; ``rehash=True`` ignores the
+    memo. The memo is a JSON file written atomically.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], rehash: bool = False) -> None:
+        self.path = Path(path)
+        self._data: dict[str, dict[str, Any]] = {}
+        self._dirty = False
+        if not rehash and self.path.is_file():
+            try:
+                data = json.loads(self.path.read_text(encoding="utf-8"))
+                if isinstance(data, dict):
+                    self._data = data
+            except (OSError, ValueError):
+                self._data = {}
+
+    def digest(self, file: str | os.PathLike[str]) -> str:
+        p = Path(file).resolve()
+        st = p.stat()
+        sig = [st.st_size, st.st_mtime_ns, st.st_ino]
+        rec = self._data.get(str(p))
+        if rec is not None and rec.get("sig") == sig and isinstance(rec.get("sha256"), str):
+            return rec["sha256"]
+        d = file_digest(p)
+        self._data[str(p)] = {"sig": sig, "sha256": d}
+        self._dirty = True
+        return d
+
+    def save(self) -> None:
+        if self._dirty:
+            blob = json.dumps(self._data, sort_keys=True).encode()
+            atomic_write_bytes(self.path, blob)
+            self._dirty = False
+
+
+@dataclass(frozen=True)
+class CacheStats:
+    """Entries and bytes per stage."""
+
+    entries: Mapping[str, int]
+    bytes: Mapping[str, int]
+
+    @property
+    def total_entries(self) -> int:
+        return sum(self.entries.values())
+
+    @property
+    def total_bytes(self) -> int:
+        return sum(self.bytes.values())
+
+
+class Cache:
+    """A folder of verified Parquet entries addressed by stage and key."""
+
+    def __init__(self, root: str | os.PathLike[str]) -> None:
+        self.root = Path(root)
+
+    def _paths(self, stage: str, key: str) -> tuple[Path, Path]:
+        if not key.isalnum() or not stage.replace("_", "").isalnum():
+            raise CacheError(f"invalid cache address {stage}/{key}")
+        d = self.root / stage / key[:2]
+        return d / f"{key}.parquet", d / f"{key}.json"
+
+    def has(self, stage: str, key: str) -> bool:
+        data, side = self._paths(stage, key)
+        return data.is_file() and side.is_file()
+
+    def get(self, stage: str, key: str) -> pa.Table | None:
+        """The stored table, or None if absent or damaged (a damaged entry is removed)."""
+        data, side = self._paths(stage, key)
+        try:
+            meta = json.loads(side.read_text(encoding="utf-8"))
+            blob = data.read_bytes()
+        except (OSError, ValueError):
+            return None
+        if (
+            not isinstance(meta, dict)
+            or meta.get("size") != len(blob)
+            or meta.get("sha256") != hashlib.sha256(blob).hexdigest()
+        ):
+            self.discard(stage, key)
+            return None
+        try:
+            table = pq.read_table(pa.BufferReader(blob))
+        except (OSError, pa.ArrowException):
+            self.discard(stage, key)
+            return None
+        try:
+            os.utime(side)  # last use, for gc
+        except OSError:
+            pass
+        return table
+
+    def put(self, stage: str, key: str, table: pa.Table) -> None:
+        """Store ``table`` under (stage, key): Parquet first, then its sidecar."""
+        data, side = self._paths(stage, key)
+        sink = pa.BufferOutputStream()
+        pq.write_table(table, sink, compression="zstd")
+        blob = sink.getvalue().to_pybytes()
+        atomic_write_bytes(data, blob)
+        meta = {"size": len(blob), "sha256": hashlib.sha256(blob).hexdigest(), "stage": stage}
+        atomic_write_bytes(side, json.dumps(meta, sort_keys=True).encode())
+
+    def discard(self, stage: str, key: str) -> None:
+        for p in self._paths(stage, key):
+            p.unlink(missing_ok=True)
+
+    def entries(self) -> Iterable[tuple[str, str, Path]]:
+        """(stage, key, sidecar path) of every entry."""
+        if not self.root.is_dir():
+            return
+        for stage_dir in sorted(p for p in self.root.iterdir() if p.is_dir()):
+            for side in sorted(stage_dir.glob("*/*.json")):
+                yield stage_dir.name, side.stem, side
+
+    def stats(self) -> CacheStats:
+        entries: dict[str, int] = {}
+        sizes: dict[str, int] = {}
+        for stage, _key, side in self.entries():
+            data = side.with_suffix(".parquet")
+            entries[stage] = entries.get(stage, 0) + 1
+            try:
+                sizes[stage] = sizes.get(stage, 0) + data.stat().st_size + side.stat().st_size
+            except OSError:
+                pass
+        return CacheStats(entries, sizes)
+
+    def gc(self, live: set[str], keep_days: float = 0.0, now: float | None = None) -> int:
+        """Remove entries whose key is not in ``live`` and unused for ``keep_days``.
+
+        Returns the number of entries removed. Orphan temp files are removed too.
+        """
+        now = time.time() if now is None else now
+        removed = 0
+        for stage, key, side in list(self.entries()):
+            if key in live:
+                continue
+            try:
+                age_days = (now - side.stat().st_mtime) / 86400.0
+            except OSError:
+                continue
+            if age_days >= keep_days:
+                self.discard(stage, key)
+                removed += 1
+        if self.root.is_dir():
+            for tmp in self.root.glob("*/*/.*.tmp"):
+                tmp.unlink(missing_ok=True)
+        return removed

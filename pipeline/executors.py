@@ -1,0 +1,148 @@
+"""Executors: where per-trial work runs. One interface, three back ends.
+
+- ``inline``: in this process, one trial after the other (``--jobs 1``; easiest to debug).
+- ``local``: a process pool on this machine (``--jobs N``, default the number of cores).
+- ``dask``: an existing Dask cluster (``--scheduler tcp://HOST:PORT``) or a
+  ``distributed.LocalCluster`` started for the run (``--dask-workers N``). Needs the ``dask``
+  extra (``pip install ".[dask]"``).
+
+Every back end maps a picklable top-level function over picklable tasks and yields results as
+they complete; the runner orders them, so tables do not depend on the executor or on the
+number of workers.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from typing import Any, Protocol, TypeVar
+
+from pipeline.errors import ConfigError
+
+__all__ = ["EXECUTORS", "DaskExecutor", "Executor", "InlineExecutor", "LocalExecutor", "make_executor"]
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+EXECUTORS = ("local", "dask")
+
+
+class Executor(Protocol):
+    """Maps ``fn`` over ``items``, yielding ``(index, result)`` pairs as they complete."""
+
+    name: str
+    workers: int
+
+    def map_unordered(self, fn: Callable[[T], R], items: list[T]) -> Iterator[tuple[int, R]]: ...
+
+    def close(self) -> None: ...
+
+
+class InlineExecutor:
+    """Run each task in the calling process."""
+
+    name = "inline"
+    workers = 1
+
+    def map_unordered(self, fn: Callable[[T], R], items: list[T]) -> Iterator[tuple[int, R]]:
+        for i, item in enumerate(items):
+            yield i, fn(item)
+
+    def close(self) -> None:
+        return None
+
+
+def _bounded_submit(
+    submit: Callable[[Any], Future], items: Iterable[tuple[int, Any]], window: int
+) -> Iterator[tuple[int, Any]]:
+    """Keep at most ``window`` tasks in flight (bounded memory for huge cohorts)."""
+    pending: dict[Future, int] = {}
+    it = iter(items)
+    for i, item in it:
+        pending[submit(item)] = i
+        if len(pending) >= window:
+            break
+    while pending:
+        done, _ = wait(pending, return_when=FIRST_COMPLETED)
+        for fut in done:
+            i = pending.pop(fut)
+            yield i, fut.result()
+            nxt = next(it, None)
+            if nxt is not None:
+                pending[submit(nxt[1])] = nxt[0]
+
+
+class LocalExecutor:
+    """A process pool (``spawn`` start method: no fork of a threaded parent)."""
+
+    name = "local"
+
+    def __init__(self, jobs: int | None = None) -> None:
+        self.workers = max(1, int(jobs or os.cpu_count() or 1))
+        self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"))
+
+    def map_unordered(self, fn: Callable[[T], R], items: list[T]) -> Iterator[tuple[int, R]]:
+        return _bounded_submit(
+            lambda item: self._pool.submit(fn, item), enumerate(items), 4 * self.workers
+        )
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+class DaskExecutor:
+    """Tasks on a Dask distributed cluster (existing, or a LocalCluster for this run)."""
+
+    name = "dask"
+
+    def __init__(self, scheduler: str | None = None, workers: int | None = None) -> None:
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError:  # pragma: no cover - depends on the installation
+            raise ConfigError(
+                "executor", 'the dask executor needs the dask extra: pip install ".[dask]"'
+            ) from None
+        self._cluster = None
+        if scheduler:
+            self._client = Client(scheduler)
+        else:
+            n = max(1, int(workers or os.cpu_count() or 1))
+            self._cluster = LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
+            )
+            self._client = Client(self._cluster)
+        info = self._client.scheduler_info()
+        self.workers = max(1, len(info.get("workers", {})))
+
+    def map_unordered(self, fn: Callable[[T], R], items: list[T]) -> Iterator[tuple[int, R]]:
+        from distributed import as_completed
+
+        futures = self._client.map(fn, items, pure=False)
+        index = {f.key: i for i, f in enumerate(futures)}
+        for fut in as_completed(futures):
+            yield index[fut.key], fut.result()
+
+    def close(self) -> None:
+        self._client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+
+
+def make_executor(
+    kind: str = "local",
+    jobs: int | None = None,
+    scheduler: str | None = None,
+    dask_workers: int | None = None,
+) -> InlineExecutor | LocalExecutor | DaskExecutor:
+    """The executor for the command-line options (``jobs == 1`` runs inline)."""
+    if kind == "dask":
+        return DaskExecutor(scheduler, dask_workers)
+    if kind != "local":
+        raise ConfigError("executor", f"must be one of {EXECUTORS}, got {kind!r}")
+    if jobs is not None and jobs < 1:
+        raise ConfigError("jobs", f"must be at least 1, got {jobs}")
+    if (jobs or os.cpu_count() or 1) == 1:
+        return InlineExecutor()
+    return LocalExecutor(jobs)

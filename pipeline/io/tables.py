@@ -1,0 +1,244 @@
+"""Output tables: Arrow schemas from ``schemas/tables/*.json``, validation, atomic Parquet I/O.
+
+Every table the pipeline writes has one schema file in ``schemas/tables/<name>.json`` (the one
+place where columns, types, units and meanings are defined). :func:`conform` checks a table
+against it (missing or extra columns, types, nulls) and casts it to the exact schema, so that
+every partition of a dataset has the same schema and DuckDB/pandas read them as one.
+
+Files are written atomically: to a temporary file in the same folder, flushed and fsynced, then
+renamed over the target, so a reader (or a crash) never sees half a file.
+
+Examples
+--------
+>>> import pyarrow as pa
+>>> schema = load_schema("sync")
+>>> "offset_s" in schema.names
+True
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import tempfile
+import unicodedata
+from collections.abc import Mapping
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from pipeline.errors import CacheError, TtpipeError, UnsafeNameError
+
+__all__ = [
+    "ID_COLUMNS",
+    "TableSchemaError",
+    "atomic_write_bytes",
+    "atomic_write_table",
+    "conform",
+    "load_schema",
+    "read_table",
+    "safe_component",
+    "schema_dir",
+    "schema_names",
+    "table_spec",
+]
+
+#: Columns that start every trial-level table.
+ID_COLUMNS = ("participant", "session", "trial", "sprint", "side")
+
+_TYPES: dict[str, pa.DataType] = {
+    "string": pa.string(),
+    "bool": pa.bool_(),
+    "int8": pa.int8(),
+    "int16": pa.int16(),
+    "int32": pa.int32(),
+    "int64": pa.int64(),
+    "float64": pa.float64(),
+}
+
+
+class TableSchemaError(TtpipeError):
+    """A table does not match its schema in ``schemas/tables``."""
+
+    def __init__(self, table: str, problem: str) -> None:
+        self.table = table
+        self.problem = problem
+        super().__init__(f"table {table}: {problem}")
+
+
+def schema_dir() -> Path:
+    """The ``schemas/`` folder: in a source checkout, or packaged as ``pipeline/_schemas``."""
+    here = Path(__file__).resolve()
+    for candidate in (here.parents[2] / "schemas", here.parents[1] / "_schemas"):
+        if (candidate / "tables").is_dir():
+            return candidate
+    raise TtpipeError("schemas/ not found beside the package (broken installation)")
+
+
+@cache
+def table_spec(name: str) -> dict[str, Any]:
+    """The parsed JSON specification of table ``name``."""
+    if not re.fullmatch(r"[a-z_]+", name):
+        raise TableSchemaError(name, "invalid table name")
+    path = schema_dir() / "tables" / f"{name}.json"
+    try:
+        spec = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise TableSchemaError(name, f"no schema file {path}") from None
+    for f in spec["fields"]:
+        if f["type"] not in _TYPES:
+            raise TableSchemaError(name, f"column {f['name']}: unknown type {f['type']!r}")
+    return spec
+
+
+def schema_names() -> list[str]:
+    """Names of every table that has a schema file."""
+    return sorted(p.stem for p in (schema_dir() / "tables").glob("*.json"))
+
+
+@cache
+def load_schema(name: str) -> pa.Schema:
+    """The Arrow schema of table ``name`` (field descriptions and units as field metadata)."""
+    spec = table_spec(name)
+    fields = []
+    for f in spec["fields"]:
+        meta = {"description": f.get("description", "")}
+        if f.get("unit"):
+            meta["unit"] = f["unit"]
+        fields.append(pa.field(f["name"], _TYPES[f["type"]], f.get("nullable", True), meta))
+    return pa.schema(fields)
+
+
+def conform(table: pa.Table, name: str) -> pa.Table:
+    """Validate ``table`` against schema ``name`` and cast it to exactly that schema.
+
+    Columns are reordered to the schema's order. Raises :class:`TableSchemaError` for a
+    missing or unexpected column, an impossible cast, or nulls in a non-nullable column.
+    Schema-level metadata of ``table`` is kept.
+    """
+    schema = load_schema(name)
+    missing = [f.name for f in schema if f.name not in table.column_names]
+    extra = [c for c in table.column_names if c not in schema.names]
+    if missing:
+        raise TableSchemaError(name, f"missing column(s) {', '.join(missing)}")
+    if extra:
+        raise TableSchemaError(name, f"unexpected column(s) {', '.join(extra)}")
+    cols = []
+    for f in schema:
+        col = table.column(f.name)
+        if not col.type.equals(f.type):
+            try:
+                col = col.cast(f.type, safe=True)
+            except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
+                raise TableSchemaError(name, f"column {f.name}: cannot cast {col.type} to {f.type} ({exc})") from None
+        if not f.nullable and col.null_count:
+            raise TableSchemaError(name, f"column {f.name}: {col.null_count} null(s) in a non-nullable column")
+        cols.append(col)
+    out = pa.Table.from_arrays(cols, schema=schema)
+    if table.schema.metadata:
+        out = out.replace_schema_metadata(table.schema.metadata)
+    return out
+
+
+_UNSAFE = re.compile(r"[\x00-\x1f\x7f/\\:*?\"<>|]")
+
+
+def safe_component(value: str, what: str = "id", file: str = "<metadata>") -> str:
+    """Validate an identifier that will become a path component (partition value, file name).
+
+    Refuses (with :class:`UnsafeNameError`) empty names, ``.``/``..``, path separators, NUL and
+    control characters, characters Windows forbids, leading dots or dashes, and names over 128
+    characters; the value is NFC-normalised. Identifiers are never silently rewritten, so two
+    different participants cannot collide on one folder.
+
+    >>> safe_component("P01")
+    'P01'
+    """
+    s = unicodedata.normalize("NFC", str(value))
+    problem = None
+    if not s.strip():
+        problem = "is empty"
+    elif s in (".", "..") or s.startswith((".", "-")):
+        problem = "must not start with '.' or '-'"
+    elif _UNSAFE.search(s):
+        problem = "contains a path separator, control character or reserved character"
+    elif len(s) > 128:
+        problem = "is longer than 128 characters"
+    elif s != s.strip():
+        problem = "has leading or trailing spaces"
+    if problem:
+        raise UnsafeNameError(file, what, f"{what} {value!r} {problem}; it cannot become a path")
+    return s
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (temp file in the same folder, fsync, rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+
+
+def atomic_write_table(
+    path: str | os.PathLike[str],
+    table: pa.Table,
+    metadata: Mapping[str, str] | None = None,
+    compression: str = "zstd",
+) -> int:
+    """Write ``table`` as Parquet atomically; returns the file size in bytes.
+
+    ``metadata`` entries are added to the file's key-value metadata (e.g. provenance JSON).
+    """
+    path = Path(path)
+    if metadata:
+        merged = dict(table.schema.metadata or {})
+        merged.update({k.encode(): v.encode() for k, v in metadata.items()})
+        table = table.replace_schema_metadata(merged)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        pq.write_table(table, tmp, compression=compression)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        size = os.path.getsize(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+    return size
+
+
+def read_table(path: str | os.PathLike[str]) -> pa.Table:
+    """Read one Parquet file; damaged files raise :class:`CacheError` naming the file."""
+    try:
+        return pq.read_table(path)
+    except (OSError, pa.ArrowException) as exc:
+        raise CacheError(f"{path}: unreadable Parquet ({exc})") from None

@@ -1,0 +1,226 @@
+"""One trial through every per-trial stage, with the cache, writing that trial's tables.
+
+Used by :func:`pipeline.runner.process_trial` inside a worker. Each stage result is looked up
+in the cache by its key (see :func:`pipeline.runner.trial_keys`); only on a miss is the stage
+computed, and only then are its inputs materialised (so a warm run never opens the MCAP).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypeVar
+
+import pyarrow as pa
+
+from pipeline.cache import Cache
+from pipeline.io.tables import ID_COLUMNS, atomic_write_table, conform, safe_component
+from pipeline.mapping import MarkerMapping
+
+if TYPE_CHECKING:
+    from pipeline.runner import TrialOutcome, TrialTask
+
+T = TypeVar("T")
+
+
+def with_ids(table: pa.Table, ids: dict[str, Any]) -> pa.Table:
+    """Prepend the trial id columns to a stage table (replacing any already there)."""
+    n = table.num_rows
+    for name in ID_COLUMNS:
+        if name in table.column_names:
+            table = table.drop(name)
+    cols = {
+        "participant": pa.array([ids["participant"]] * n, pa.string()),
+        "session": pa.array([ids["session"]] * n, pa.string()),
+        "trial": pa.array([ids["trial"]] * n, pa.string()),
+        "sprint": pa.array([ids["sprint"]] * n, pa.int32()),
+        "side": pa.array([ids["side"]] * n, pa.string()),
+    }
+    for i, name in enumerate(ID_COLUMNS):
+        table = table.add_column(i, name, cols[name])
+    return table
+
+
+class TrialPipeline:
+    """Lazy, cached evaluation of one trial's stage graph."""
+
+    def __init__(self, task: TrialTask, outcome: TrialOutcome) -> None:
+        from pipeline.runner import trial_keys
+
+        self.task = task
+        self.outcome = outcome
+        self.cache = Cache(task.cache_dir)
+        self.config = task.config
+        self.keys = trial_keys(task.digest, task.config, task.mapping)
+        outcome.keys = dict(self.keys)
+        self._memo: dict[str, Any] = {}
+
+    # -- cache plumbing ----------------------------------------------------------------
+    def _cached(
+        self,
+        stage: str,
+        compute: Callable[[], T],
+        to_table: Callable[[T], pa.Table],
+        from_table: Callable[[pa.Table], T],
+    ) -> T:
+        if stage in self._memo:
+            return self._memo[stage]
+        from pipeline.runner import StageRecord
+
+        key = self.keys[stage]
+        t0 = time.perf_counter()
+        table = self.cache.get(stage, key)
+        if table is not None:
+            value = from_table(table)
+            self.outcome.records.append(StageRecord(stage, "hit", time.perf_counter() - t0, key))
+        else:
+            try:
+                value = compute()
+            except Exception as exc:
+                self.outcome.records.append(
+                    StageRecord(stage, "failed", time.perf_counter() - t0, key, str(exc))
+                )
+                raise
+            t1 = time.perf_counter()
+            self.cache.put(stage, key, to_table(value))
+            self.outcome.records.append(
+                StageRecord(stage, "miss", t1 - t0, key, "computed")
+            )
+        self._memo[stage] = value
+        return value
+
+    # -- stages ------------------------------------------------------------------------
+    def trial(self):
+        if "load" not in self._memo:
+            from pipeline.runner import StageRecord
+            from pipeline.stages import load
+
+            t0 = time.perf_counter()
+            trial = load.run(
+                self.task.source, strict=self.config.params("run").strict, mapping=self.task.mapping
+            )
+            self.outcome.records.append(
+                StageRecord("load", "miss", time.perf_counter() - t0, self.keys["load"], "read")
+            )
+            self._memo["load"] = trial
+            if trial.partial:
+                self.outcome.status = "partial"
+            self.outcome.notes.extend(trial.notes)
+        return self._memo["load"]
+
+    def mapping(self) -> MarkerMapping:
+        trial = self.trial()
+        m = MarkerMapping.from_dict(trial.info.mapping, trial.source)
+        m.check(trial.markers.labels, trial.source)
+        return m
+
+    def sync(self):
+        from pipeline.stages import sync
+
+        return self._cached(
+            "sync",
+            lambda: sync.run(self.trial(), self.mapping(), self.config.params("sync")),
+            lambda v: v.to_table(),
+            sync.SyncResult.from_table,
+        )
+
+    def landmarks(self):
+        from pipeline.stages import landmarks
+
+        return self._cached(
+            "landmarks",
+            lambda: landmarks.run(self.trial(), self.mapping(), self.config.params("landmarks")),
+            lambda v: v.to_table(),
+            landmarks.Landmarks.from_table,
+        )
+
+    def frames(self):
+        from pipeline.stages import frames
+
+        def compute():
+            trial = self.trial()
+            return frames.run(
+                self.landmarks(),
+                self.mapping().trunk,
+                trial.info.inter_acromial_distance_m,
+                self.config.params("frames"),
+            )
+
+        return self._cached("frames", compute, lambda v: v.to_table(), frames.Frames.from_table)
+
+    def angles(self) -> pa.Table:
+        from pipeline.stages import angles
+
+        return self._cached(
+            "angles",
+            lambda: angles.run(self.frames(), self.landmarks(), self.config.params("angles")),
+            lambda v: v,
+            lambda t: t,
+        )
+
+    def phases(self):
+        from pipeline.stages import phases
+
+        def compute():
+            info = self.trial().info
+            return phases.run_from_angles(
+                self.sync(), info.side, self.angles(), self.config.params("phases")
+            )
+
+        return self._cached("phases", compute, lambda v: v.to_table(), phases.Phases.from_table)
+
+    def trial_stats(self) -> pa.Table:
+        from pipeline.stages import phases, stats
+
+        def compute() -> pa.Table:
+            labelled = phases.label_angles(self.angles(), self.phases())
+            return stats.trial_stats_table(labelled, self.phases(), self.config.params("stats"))
+
+        return self._cached("trial_stats", compute, lambda v: v, lambda t: t)
+
+    # -- outputs -------------------------------------------------------------------------
+    def ids(self) -> dict[str, Any]:
+        info = self.trial().info
+        src = self.trial().source
+        return {
+            "participant": safe_component(info.participant, "participant", src),
+            "session": safe_component(info.session, "session", src),
+            "trial": safe_component(info.trial, "trial", src),
+            "sprint": int(info.sprint),
+            "side": info.side,
+        }
+
+    def execute(self) -> None:
+        from pipeline.runner import provenance
+        from pipeline.stages import phases, stats
+
+        out = Path(self.task.out_dir)
+        ids = self.ids()
+        self.outcome.ids = ids
+        self.outcome.status = "partial" if self.trial().partial else "ok"
+        lm = self.landmarks()
+        sync_result = self.sync()
+        angles_table = self.angles()
+        ph = self.phases()
+        labelled = phases.label_angles(angles_table, ph)
+        tstats = self.trial_stats()
+        self.outcome.n_frames = int(lm.positions.shape[0])
+        if getattr(ph, "unavailable_reason", ""):
+            self.outcome.notes.append(f"phases unavailable: {ph.unavailable_reason}")
+
+        tables = {
+            "angles": labelled,
+            "landmarks": lm.to_output_table() if hasattr(lm, "to_output_table") else lm.to_table(),
+            "sync": sync_result.summary_table(),
+            "cycles": ph.cycles_table(),
+            "phase_stats": stats.phase_stats_from_trial_stats(tstats),
+        }
+        stem = f"{ids['session']}_{ids['trial']}"
+        params = {s: self.config.params(s) for s in self.config.sections}
+        meta = provenance(params, self.keys, self.task.digest, self.task.source)
+        for name, table in tables.items():
+            table = conform(with_ids(table, ids), name)
+            rel = f"{name}/participant={ids['participant']}/{stem}.parquet"
+            atomic_write_table(out / rel, table.drop(["participant"]), meta)
+            self.outcome.outputs[name] = rel

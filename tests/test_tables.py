@@ -1,0 +1,81 @@
+"""Output-table schemas, conforming, atomic writes and path-safe identifiers."""
+
+from __future__ import annotations
+
+import json
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from pipeline.errors import UnsafeNameError
+from pipeline.io.tables import (
+    TableSchemaError,
+    atomic_write_table,
+    conform,
+    load_schema,
+    safe_component,
+    schema_dir,
+    schema_names,
+)
+
+
+def test_every_schema_file_loads_and_documents_its_columns():
+    names = schema_names()
+    assert "runs" in names
+    for name in names:
+        schema = load_schema(name)
+        spec = json.loads((schema_dir() / "tables" / f"{name}.json").read_text())
+        assert spec["name"] == name
+        assert [f["name"] for f in spec["fields"]] == schema.names
+        assert all(f.get("description") for f in spec["fields"]), name
+
+
+def _runs_row(**over):
+    row = {
+        "run_id": "r", "started_utc": "t", "source": "s", "participant": "P01", "session": "1",
+        "trial": "t1", "trial_status": "ok", "stage": "sync", "status": "hit", "seconds": 0.5,
+        "cache_key": "k", "reason": "",
+    }
+    row.update(over)
+    return {k: [v] for k, v in row.items()}
+
+
+def test_conform_casts_and_orders_columns():
+    t = pa.table(_runs_row(seconds=1))  # int -> float64
+    cols = list(reversed(t.column_names))
+    out = conform(t.select(cols), "runs")
+    assert out.schema.equals(load_schema("runs"))
+
+
+def test_conform_rejects_missing_extra_and_nulls():
+    with pytest.raises(TableSchemaError, match="missing"):
+        conform(pa.table(_runs_row()).drop(["stage"]), "runs")
+    with pytest.raises(TableSchemaError, match="unexpected"):
+        conform(pa.table({**_runs_row(), "bogus": [1]}), "runs")
+    with pytest.raises(TableSchemaError, match="null"):
+        conform(pa.table({**_runs_row(), "stage": pa.array([None], pa.string())}), "runs")
+
+
+def test_atomic_write_leaves_no_temp_and_keeps_metadata(tmp_path):
+    t = conform(pa.table(_runs_row()), "runs")
+    path = tmp_path / "a" / "b.parquet"
+    atomic_write_table(path, t, {"ttpipe": '{"version": "x"}'})
+    assert [p.name for p in path.parent.iterdir()] == ["b.parquet"]
+    back = pq.read_table(path)
+    assert back.schema.metadata[b"ttpipe"] == b'{"version": "x"}'
+    assert back.drop([]).equals(t.replace_schema_metadata(back.schema.metadata))
+
+
+@pytest.mark.parametrize(
+    "bad", ["", " ", "..", ".hidden", "a/b", "a\\b", "x\x00y", "tab\there", "-rf", "a" * 200, "P01 "]
+)
+def test_unsafe_identifiers_are_refused(bad):
+    with pytest.raises(UnsafeNameError) as err:
+        safe_component(bad, "participant", "f.mcap")
+    assert "f.mcap" in str(err.value) and "participant" in str(err.value)
+
+
+@pytest.mark.parametrize("good", ["P01", "sujet-3", "Zoé_2", "sprint 1"])
+def test_safe_identifiers_pass_unchanged(good):
+    assert safe_component(good) == good
