@@ -133,7 +133,7 @@ class MarkerMapping:
 
         if not isinstance(data, Mapping):
             raise bad("", "must be a table/object")
-        unknown = set(data) - {"landmarks", "clusters", "wheels", "trunk", "side", "participant"}
+        unknown = set(data) - {"landmarks", "clusters", "wheels", "trunk", "side", "participant", "calibration"}
         if unknown:
             raise bad(sorted(unknown)[0], "unknown key")
         trunk = str(data.get("trunk", "paper"))

@@ -18,8 +18,9 @@ def test_version_matches_package(capsys):
 
 
 def test_help_lists_every_available_command_with_its_line():
-    text = build_parser().format_help()
     import importlib.util
+
+    text = " ".join(build_parser().format_help().split())  # argparse wraps long lines
 
     for name, module, help_text in COMMANDS:
         if importlib.util.find_spec(f"pipeline.commands.{module}") is not None:

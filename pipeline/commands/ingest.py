@@ -1,0 +1,90 @@
+"""``ttpipe ingest``: convert C3D and SmartWheel files into trial MCAP files.
+
+Single trial::
+
+    ttpipe ingest --c3d FILE.c3d [--static STATIC.c3d] [--smartwheel-left FILE]
+                  [--smartwheel-right FILE] [--mapping MAPPING.toml] [--participant ID]
+                  [--session ID] [--trial ID] [--sprint N] [--side left|right] --out TRIAL.mcap
+
+Batch::
+
+    ttpipe ingest --manifest trials.csv --out-dir DIR
+
+Prints each file written and what was defaulted; exit code 0 if every trial was written,
+1 if a manifest row failed (the others are still written), 2 on a usage or input error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from pipeline.errors import ConfigError
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    one = parser.add_argument_group("one trial")
+    one.add_argument("--c3d", metavar="FILE.c3d", help="dynamic trial (markers)")
+    one.add_argument("--static", metavar="STATIC.c3d", help="static trial: cluster calibration")
+    one.add_argument("--smartwheel-left", metavar="FILE", help="left SmartWheel CSV or .txt")
+    one.add_argument("--smartwheel-right", metavar="FILE", help="right SmartWheel CSV or .txt")
+    one.add_argument("--mapping", metavar="MAPPING.toml", help="marker mapping (examples/)")
+    one.add_argument("--participant", help="participant id (default: from the file name)")
+    one.add_argument("--session", help="session id (default: 1)")
+    one.add_argument("--trial", help="trial id (default: from the file name)")
+    one.add_argument("--sprint", type=int, help="sprint number (default: 1)")
+    one.add_argument("--side", choices=("left", "right"), help="recorded side "
+                     "(default: from the mapping, else right)")
+    one.add_argument("--out", metavar="TRIAL.mcap", help="output MCAP file")
+    batch = parser.add_argument_group("batch")
+    batch.add_argument("--manifest", metavar="trials.csv", help="one row per trial (header: "
+                       "c3d,static,smartwheel_left,smartwheel_right,mapping,participant,"
+                       "session,trial,sprint,side)")
+    batch.add_argument("--out-dir", metavar="DIR", help="output folder for --manifest")
+    parser.add_argument("--wheel-rate", type=float, default=240.0, metavar="HZ",
+                        help="SmartWheel sample rate (default: 240)")
+    parser.add_argument("--strict", action="store_true", help="fail if the mapping cannot "
+                        "provide the landmarks the shoulder angles need")
+
+
+def _print_result(res) -> None:
+    info = res.info
+    print(f"wrote {res.path}: participant={info.participant} session={info.session} "
+          f"trial={info.trial} sprint={info.sprint} side={info.side} "
+          f"markers at {info.marker_rate_hz:g} Hz")
+    for note in res.notes:
+        print(f"  note: {note}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pipeline.ingest import ingest_manifest, ingest_trial
+
+    if args.manifest:
+        if args.c3d or args.out:
+            raise ConfigError("manifest", "--manifest cannot be combined with --c3d/--out")
+        if not args.out_dir:
+            raise ConfigError("out-dir", "--manifest needs --out-dir")
+        results = ingest_manifest(args.manifest, args.out_dir, strict=args.strict)
+        failed = 0
+        for res in results:
+            if res.ok:
+                _print_result(res)
+            else:
+                failed += 1
+                print(f"ttpipe ingest: {args.manifest} line {res.row}: error: {res.error}",
+                      file=sys.stderr)
+        print(f"{len(results) - failed} of {len(results)} trial(s) written to {args.out_dir}")
+        return 1 if failed else 0
+    if not args.c3d or not args.out:
+        raise ConfigError("c3d", "give --c3d FILE.c3d and --out TRIAL.mcap, "
+                          "or --manifest trials.csv --out-dir DIR")
+    res = ingest_trial(
+        args.c3d, args.out, static=args.static, smartwheel_left=args.smartwheel_left,
+        smartwheel_right=args.smartwheel_right, mapping=args.mapping,
+        participant=args.participant, session=args.session, trial=args.trial,
+        sprint=args.sprint, side=args.side, wheel_rate_hz=args.wheel_rate, strict=args.strict,
+    )
+    _print_result(res)
+    return 0

@@ -1,0 +1,508 @@
+"""Ingest lab recordings (C3D markers + SmartWheel files) into trial MCAP files.
+
+One trial = one dynamic C3D, optionally a static C3D (cluster calibration), up to two
+SmartWheel files and a mapping TOML. The MCAP holds every C3D marker under its own label;
+the mapping (if any) goes into the ``trial`` metadata record, so that it can also be given
+or replaced at run time.
+
+Mapping TOML
+------------
+The tables :meth:`pipeline.mapping.MarkerMapping.from_toml` reads (``landmarks``,
+``clusters.<name>``, ``wheels``, ``trunk``) plus, read here:
+
+* ``side = "left" | "right"``: the recorded side (default ``"right"``);
+* ``[participant]``: ``inter_acromial_distance_m`` (m) and optionally ``id``;
+* ``[calibration.smartwheel.<side>]``: gains/offsets for the binary SmartWheel format
+  (see :mod:`pipeline.io.smartwheel`); without it a binary file gives NaN forces.
+
+Defaults (each noted in ``TrialInfo.extra["defaulted"]``): participant = the C3D file name's
+first ``_``/``-`` separated token, trial = the rest of the name (the whole name if it has one
+token), session ``"1"``, sprint 1, side from the mapping or ``"right"``, the inter-acromial
+distance from ``[participant]`` or 0.38 m. Identifiers are validated (no path separators,
+``..``, NUL or control characters): :class:`~pipeline.errors.UnsafeNameError`.
+
+Static calibration: for each mapping cluster, the frames of the static trial where all its
+markers and the landmarks it carries (by their own labels) are seen give, through
+:func:`pipeline.kinematics.rigid.reference_from_frames`, the markers' ``reference`` and the
+landmarks' ``calibration`` coordinates in one common frame (m), stored in the cluster.
+
+Examples
+--------
+>>> res = ingest_trial("kinematics_basket_sprint.c3d", "sprint.mcap",
+...                    mapping="examples/basketball_sprint.toml")      # doctest: +SKIP
+>>> res.info.side, res.info.marker_rate_hz                              # doctest: +SKIP
+('left', 120.0)
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import re
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.errors import (
+    ConfigError,
+    InputError,
+    MappingError,
+    MetadataError,
+    TtpipeError,
+    UnsafeNameError,
+)
+from pipeline.io.c3d import read_c3d_recording
+from pipeline.io.smartwheel import SmartWheelCalibration, detect_format, read_smartwheel
+from pipeline.io.trial import (
+    DEFAULT_INTER_ACROMIAL_DISTANCE_M,
+    SIDES,
+    MarkerStream,
+    Trial,
+    TrialInfo,
+    WheelStream,
+)
+from pipeline.kinematics.rigid import reference_from_frames
+from pipeline.mapping import MarkerMapping
+
+__all__ = [
+    "MANIFEST_COLUMNS",
+    "IngestResult",
+    "MappingFile",
+    "calibrate_clusters",
+    "ingest_manifest",
+    "ingest_trial",
+    "load_mapping",
+    "mapping_labels",
+    "validate_id",
+]
+
+MANIFEST_COLUMNS = (
+    "c3d", "static", "smartwheel_left", "smartwheel_right", "mapping",
+    "participant", "session", "trial", "sprint", "side",
+)
+_MAPPING_KEYS = {"landmarks", "clusters", "wheels", "trunk"}
+_UNSAFE = re.compile(r"[\x00-\x1f\x7f/\\:]")
+
+
+@dataclass(frozen=True)
+class MappingFile:
+    """A mapping TOML: the marker mapping plus the keys ingest reads itself."""
+
+    mapping: MarkerMapping
+    side: str | None = None
+    participant: Mapping[str, Any] | None = None
+    calibration: Mapping[str, SmartWheelCalibration] | None = None
+    source: str = "<mapping>"
+
+
+@dataclass(frozen=True)
+class IngestResult:
+    """What one ingest produced.
+
+    Attributes
+    ----------
+    path
+        The MCAP written (None if the row failed).
+    info
+        Its trial metadata (None if the row failed).
+    notes
+        What was defaulted, calibrated or is missing, one line each.
+    error
+        For manifest rows that failed: the message; None on success.
+    row
+        Manifest line number (header = line 1), or None.
+    """
+
+    path: Path | None
+    info: TrialInfo | None
+    notes: tuple[str, ...] = ()
+    error: str | None = None
+    row: int | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+def validate_id(value: str, key: str, source: str | os.PathLike[str]) -> str:
+    """Return ``value`` stripped if it can be a file-name component; raise UnsafeNameError.
+
+    >>> validate_id("P01", "participant", "x.c3d")
+    'P01'
+    """
+    text = str(value).strip()
+    if not text:
+        raise UnsafeNameError(source, key, "empty identifier")
+    if text in (".", "..") or ".." in text or _UNSAFE.search(text):
+        raise UnsafeNameError(
+            source, key, f"{text!r} cannot be a file-name component "
+            "(path separator, '..', ':' or control character)"
+        )
+    return text
+
+
+def load_mapping(path: str | os.PathLike[str]) -> MappingFile:
+    """Read a mapping TOML (see the module docstring); never executes anything from it."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MetadataError(path, "mapping", f"cannot read ({exc})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise MetadataError(path, "mapping", f"invalid TOML ({exc})") from None
+    side = data.get("side")
+    if side is not None and side not in SIDES:
+        raise MetadataError(path, "side", f"must be 'left' or 'right', got {side!r}")
+    participant = data.get("participant")
+    if participant is not None and not isinstance(participant, Mapping):
+        raise MetadataError(path, "participant", "must be a table")
+    cal: dict[str, SmartWheelCalibration] = {}
+    cal_raw = data.get("calibration", {})
+    if not isinstance(cal_raw, Mapping) or set(cal_raw) - {"smartwheel"}:
+        raise MetadataError(path, "calibration", "only [calibration.smartwheel.<side>] is known")
+    for s, table in (cal_raw.get("smartwheel") or {}).items():
+        if s not in SIDES or not isinstance(table, Mapping):
+            raise MetadataError(path, f"calibration.smartwheel.{s}", "side must be left or right")
+        cal[s] = SmartWheelCalibration.from_dict(table, f"calibration.smartwheel.{s}", str(path))
+    rest = {k: v for k, v in data.items() if k in _MAPPING_KEYS}
+    unknown = set(data) - _MAPPING_KEYS - {"side", "participant", "calibration"}
+    if unknown:
+        raise MetadataError(path, f"mapping.{sorted(unknown)[0]}", "unknown key")
+    mapping = MarkerMapping.from_dict(rest, str(path))
+    return MappingFile(mapping, side, participant, cal or None, str(path))
+
+
+def mapping_labels(mapping: MarkerMapping) -> list[str]:
+    """Every marker label the mapping names (landmarks, clusters, wheels), first-seen order."""
+    out: list[str] = []
+    for label in [*mapping.landmarks.values()]:
+        out.append(label)
+    for c in mapping.clusters:
+        out.extend(c.markers)
+    for labels in mapping.wheels.values():
+        out.extend(labels)
+    return list(dict.fromkeys(out))
+
+
+def calibrate_clusters(
+    mapping: MarkerMapping, static: MarkerStream, source: str = "<static>"
+) -> tuple[MarkerMapping, list[str]]:
+    """Store static-trial ``reference``/``calibration`` coordinates (m) in each cluster.
+
+    For each cluster, the landmarks it carries that have their own label in the static
+    trial are calibrated with it; a cluster whose markers are never all seen together is
+    left unchanged (noted).
+
+    Returns
+    -------
+    (mapping with calibrated clusters, notes)
+    """
+    notes: list[str] = []
+    clusters = []
+    labels = set(static.labels)
+    for c in mapping.clusters:
+        if not set(c.markers) <= labels:
+            missing = sorted(set(c.markers) - labels)
+            notes.append(f"static {source}: cluster {c.name} not calibrated "
+                         f"(markers {', '.join(missing)} absent)")
+            clusters.append(c)
+            continue
+        lms = [lm for lm in c.landmarks if mapping.label(lm) in labels]
+        cols = [static.index(m) for m in c.markers] + [static.index(mapping.label(lm)) for lm in lms]
+        obs = static.positions[:, cols, :]
+        full = np.all(np.isfinite(obs), axis=(1, 2))
+        if not full.any() and lms:  # fall back to the markers alone
+            lms, cols = [], cols[: len(c.markers)]
+            obs = static.positions[:, cols, :]
+            full = np.all(np.isfinite(obs), axis=(1, 2))
+        ref = reference_from_frames(obs)
+        if not np.all(np.isfinite(ref)):
+            notes.append(f"static {source}: cluster {c.name} not calibrated "
+                         "(its markers are never all seen in one frame)")
+            clusters.append(c)
+            continue
+        k = len(c.markers)
+        reference = {m: tuple(float(v) for v in ref[i]) for i, m in enumerate(c.markers)}
+        calibration = {lm: tuple(float(v) for v in ref[k + i]) for i, lm in enumerate(lms)}
+        skipped = [lm for lm in c.landmarks if lm not in lms]
+        notes.append(
+            f"static {source}: cluster {c.name} calibrated on {int(full.sum())} frames"
+            + (f" with {', '.join(lms)}" if lms else "")
+            + (f"; not in static: {', '.join(skipped)}" if skipped else "")
+        )
+        clusters.append(replace(c, reference=reference, calibration=calibration))
+    return replace(mapping, clusters=tuple(clusters)), notes
+
+
+def _default_ids(c3d: Path) -> tuple[str, str]:
+    stem = c3d.stem
+    parts = re.split(r"[_\-]", stem, maxsplit=1)
+    if len(parts) == 2 and parts[0] and parts[1]:
+        return parts[0], parts[1]
+    return stem, stem
+
+
+def _resolve_info(
+    c3d: Path,
+    mfile: MappingFile | None,
+    participant: str | None,
+    session: str | None,
+    trial: str | None,
+    sprint: int | str | None,
+    side: str | None,
+) -> tuple[dict[str, Any], list[str]]:
+    """Validated trial ids and the list of defaulted fields."""
+    defaulted: list[str] = []
+    p_default, t_default = _default_ids(c3d)
+    ptable = dict(mfile.participant or {}) if mfile else {}
+    if participant is None and "id" in ptable:
+        participant = str(ptable["id"])
+    if participant is None:
+        participant, _ = p_default, defaulted.append("participant")
+    if trial is None:
+        trial, _ = t_default, defaulted.append("trial")
+    if session is None:
+        session, _ = "1", defaulted.append("session")
+    if sprint is None:
+        sprint, _ = 1, defaulted.append("sprint")
+    if side is None:
+        if mfile is not None and mfile.side is not None:
+            side = mfile.side
+        else:
+            side, _ = "right", defaulted.append("side")
+    if side not in SIDES:
+        raise MetadataError(c3d, "side", f"must be 'left' or 'right', got {side!r}")
+    try:
+        sprint_i = int(sprint)
+    except (TypeError, ValueError):
+        raise MetadataError(c3d, "sprint", f"must be an integer, got {sprint!r}") from None
+    iad = ptable.get("inter_acromial_distance_m")
+    if iad is None:
+        iad, _ = DEFAULT_INTER_ACROMIAL_DISTANCE_M, defaulted.append("inter_acromial_distance_m")
+    try:
+        iad = float(iad)
+    except (TypeError, ValueError):
+        iad = math.nan
+    if not (math.isfinite(iad) and 0.1 < iad < 1.0):
+        raise MetadataError(
+            mfile.source if mfile else c3d, "participant.inter_acromial_distance_m",
+            f"must be a distance in metres (0.1-1.0), got {ptable.get('inter_acromial_distance_m')!r}",
+        )
+    ids = {
+        "participant": validate_id(participant, "participant", c3d),
+        "session": validate_id(session, "session", c3d),
+        "trial": validate_id(trial, "trial", c3d),
+        "sprint": sprint_i,
+        "side": side,
+        "inter_acromial_distance_m": iad,
+    }
+    return ids, defaulted
+
+
+def ingest_trial(
+    c3d: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    *,
+    static: str | os.PathLike[str] | None = None,
+    smartwheel_left: str | os.PathLike[str] | None = None,
+    smartwheel_right: str | os.PathLike[str] | None = None,
+    mapping: str | os.PathLike[str] | MarkerMapping | None = None,
+    participant: str | None = None,
+    session: str | None = None,
+    trial: str | None = None,
+    sprint: int | None = None,
+    side: str | None = None,
+    wheel_rate_hz: float = 240.0,
+    strict: bool = False,
+) -> IngestResult:
+    """Convert one trial's files into an MCAP at ``out`` (written atomically).
+
+    Parameters
+    ----------
+    c3d
+        Dynamic trial (markers, any C3D variant ezc3d or c3d reads; converted to metres).
+    out
+        Destination ``.mcap``; its folder is created if needed.
+    static
+        Static C3D used to calibrate the mapping's clusters (needs ``mapping``).
+    smartwheel_left, smartwheel_right
+        SmartWheel files (either CSV flavour or the binary ``.txt``).
+    mapping
+        Mapping TOML path or a :class:`MarkerMapping`; None stores an empty mapping.
+    participant, session, trial, sprint, side
+        Trial fields; defaulted as the module docstring says when None.
+    wheel_rate_hz
+        SmartWheel sample rate (Hz).
+    strict
+        Raise :class:`MappingError` if the mapping cannot provide what the trunk definition
+        and the ISB humerus frame need (by default this is a note: it may be completed later).
+
+    Raises
+    ------
+    MappingError
+        The mapping names labels absent from the C3D (all listed), or (``strict``) lacks
+        required landmarks.
+    UnsafeNameError
+        An identifier cannot be a file-name component.
+    InputError
+        Unreadable inputs (subclasses name the file, channel and problem).
+    """
+    c3d = Path(c3d)
+    out = Path(out)
+    notes: list[str] = []
+    rec = read_c3d_recording(c3d)
+    notes.extend(f"{c3d.name}: {n}" for n in rec.notes)
+    markers = rec.markers
+    mfile: MappingFile | None
+    if mapping is None:
+        mfile = None
+    elif isinstance(mapping, MarkerMapping):
+        mfile = MappingFile(mapping)
+    else:
+        mfile = load_mapping(mapping)
+    ids, defaulted = _resolve_info(c3d, mfile, participant, session, trial, sprint, side)
+    extra: dict[str, str] = {
+        "source_c3d": c3d.name,
+        "c3d_units": rec.units or "mm (assumed)",
+        "c3d_format": f"{rec.processor}/{rec.storage} via {rec.library}",
+    }
+    mapping_dict: dict[str, Any] = {}
+    if mfile is not None:
+        mm = mfile.mapping
+        absent = [lb for lb in mapping_labels(mm) if lb not in set(markers.labels)]
+        if absent:
+            raise MappingError(c3d, [f"label {lb!r}" for lb in absent],
+                               f"mapping {Path(mfile.source).name}", channel="mapping labels")
+        if static is not None:
+            srec = read_c3d_recording(static)
+            mm, cal_notes = calibrate_clusters(mm, srec.markers, Path(static).name)
+            notes.extend(cal_notes)
+            extra["source_static"] = Path(static).name
+        try:
+            mm.check(markers.labels, str(c3d))
+        except MappingError as exc:
+            if strict:
+                raise
+            notes.append(f"mapping incomplete: {exc.problem}; shoulder angles need them "
+                         "(complete the mapping or give a static calibration)")
+            extra["mapping_missing"] = ", ".join(exc.missing)
+        mapping_dict = mm.to_dict()
+    else:
+        if static is not None:
+            notes.append("static trial ignored: cluster calibration needs a mapping")
+        notes.append("no mapping: markers kept under their C3D labels, empty mapping "
+                     "(give one at run time)")
+    wheels: dict[str, WheelStream] = {}
+    for s, f in (("left", smartwheel_left), ("right", smartwheel_right)):
+        if f is None:
+            continue
+        cal = (mfile.calibration or {}).get(s) if mfile else None
+        fmt = detect_format(f)
+        wheels[s] = read_smartwheel(f, s, rate_hz=wheel_rate_hz, calibration=cal, fmt=fmt)
+        extra[f"source_smartwheel_{s}"] = f"{Path(f).name} ({fmt})"
+        if fmt == "binary" and cal is None:
+            notes.append(f"smartwheel {s}: binary file without [calibration.smartwheel.{s}]: "
+                         "forces and moments are NaN, phases cannot be found from this wheel")
+        elif cal is not None:
+            notes.append(f"smartwheel {s}: forces computed from the channels "
+                         f"({cal.model} calibration)")
+    if defaulted:
+        extra["defaulted"] = ",".join(defaulted)
+        notes.insert(0, "defaulted: " + ", ".join(
+            f"{k}={ids[k]!r}" if k in ids else k for k in defaulted))
+    info = TrialInfo(
+        participant=ids["participant"],
+        session=ids["session"],
+        trial=ids["trial"],
+        sprint=ids["sprint"],
+        side=ids["side"],
+        marker_rate_hz=markers.rate_hz,
+        wheel_rate_hz=float(wheel_rate_hz),
+        inter_acromial_distance_m=ids["inter_acromial_distance_m"],
+        mapping=mapping_dict,
+        extra=extra,
+    )
+    TrialInfo.from_record(info.to_record(), str(out))  # validate what will be stored
+    try:
+        from pipeline.io import write_trial  # type: ignore[attr-defined]
+    except ImportError:  # pragma: no cover - before pipeline.io re-exports it
+        from pipeline.io.mcap_write import write_trial
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_trial(out, Trial(info, markers, wheels, source=str(c3d), notes=tuple(notes)))
+    return IngestResult(out, info, tuple(notes))
+
+
+def _row_value(row: Mapping[str, str | None], key: str) -> str | None:
+    v = row.get(key)
+    return v.strip() if v is not None and v.strip() else None
+
+
+def ingest_manifest(
+    csv_path: str | os.PathLike[str], out_dir: str | os.PathLike[str], *, strict: bool = False
+) -> list[IngestResult]:
+    """Ingest every row of a manifest CSV into ``out_dir``.
+
+    Columns (header row required, only ``c3d`` mandatory): see :data:`MANIFEST_COLUMNS`.
+    Relative paths are resolved against the manifest's folder. Outputs are named
+    ``<participant>_<session>_<trial>_<sprint>.mcap``. A row that fails is returned with
+    its ``error`` set and the others are still ingested.
+    """
+    csv_path = Path(csv_path)
+    out_dir = Path(out_dir)
+    base = csv_path.parent
+    try:
+        with csv_path.open(newline="", encoding="utf-8") as fh:
+            reader = csv.DictReader(fh)
+            fields = [f.strip() for f in (reader.fieldnames or [])]
+            rows = [(reader.line_num, {(k or "").strip(): v for k, v in r.items()}) for r in reader]
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise InputError(csv_path, None, f"cannot read manifest ({exc})") from None
+    if "c3d" not in fields:
+        raise ConfigError("c3d", "manifest needs a 'c3d' column", csv_path)
+    unknown = [f for f in fields if f not in MANIFEST_COLUMNS]
+    if unknown:
+        raise ConfigError(unknown[0], f"unknown manifest column (known: {', '.join(MANIFEST_COLUMNS)})",
+                          csv_path)
+    results: list[IngestResult] = []
+    taken: dict[Path, int] = {}
+
+    def path_of(row: Mapping[str, str | None], key: str) -> Path | None:
+        v = _row_value(row, key)
+        return None if v is None else (base / v)
+
+    for line, row in rows:
+        try:
+            c3d = path_of(row, "c3d")
+            if c3d is None:
+                raise ConfigError("c3d", f"line {line}: empty c3d cell", csv_path)
+            mp = path_of(row, "mapping")
+            mfile = load_mapping(mp) if mp is not None else None
+            ids, _ = _resolve_info(
+                c3d, mfile, _row_value(row, "participant"), _row_value(row, "session"),
+                _row_value(row, "trial"), _row_value(row, "sprint"), _row_value(row, "side"),
+            )
+            name = f"{ids['participant']}_{ids['session']}_{ids['trial']}_{ids['sprint']}.mcap"
+            out = out_dir / name
+            if out in taken:
+                raise ConfigError("trial", f"line {line}: same output {name} as line {taken[out]} "
+                                  "(give distinct participant/session/trial/sprint)", csv_path)
+            taken[out] = line
+            res = ingest_trial(
+                c3d, out, static=path_of(row, "static"),
+                smartwheel_left=path_of(row, "smartwheel_left"),
+                smartwheel_right=path_of(row, "smartwheel_right"),
+                mapping=mp, participant=_row_value(row, "participant"),
+                session=_row_value(row, "session"), trial=_row_value(row, "trial"),
+                sprint=_row_value(row, "sprint"), side=_row_value(row, "side"), strict=strict,
+            )
+            results.append(replace(res, row=line))
+        except TtpipeError as exc:
+            results.append(IngestResult(None, None, (), str(exc), line))
+        except OSError as exc:
+            results.append(IngestResult(None, None, (), f"{exc.filename}: {exc.strerror}", line))
+    return results
