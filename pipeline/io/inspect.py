@@ -1,0 +1,181 @@
+"""What a person checks before trusting a recording: topics, rates, occlusion, gaps, metadata.
+
+Examples
+--------
+>>> import tempfile, numpy as np
+>>> from pipeline.io import MarkerStream, Trial, TrialInfo, write_trial
+>>> pos = np.zeros((4, 1, 3)); pos[1:3] = np.nan
+>>> m = MarkerStream(("a",), pos, [0, 1, 2, 4], np.arange(4) * 8_333_333, np.arange(4), 120.0)
+>>> path = tempfile.mkdtemp() + "/t.mcap"
+>>> write_trial(path, Trial(TrialInfo("P01"), m))
+>>> r = inspect_file(path)
+>>> r.markers[0].occluded_fraction, r.markers[0].longest_gap_frames, r.dropped_frames
+(0.5, 2, 1)
+"""
+
+from __future__ import annotations
+
+import mmap
+import os
+import warnings
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.errors import InputError, TtpipeWarning
+from pipeline.io.mcap_read import read_layout, read_trial
+
+__all__ = ["InspectReport", "MarkerSummary", "TopicSummary", "format_report", "inspect_file"]
+
+
+@dataclass(frozen=True)
+class TopicSummary:
+    """One channel: message count, median rate from device timestamps (Hz), duration (s)."""
+
+    topic: str
+    schema: str
+    message_count: int
+    rate_hz: float | None = None
+    nominal_rate_hz: float | None = None
+    duration_s: float | None = None
+
+
+@dataclass(frozen=True)
+class MarkerSummary:
+    """Occlusion of one marker: NaN fraction and the longest NaN run (frames)."""
+
+    label: str
+    occluded_fraction: float
+    longest_gap_frames: int
+
+
+@dataclass(frozen=True)
+class InspectReport:
+    """Summary of one MCAP recording (see :func:`inspect_file`)."""
+
+    file: str
+    size_bytes: int
+    topics: tuple[TopicSummary, ...]
+    markers: tuple[MarkerSummary, ...]
+    dropped_frames: int
+    metadata: dict[str, Any]
+    partial: bool = False
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-compatible form."""
+        return asdict(self)
+
+
+def _median_rate(device_time_ns: np.ndarray) -> float | None:
+    d = np.diff(device_time_ns)
+    d = d[d > 0]
+    return float(1e9 / np.median(d)) if d.size else None
+
+
+def _longest_run(mask: np.ndarray) -> np.ndarray:
+    """(M,) longest run of True along axis 0 of an (N, M) boolean array."""
+    n, m = mask.shape
+    if n == 0:
+        return np.zeros(m, np.int64)
+    padded = np.zeros((n + 2, m), np.int8)
+    padded[1:-1] = mask
+    d = np.diff(padded, axis=0)
+    out = np.zeros(m, np.int64)
+    for j in range(m):  # one column per marker: M is small
+        starts, ends = np.flatnonzero(d[:, j] == 1), np.flatnonzero(d[:, j] == -1)
+        if starts.size:
+            out[j] = int((ends - starts).max())
+    return out
+
+
+def inspect_file(path: str | os.PathLike[str]) -> InspectReport:
+    """Read ``path`` and summarise it; raises the reader's TtpipeError subclasses."""
+    path = Path(path)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", TtpipeWarning)
+        trial = read_trial(path)
+    notes = list(trial.notes)
+    for w in caught:
+        if str(w.message) not in notes:
+            notes.append(str(w.message))
+    try:
+        with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+            lay = read_layout(mm, str(path))
+            size = len(mm)
+            channels = dict(lay.channels)
+            schemas = {k: v.name for k, v in lay.schemas.items()}
+            counts = dict(lay.counts)
+    except OSError as exc:
+        raise InputError(path, None, f"cannot open ({exc})") from None
+    mk = trial.markers
+    streams = {"/markers": (mk.device_time_ns, mk.rate_hz)}
+    for side, w in trial.wheels.items():
+        streams[f"/smartwheel/{side}"] = (w.device_time_ns, w.rate_hz)
+    topics = []
+    for cid, ch in sorted(channels.items()):
+        schema = schemas.get(ch.schema_id, "")
+        if ch.topic in streams:
+            t, nominal = streams[ch.topic]
+            dur = float((t[-1] - t[0]) / 1e9) if t.size else 0.0
+            topics.append(TopicSummary(ch.topic, schema, int(t.size), _median_rate(t), nominal, dur))
+        else:
+            topics.append(TopicSummary(ch.topic, schema, int(counts.get(cid, 0))))
+    nan = np.isnan(mk.positions).any(axis=2)
+    frac = nan.mean(axis=0) if mk.n_frames else np.zeros(len(mk.labels))
+    runs = _longest_run(nan)
+    markers = tuple(
+        MarkerSummary(lab, float(frac[j]), int(runs[j])) for j, lab in enumerate(mk.labels)
+    )
+    steps = np.diff(mk.frame)
+    dropped = int(np.sum(steps[steps > 1] - 1)) if steps.size else 0
+    info = trial.info
+    meta: dict[str, Any] = {
+        "participant": info.participant,
+        "session": info.session,
+        "trial": info.trial,
+        "sprint": info.sprint,
+        "side": info.side,
+        "marker_rate_hz": info.marker_rate_hz,
+        "wheel_rate_hz": info.wheel_rate_hz,
+        "inter_acromial_distance_m": info.inter_acromial_distance_m,
+        "mapping_landmarks": sorted(dict(info.mapping.get("landmarks", {})).keys()),
+        "mapping_clusters": sorted(dict(info.mapping.get("clusters", {})).keys()),
+        "trunk": info.mapping.get("trunk", "paper"),
+        "extra": dict(info.extra),
+    }
+    return InspectReport(str(path), size, tuple(topics), markers, dropped, meta, trial.partial, tuple(notes))
+
+
+def _fmt(x: float | None, spec: str) -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def format_report(report: InspectReport) -> str:
+    """Human-readable text of an :class:`InspectReport`."""
+    lines = [f"{report.file}  ({report.size_bytes} bytes){'  PARTIAL' if report.partial else ''}"]
+    lines.append("topics:")
+    lines.append(f"  {'topic':22s} {'schema':26s} {'messages':>9s} {'rate Hz':>9s} {'nominal':>8s} {'duration s':>10s}")
+    for t in report.topics:
+        lines.append(
+            f"  {t.topic:22s} {t.schema:26s} {t.message_count:9d} {_fmt(t.rate_hz, '9.3f')} "
+            f"{_fmt(t.nominal_rate_hz, '8.2f')} {_fmt(t.duration_s, '10.3f')}"
+        )
+    lines.append(f"markers: {len(report.markers)}, dropped frames (from frame numbers): {report.dropped_frames}")
+    lines.append(f"  {'label':24s} {'occluded %':>10s} {'longest gap (frames)':>21s}")
+    for m in report.markers:
+        lines.append(f"  {m.label:24s} {100 * m.occluded_fraction:10.1f} {m.longest_gap_frames:21d}")
+    md = report.metadata
+    lines.append("metadata (trial):")
+    for key in ("participant", "session", "trial", "sprint", "side", "marker_rate_hz", "wheel_rate_hz",
+                "inter_acromial_distance_m", "trunk"):
+        lines.append(f"  {key:26s} {md[key]}")
+    lines.append(f"  {'mapping landmarks':26s} {', '.join(md['mapping_landmarks']) or '-'}")
+    lines.append(f"  {'mapping clusters':26s} {', '.join(md['mapping_clusters']) or '-'}")
+    for k, v in sorted(md["extra"].items()):
+        lines.append(f"  {k:26s} {v}")
+    for n in report.notes:
+        lines.append(f"note: {n}")
+    return "\n".join(lines)

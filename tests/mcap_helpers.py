@@ -1,0 +1,135 @@
+"""Helpers for the MCAP tests: small trials and hand-built (possibly broken) MCAP files.
+
+The hand-built files use the stock ``mcap`` writer and protobuf's own serializer, an
+independent path from ttpipe's numpy encoder.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from pipeline.io import MarkerStream, Trial, TrialInfo, WheelStream
+from pipeline.io.proto import DESCRIPTOR_SET, MARKER_SCHEMA, WHEEL_SCHEMA, message_class
+
+DT_MARKER = 8_333_333
+DT_WHEEL = 4_166_667
+
+
+def make_trial(n: int = 300, m: int = 4, wheels: Sequence[str] = ("left", "right"), seed: int = 0) -> Trial:
+    """A random trial with NaN gaps (incl. a non-canonical NaN payload) and both wheels."""
+    rng = np.random.default_rng(seed)
+    pos = rng.normal(scale=0.5, size=(n, m, 3))
+    pos[rng.random((n, m)) < 0.15] = np.nan
+    if n and m:
+        weird = np.array([0x7FF8_0000_DEAD_BEEF], dtype=np.int64).view(np.float64)[0]
+        pos[0, 0, 0] = weird  # a NaN with payload bits: must survive bit-exactly
+    t0 = 1_700_000_000_000_000_000
+    markers = MarkerStream(
+        tuple(f"M{i}" for i in range(m)),
+        pos,
+        np.arange(n) + 1,
+        t0 + np.arange(n) * DT_MARKER,
+        t0 + 50_000 + np.arange(n) * DT_MARKER,
+        120.0,
+    )
+    ws = {}
+    for k, side in enumerate(wheels):
+        q = 2 * n
+        ws[side] = WheelStream(
+            side,
+            np.arange(q),
+            np.arange(q) * DT_WHEEL + k * 1000,
+            t0 + 70_000 + np.arange(q) * DT_WHEEL,
+            rng.normal(scale=40, size=(q, 3)),
+            rng.normal(scale=10, size=(q, 3)),
+            np.cumsum(rng.random(q)) * 0.01,
+            rng.integers(0, 4096, size=(q, 6)).astype(float),
+            240.0,
+        )
+    mapping = {"trunk": "paper", "landmarks": {"c7": "M0", "t12": "M1"}}
+    info = TrialInfo("P01", "1", "T02", 3, "right", 120.0, 240.0, 0.37, mapping, {"wheel_clock_offset_s": "0.5"})
+    return Trial(info, markers, ws)
+
+
+def assert_same_trial(a: Trial, b: Trial) -> None:
+    """Bit-exact equality of two trials (NaN payloads included)."""
+    assert a.info == b.info
+    am, bm = a.markers, b.markers
+    assert am.labels == bm.labels and am.rate_hz == bm.rate_hz
+    assert np.array_equal(am.positions.view(np.int64), bm.positions.view(np.int64))
+    for f in ("frame", "device_time_ns", "log_time_ns"):
+        assert np.array_equal(getattr(am, f), getattr(bm, f)), f
+    assert set(a.wheels) == set(b.wheels)
+    for side in a.wheels:
+        aw, bw = a.wheels[side], b.wheels[side]
+        assert aw.rate_hz == bw.rate_hz
+        for f in ("sample", "device_time_ns", "log_time_ns", "forces", "moments", "angle_rad", "channels"):
+            x, y = getattr(aw, f), getattr(bw, f)
+            assert x.dtype == y.dtype and np.array_equal(x.view(np.int64), y.view(np.int64)), (side, f)
+
+
+def marker_payload(dev: int, frame: int, pos: np.ndarray, *, omit_zero: bool = False) -> bytes:
+    """Protobuf-serialized MarkerFrame; ``omit_zero`` leaves 0-valued scalars unset."""
+    cls = message_class(MARKER_SCHEMA)
+    msg = cls(positions=[float(x) for x in np.ravel(pos)])
+    if dev or not omit_zero:
+        msg.device_time_ns = dev
+    if frame or not omit_zero:
+        msg.frame = frame
+    return msg.SerializeToString()
+
+
+def wheel_payload(dev: int, sample: int, values: np.ndarray) -> bytes:
+    cls = message_class(WHEEL_SCHEMA)
+    v = [float(x) for x in values]
+    return cls(
+        device_time_ns=dev, sample=sample, forces=v[0:3], moments=v[3:6], angle_rad=v[6], channels=v[7:13]
+    ).SerializeToString()
+
+
+def build_file(
+    path: Path,
+    frames: Sequence[tuple[int, int, bytes]],
+    *,
+    labels: Sequence[str] = ("a", "b"),
+    topic: str = "/markers",
+    schema_name: str = MARKER_SCHEMA,
+    schema_encoding: str = "protobuf",
+    message_encoding: str = "protobuf",
+    schema_data: bytes = DESCRIPTOR_SET,
+    metadata: dict[str, str] | None = None,
+    extra: Callable[[Writer], None] | None = None,
+    compression: CompressionType = CompressionType.ZSTD,
+    chunk_size: int = 1024 * 1024,
+) -> Path:
+    """An MCAP with one marker channel: ``frames`` = (log_time, publish_time, payload)."""
+    with open(path, "wb") as f:
+        w = Writer(f, compression=compression, chunk_size=chunk_size)
+        w.start()
+        if metadata is None:
+            metadata = TrialInfo("P01").to_record()
+        if metadata:
+            w.add_metadata("trial", metadata)
+        sid = w.register_schema(schema_name, schema_encoding, schema_data)
+        cid = w.register_channel(topic, message_encoding, sid, {"labels": json.dumps(list(labels)), "units": "m", "rate_hz": "120.0"})
+        for i, (log, pub, data) in enumerate(frames):
+            w.add_message(cid, log, data, pub, i)
+        if extra is not None:
+            extra(w)
+        w.finish()
+    return path
+
+
+def frames_of(n: int, m: int = 2, *, start: int = 0, seed: int = 1, omit_zero: bool = False):
+    rng = np.random.default_rng(seed)
+    pos = rng.normal(size=(n, m, 3))
+    out = [
+        (start + i * DT_MARKER, start + i * DT_MARKER, marker_payload(start + i * DT_MARKER, i, pos[i], omit_zero=omit_zero))
+        for i in range(n)
+    ]
+    return out, pos

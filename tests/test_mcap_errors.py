@@ -1,0 +1,259 @@
+"""Every reader error case: the project's exception type, naming the file and the channel."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from pipeline.errors import (
+    CorruptFileError,
+    MetadataError,
+    MissingChannelError,
+    NotMcapError,
+    PartialDataWarning,
+    SchemaError,
+    StreamLayoutError,
+    TimestampError,
+    TruncatedFileError,
+    TtpipeWarning,
+)
+from pipeline.io import read_trial, write_trial
+from pipeline.io.mcap_records import MAGIC
+from tests.mcap_helpers import DT_MARKER, build_file, frames_of, make_trial, marker_payload
+
+
+@pytest.fixture()
+def good(tmp_path):
+    trial = make_trial(n=600, m=4)
+    path = tmp_path / "good.mcap"
+    write_trial(path, trial, chunk_size=64 * 1024)
+    return path, trial
+
+
+def test_zero_byte_file(tmp_path):
+    p = tmp_path / "empty.mcap"
+    p.write_bytes(b"")
+    with pytest.raises(NotMcapError, match="empty") as e:
+        read_trial(p)
+    assert e.value.file == str(p)
+
+
+def test_text_file(tmp_path):
+    p = tmp_path / "notes.mcap"
+    p.write_text("participant,P01\n")
+    with pytest.raises(NotMcapError, match="not an MCAP file"):
+        read_trial(p)
+
+
+def test_missing_file_is_input_error(tmp_path):
+    from pipeline.errors import InputError
+
+    with pytest.raises(InputError, match="cannot open"):
+        read_trial(tmp_path / "nope.mcap")
+
+
+def test_missing_markers_channel(tmp_path):
+    frames, _ = frames_of(5)
+    p = build_file(tmp_path / "x.mcap", frames, topic="/imu")
+    with pytest.raises(MissingChannelError) as e:
+        read_trial(p)
+    assert e.value.channel == "/markers" and str(p) in str(e.value)
+
+
+@pytest.mark.parametrize(
+    ("kw", "fragment"),
+    [
+        ({"schema_encoding": "jsonschema"}, "unknown schema encoding 'jsonschema'"),
+        ({"message_encoding": "cdr"}, "unknown message encoding 'cdr'"),
+        ({"schema_name": "foo.Bar"}, "unknown schema 'foo.Bar'"),
+        ({"schema_data": b"\xff\xff garbage"}, "does not parse"),
+    ],
+)
+def test_unknown_schema_or_encoding(tmp_path, kw, fragment):
+    frames, _ = frames_of(5)
+    p = build_file(tmp_path / "s.mcap", frames, **kw)
+    with pytest.raises(SchemaError) as e:
+        read_trial(p)
+    assert e.value.channel == "/markers" and fragment in str(e.value)
+
+
+def test_marker_count_changing_mid_stream(tmp_path):
+    frames, _ = frames_of(10, m=2)
+    frames[6] = (frames[6][0], frames[6][1], marker_payload(frames[6][1], 6, np.zeros((3, 3))))
+    p = build_file(tmp_path / "c.mcap", frames)
+    with pytest.raises(StreamLayoutError, match="marker count changed") as e:
+        read_trial(p)
+    assert e.value.channel == "/markers"
+
+
+def test_labels_disagree_with_messages(tmp_path):
+    frames, _ = frames_of(10, m=2)
+    p = build_file(tmp_path / "l.mcap", frames, labels=("a", "b", "c"))
+    with pytest.raises(StreamLayoutError, match="expected 9"):
+        read_trial(p)
+
+
+def test_reordered_messages_are_sorted_with_a_warning(tmp_path):
+    frames, pos = frames_of(20)
+    frames[5], frames[6] = frames[6], frames[5]
+    p = build_file(tmp_path / "r.mcap", frames)
+    with pytest.warns(TtpipeWarning, match="out of order"):
+        t = read_trial(p)
+    assert t.markers.frame.tolist() == list(range(20))
+    assert np.array_equal(t.markers.positions, pos)
+    assert np.all(np.diff(t.markers.device_time_ns) > 0)
+    assert any("out of order" in n for n in t.notes)
+
+
+def test_device_clock_jumping_back_is_an_error(tmp_path):
+    frames, _ = frames_of(20)
+    log, _, _ = frames[10]
+    bad_t = frames[10][1] - 5 * DT_MARKER
+    frames[10] = (log, bad_t, marker_payload(bad_t, 10, np.zeros((2, 3))))
+    p = build_file(tmp_path / "b.mcap", frames)
+    with pytest.raises(TimestampError, match="jumps back") as e:
+        read_trial(p)
+    assert e.value.channel == "/markers"
+
+
+def test_exact_duplicates_are_dropped_with_a_warning(tmp_path):
+    frames, pos = frames_of(10)
+    frames.insert(4, frames[3])
+    p = build_file(tmp_path / "d.mcap", frames)
+    with pytest.warns(TtpipeWarning, match="duplicated"):
+        t = read_trial(p)
+    assert t.markers.n_frames == 10 and np.array_equal(t.markers.positions, pos)
+
+
+def test_repeated_device_time_with_new_frame_is_an_error(tmp_path):
+    frames, _ = frames_of(10)
+    frames[4] = (frames[4][0], frames[3][1], marker_payload(frames[3][1], 4, np.zeros((2, 3))))
+    p = build_file(tmp_path / "e.mcap", frames)
+    with pytest.raises(TimestampError, match="repeats"):
+        read_trial(p)
+
+
+def test_missing_trial_metadata(tmp_path):
+    frames, _ = frames_of(5)
+    p = build_file(tmp_path / "m.mcap", frames, metadata={})
+    with pytest.raises(MetadataError) as e:
+        read_trial(p)
+    assert e.value.channel == "trial"
+
+
+def test_missing_metadata_key(tmp_path):
+    from pipeline.io import TrialInfo
+
+    rec = TrialInfo("P01").to_record()
+    del rec["side"]
+    frames, _ = frames_of(5)
+    p = build_file(tmp_path / "k.mcap", frames, metadata=rec)
+    with pytest.raises(MetadataError, match="side") as e:
+        read_trial(p)
+    assert e.value.channel == "side"
+
+
+def _chunk_data_offset(path):
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        idx = make_reader(f).get_summary().chunk_indexes
+    return idx
+
+
+def test_flipped_byte_in_chunk_is_corrupt(good):
+    path, _ = good
+    ci = _chunk_data_offset(path)[1]
+    data = bytearray(path.read_bytes())
+    pos = ci.chunk_start_offset + ci.chunk_length - 50
+    data[pos] ^= 0x40
+    path.write_bytes(bytes(data))
+    with pytest.raises(CorruptFileError) as e:
+        read_trial(path)
+    assert f"chunk at byte {ci.chunk_start_offset}" in str(e.value)
+    assert "/markers" in str(e.value)
+
+
+def test_chunk_crc_mismatch_on_uncompressed_chunk(tmp_path):
+    from mcap.writer import CompressionType
+
+    frames, _ = frames_of(50)
+    p = build_file(tmp_path / "u.mcap", frames, compression=CompressionType.NONE)
+    data = bytearray(p.read_bytes())
+    i = data.index(frames[20][2][-8:])  # inside a position value of frame 20
+    data[i] ^= 1
+    p.write_bytes(bytes(data))
+    with pytest.raises(CorruptFileError, match="CRC mismatch"):
+        read_trial(p)
+
+
+def test_truncated_file_is_salvaged(good):
+    path, trial = good
+    ci = _chunk_data_offset(path)
+    assert len(ci) >= 3
+    cut = ci[2].chunk_start_offset + 100  # inside the third chunk
+    path.write_bytes(path.read_bytes()[:cut])
+    with pytest.warns(PartialDataWarning, match="truncated"):
+        t = read_trial(path)
+    assert t.partial and t.notes
+    n = t.markers.n_frames
+    assert 0 < n < trial.markers.n_frames
+    assert np.array_equal(t.markers.positions.view(np.int64), trial.markers.positions[:n].view(np.int64))
+    assert np.array_equal(t.markers.device_time_ns, trial.markers.device_time_ns[:n])
+    with pytest.raises(TruncatedFileError):
+        read_trial(path, strict=True)
+
+
+def test_truncated_before_any_chunk(good):
+    path, _ = good
+    path.write_bytes(path.read_bytes()[:200])
+    with pytest.raises((TruncatedFileError, MetadataError)):
+        read_trial(path)
+
+
+def test_corrupt_summary_falls_back_to_scan(good):
+    path, trial = good
+    data = bytearray(path.read_bytes())
+    data[-60] ^= 0xFF  # inside the summary (summary offsets just before the footer)
+    path.write_bytes(bytes(data))
+    with pytest.warns(TtpipeWarning, match="summary"):
+        t = read_trial(path)
+    assert not t.partial
+    assert np.array_equal(t.markers.positions.view(np.int64), trial.markers.positions.view(np.int64))
+    assert t.wheels["left"].n_samples == trial.wheels["left"].n_samples
+
+
+def test_missing_summary_is_scanned(tmp_path):
+    from mcap.writer import IndexType, Writer
+
+    trial = make_trial(n=100, m=2, wheels=())
+    # a writer without summary: only data section + empty footer
+    path = tmp_path / "ns.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f, index_types=IndexType.NONE, repeat_channels=False, repeat_schemas=False,
+                   use_statistics=False, use_summary_offsets=False)
+        w.start()
+        w.add_metadata("trial", trial.info.to_record())
+        from pipeline.io.proto import DESCRIPTOR_SET, MARKER_SCHEMA
+
+        sid = w.register_schema(MARKER_SCHEMA, "protobuf", DESCRIPTOR_SET)
+        import json
+
+        cid = w.register_channel("/markers", "protobuf", sid, {"labels": json.dumps(list(trial.markers.labels))})
+        m = trial.markers
+        for i in range(m.n_frames):
+            w.add_message(cid, int(m.log_time_ns[i]), marker_payload(int(m.device_time_ns[i]), int(m.frame[i]), m.positions[i]), int(m.device_time_ns[i]))
+        w.finish()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        t = read_trial(path)
+    assert np.array_equal(t.markers.positions.view(np.int64), m.positions.view(np.int64))
+
+
+def test_huge_length_field_does_not_allocate(tmp_path):
+    p = tmp_path / "h.mcap"
+    p.write_bytes(MAGIC + b"\x01" + (2**62).to_bytes(8, "little") + b"xx")
+    with pytest.raises((TruncatedFileError, MetadataError, CorruptFileError, MissingChannelError)):
+        read_trial(p)
