@@ -12,7 +12,7 @@ Examples
 >>> ref = np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.1]], dtype=float)
 >>> obs = (ref + [1.0, 2.0, 3.0])[None]          # pure translation, one frame
 >>> R, t, rms = fit_rigid(ref, obs)
->>> np.allclose(R[0], np.eye(3)), np.allclose(t[0], [1, 2, 3]), rms[0] < 1e-12
+>>> bool(np.allclose(R[0], np.eye(3))), bool(np.allclose(t[0], [1, 2, 3])), bool(rms[0] < 1e-12)
 (True, True, True)
 """
 
