@@ -116,7 +116,7 @@ class MarkerStream:
         """(N,) device time in seconds from the first frame."""
         if self.n_frames == 0:
             return np.zeros(0)
-        return (self.device_time_ns - self.device_time_ns[0]) * 1e-9
+        return (self.device_time_ns - self.device_time_ns[0]) / 1e9
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,0 +1,233 @@
+"""``simulate_trial``: one seeded simulated sprint as a :class:`Trial` plus its ground truth."""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+
+from pipeline.errors import ConfigError
+from pipeline.io.trial import SIDES, MarkerStream, Trial, TrialInfo, WheelStream
+from pipeline.simulate.body import right_scene
+from pipeline.simulate.markers import RIGHT_LABELS, mapping_for, mirror_labels, occlusion_mask
+from pipeline.simulate.params import (
+    ParticipantParams,
+    TrialParams,
+    participant_params,
+    rng_streams,
+    trial_params,
+)
+from pipeline.simulate.smartwheel import simulate_wheel
+from pipeline.simulate.timeline import Timeline, build_timeline
+from pipeline.simulate.truth import SIMULATOR_VERSION, TRUTH_LANDMARKS, truth_table
+
+__all__ = ["MARKER_NOISE_SD_M", "SimulatedTrial", "simulate_trial"]
+
+#: Marker noise, standard deviation per coordinate (m).
+MARKER_NOISE_SD_M = 0.001
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
+
+
+@dataclass(frozen=True, eq=False)
+class SimulatedTrial:
+    """A simulated trial and its ground truth.
+
+    Attributes
+    ----------
+    trial
+        The recording as a reader would return it (markers NaN where occluded, noisy).
+    truth
+        One row per marker frame (see :mod:`pipeline.simulate.truth`).
+    participant_params, trial_params, timeline
+        The draws behind it, for tests and debugging.
+    """
+
+    trial: Trial
+    truth: pa.Table
+    participant_params: ParticipantParams
+    trial_params: TrialParams
+    timeline: Timeline
+
+    @property
+    def pushes(self) -> np.ndarray:
+        """(P, 2) true [start_s, end_s] of the complete pushes (marker clock, from frame 0)."""
+        return np.array(json.loads(self.truth.schema.metadata[b"pushes"]), dtype=np.float64).reshape(-1, 2)
+
+
+def _mirror_y(pos: np.ndarray, y0: float) -> np.ndarray:
+    out = pos.copy()
+    out[..., 1] = 2.0 * y0 - out[..., 1]
+    return out
+
+
+def simulate_trial(
+    participant: str,
+    sprint: int,
+    side: str,
+    seed: int,
+    duration_s: float | None = None,
+    *,
+    noise: bool = True,
+    occlusion: bool = True,
+    both_wheels: bool = False,
+    force_offset_n: float = 1.0,
+    marker_rate_hz: float = 120.0,
+    wheel_rate_hz: float = 240.0,
+) -> SimulatedTrial:
+    """Simulate one 9-m sprint (or repeated sprints) of the paper's Experiment 2.
+
+    Parameters
+    ----------
+    participant
+        Participant code, e.g. ``"P01"`` (letters, digits, ``_``, ``-``); with ``seed`` it
+        fixes the anthropometrics, the angle patterns and the marker clusters.
+    sprint
+        Sprint number (>= 1); with ``participant`` and ``seed`` it fixes the trial's pushes,
+        clocks, occlusions and noise.
+    side
+        Recorded side, ``"right"`` or ``"left"``. The left trial is the right trial with the
+        same seed mirrored through the chair's median plane and relabelled R -> L; the
+        SmartWheel is then ``/smartwheel/left``. The true angles are the same.
+    seed
+        Master seed.
+    duration_s
+        None: one sprint (~1 s still, 6-10 pushes up to 9 m, glide). A number: repeated
+        sprints (sprint, brake, roll back to the start line, still, sprint...) cut at this
+        many seconds of marker frames, for long benchmark trials.
+    noise
+        Marker noise (1 mm) and SmartWheel noise (0.3 N, 0.03 N m). Off: noise-free values.
+    occlusion
+        Marker occlusions (NaN). Off: every marker seen in every frame.
+    both_wheels
+        Also simulate the other wheel's SmartWheel (its own clock offset and drift).
+    force_offset_n
+        Amplitude (N) of the wheel-angle dependent force offsets; 0 disables them.
+    marker_rate_hz, wheel_rate_hz
+        Sampling rates (Hz).
+
+    Returns
+    -------
+    SimulatedTrial
+        ``.trial`` (the recording) and ``.truth`` (pyarrow table, one row per frame).
+
+    Examples
+    --------
+    >>> sim = simulate_trial("P01", 1, "right", seed=0)
+    >>> sim.trial.info.side, sim.trial.markers.rate_hz, sorted(sim.trial.wheels)
+    ('right', 120.0, ['right'])
+    >>> 6 <= len(sim.pushes) <= 10
+    True
+    """
+    if side not in SIDES:
+        raise ConfigError("simulate.side", f"must be 'left' or 'right', got {side!r}")
+    if not isinstance(participant, str) or not _NAME.match(participant):
+        raise ConfigError("simulate.participant", f"must be a short code of letters and "
+                          f"digits (e.g. 'P01'), got {participant!r}")
+    if int(sprint) < 1:
+        raise ConfigError("simulate.sprint", f"must be >= 1, got {sprint!r}")
+    if duration_s is not None and not (np.isfinite(duration_s) and duration_s > 0):
+        raise ConfigError("simulate.duration_s", f"must be a positive number, got {duration_s!r}")
+    if not (marker_rate_hz > 0 and wheel_rate_hz > 0):
+        raise ConfigError("simulate.rates", "sampling rates must be positive")
+    sprint = int(sprint)
+    pp = participant_params(participant, seed)
+    tp = trial_params(participant, sprint, seed)
+    rngs = rng_streams(participant, sprint, seed)
+    tl = build_timeline(pp, tp, rngs["cycles"], duration_s)
+
+    # marker frames: device clock starts at tp.marker_start_s (absolute, s)
+    if duration_s is None:
+        n = int(np.floor(tl.end_s * marker_rate_hz)) + 1
+    else:
+        n = max(int(round(duration_s * marker_rate_hz)), 1)
+    t0_ns = int(round(tp.marker_start_s * 1e9))
+    dev_ns = t0_ns + np.rint(np.arange(n) * (1e9 / marker_rate_hz)).astype(np.int64)
+    t = (dev_ns - t0_ns) / 1e9
+    scene = right_scene(pp, tp, tl, t)
+
+    pos = np.stack([scene.markers[lab] for lab in RIGHT_LABELS], axis=1)  # (N, M, 3)
+    noise_draw = rngs["noise"].standard_normal(pos.shape)
+    if noise:
+        pos = pos + MARKER_NOISE_SD_M * noise_draw
+    if occlusion:
+        first_push = float(tl.push_start_s[0]) if tl.n_pushes else np.inf
+        hidden = occlusion_mask(rngs["occlusion"], t, first_push, marker_rate_hz,
+                                tp.hidden_fraction)
+        pos[hidden] = np.nan
+    landmarks = dict(scene.landmarks)
+    labels = RIGHT_LABELS
+    if side == "left":
+        y0 = tp.chair_y0_m
+        pos = _mirror_y(pos, y0)
+        labels = mirror_labels(RIGHT_LABELS)
+        mirrored = {k: _mirror_y(v, y0) for k, v in landmarks.items()}
+        mirrored["wheel_centre_left"], mirrored["wheel_centre_right"] = (
+            mirrored["wheel_centre_right"], mirrored["wheel_centre_left"])
+        landmarks = mirrored
+
+    timing = rngs["timing"]
+    lat = np.rint(timing.normal(8e6, 0.3e6, n)).astype(np.int64)
+    log_ns = np.maximum.accumulate(tp.recorder_epoch_ns + dev_ns + lat)
+    frames = np.arange(n, dtype=np.int64) + 1
+    markers = MarkerStream(labels, pos, frames, dev_ns, log_ns, marker_rate_hz)
+
+    other = "left" if side == "right" else "right"
+    wheel_sides = [(side, "primary")] + ([(other, "secondary")] if both_wheels else [])
+    wheels: dict[str, WheelStream] = {}
+    for s, role in wheel_sides:
+        wheels[s] = simulate_wheel(s, role, pp, tp, tl, t0_ns, rngs["wheel"], timing,
+                                   wheel_rate_hz, noise, force_offset_n)
+
+    info = TrialInfo(
+        participant=participant,
+        session="1",
+        trial=f"sprint{sprint}",
+        sprint=sprint,
+        side=side,
+        marker_rate_hz=marker_rate_hz,
+        wheel_rate_hz=wheel_rate_hz,
+        inter_acromial_distance_m=pp.inter_acromial_m,
+        mapping=mapping_for(side).to_dict(),
+        extra={"source": "ttpipe-simulate", "simulator_version": SIMULATOR_VERSION},
+    )
+    trial = Trial(info, markers, wheels, source=f"<simulated {participant} sprint{sprint}>")
+
+    complete = (tl.push_end_s <= t[-1]) & (tl.push_start_s >= 0.0)
+    pushes = np.stack([tl.push_start_s[complete], tl.push_end_s[complete]], axis=1)
+    if both_wheels:
+        off = json.dumps({s: tp.wheel_offset_s[r] for s, r in wheel_sides}, sort_keys=True)
+        drift = json.dumps({s: tp.wheel_drift_ppm[r] for s, r in wheel_sides}, sort_keys=True)
+    else:
+        off = json.dumps(tp.wheel_offset_s["primary"])
+        drift = json.dumps(tp.wheel_drift_ppm["primary"])
+    meta = {
+        "wheel_clock_offset_s": off,
+        "wheel_clock_drift_ppm": drift,
+        "seed": str(int(seed)),
+        "participant": participant,
+        "sprint": str(sprint),
+        "side": side,
+        "duration_s": json.dumps(duration_s),
+        "noise": json.dumps(noise),
+        "occlusion": json.dumps(occlusion),
+        "force_offset_n": json.dumps(float(force_offset_n)),
+    }
+    truth = truth_table(
+        frames,
+        t,
+        scene.angles,
+        {
+            "chair_displacement_m": scene.displacement,
+            "chair_speed_m_s": scene.speed,
+            "wheel_angle_rad": scene.wheel_angle,
+        },
+        {k: landmarks[k] for k in TRUTH_LANDMARKS},
+        pushes,
+        tl.push_sprint[complete],
+        tl.push_in_sprint[complete],
+        meta,
+    )
+    return SimulatedTrial(trial, truth, pp, tp, tl)

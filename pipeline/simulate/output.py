@@ -1,0 +1,141 @@
+"""Files of simulated trials: the MCAP recording and its ``.truth.parquet`` beside it.
+
+Layout: ``OUT/<participant>/<participant>_sprint<k>.mcap`` and
+``OUT/<participant>/<participant>_sprint<k>.truth.parquet``. Both are written atomically
+(temporary file in the target folder, then :func:`os.replace`) and deterministically: the
+same arguments give byte-identical files.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from pipeline.errors import ConfigError, UnsafeNameError
+from pipeline.simulate.core import SimulatedTrial, simulate_trial
+
+__all__ = [
+    "read_truth",
+    "simulate_cohort",
+    "trial_paths",
+    "truth_path",
+    "write_simulated",
+    "write_truth",
+]
+
+_TRUTH_SUFFIX = ".truth.parquet"
+
+
+def truth_path(mcap_path: str | os.PathLike[str]) -> Path:
+    """The ground-truth file beside ``mcap_path`` (``x.mcap`` -> ``x.truth.parquet``)."""
+    p = Path(mcap_path)
+    return p.with_name(p.stem + _TRUTH_SUFFIX)
+
+
+def trial_paths(out_dir: str | os.PathLike[str], participant: str, sprint: int) -> tuple[Path, Path]:
+    """(MCAP path, truth path) of a participant's sprint under ``out_dir``."""
+    if not participant or "/" in participant or "\\" in participant or participant.startswith("."):
+        raise UnsafeNameError(str(out_dir), "participant", f"unsafe participant name {participant!r}")
+    mcap = Path(out_dir) / participant / f"{participant}_sprint{int(sprint)}.mcap"
+    return mcap, truth_path(mcap)
+
+
+def write_truth(path: str | os.PathLike[str], table: pa.Table) -> None:
+    """Write a truth table as Parquet (zstd), atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        pq.write_table(table, tmp, compression="zstd")
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600 files
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def read_truth(path: str | os.PathLike[str]) -> pa.Table:
+    """Read a ``.truth.parquet`` file (schema metadata kept)."""
+    return pq.read_table(path)
+
+
+def _write_trial(path: Path, trial) -> None:
+    try:
+        from pipeline.io import write_trial
+    except ImportError:  # pragma: no cover - older pipeline.io without the re-export
+        from pipeline.io.mcap_write import write_trial
+    write_trial(path, trial)
+
+
+def write_simulated(sim: SimulatedTrial, out_dir: str | os.PathLike[str]) -> tuple[Path, Path]:
+    """Write ``sim`` under ``out_dir``; return (MCAP path, truth path)."""
+    info = sim.trial.info
+    mcap, truth = trial_paths(out_dir, info.participant, info.sprint)
+    mcap.parent.mkdir(parents=True, exist_ok=True)
+    _write_trial(mcap, sim.trial)
+    write_truth(truth, sim.truth)
+    return mcap, truth
+
+
+def simulate_cohort(
+    out_dir: str | os.PathLike[str],
+    participants: int | Sequence[str] = 10,
+    sprints: int = 4,
+    seed: int = 0,
+    duration_s: float | None = None,
+    *,
+    progress: Callable[[Path, Path, SimulatedTrial], None] | None = None,
+    **options: object,
+) -> list[Path]:
+    """Simulate and write a cohort; return the MCAP paths (truth files beside them).
+
+    Parameters
+    ----------
+    out_dir
+        Output folder (created).
+    participants
+        A count (codes ``P01``, ``P02``, ...) or explicit participant codes.
+    sprints
+        Sprints per participant, numbered 1..k; odd sprints are recorded on the right side,
+        even sprints on the left (mirrored), as the paper recorded both directions.
+    seed, duration_s
+        As for :func:`~pipeline.simulate.simulate_trial`.
+    progress
+        Called with (MCAP path, truth path, simulated trial) after each trial is written.
+    **options
+        Further keywords of :func:`~pipeline.simulate.simulate_trial` (``noise``,
+        ``occlusion``, ``both_wheels``, ``force_offset_n``, rates).
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> paths = simulate_cohort(tempfile.mkdtemp(), participants=1, sprints=2, seed=3)
+    >>> [p.name for p in paths]
+    ['P01_sprint1.mcap', 'P01_sprint2.mcap']
+    """
+    if isinstance(participants, int):
+        if participants < 1:
+            raise ConfigError("simulate.participants", f"must be >= 1, got {participants}")
+        names = [f"P{i:02d}" for i in range(1, participants + 1)]
+    else:
+        names = [str(p) for p in participants]
+    if int(sprints) < 1:
+        raise ConfigError("simulate.sprints", f"must be >= 1, got {sprints}")
+    out: list[Path] = []
+    for name in names:
+        for k in range(1, int(sprints) + 1):
+            side = "right" if k % 2 else "left"
+            sim = simulate_trial(name, k, side, seed, duration_s, **options)
+            mcap, truth = write_simulated(sim, out_dir)
+            if progress is not None:
+                progress(mcap, truth, sim)
+            out.append(mcap)
+    return out
