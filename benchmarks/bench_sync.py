@@ -1,0 +1,51 @@
+"""Benchmark of the sync stage on a simulated 60 s trial (run: .venv/bin/python benchmarks/bench_sync.py).
+
+Prints the median time of ``sync.run`` (wheel-angle and recorder methods) beside the time of
+one reference operation measured in the same run: a rigid fit (``fit_rigid``) of the
+wheelchair cluster on every frame. Ratios, not absolute times, are comparable across machines.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable
+
+from pipeline.kinematics.rigid import fit_rigid, reference_from_frames
+from pipeline.mapping import MarkerMapping
+from pipeline.simulate import simulate_trial
+from pipeline.stages import sync
+
+
+def _median_s(fn: Callable[[], object], repeat: int = 15) -> float:
+    fn()
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def main() -> None:
+    sim = simulate_trial("P01", 1, "right", seed=1, duration_s=60.0)
+    trial = sim.trial
+    mapping = MarkerMapping.from_dict(trial.info.mapping)
+    chair = next(c for c in mapping.clusters if "wheel_centre_right" in c.landmarks)
+    obs = trial.markers.positions[:, [trial.markers.index(m) for m in chair.markers], :]
+    ref = reference_from_frames(obs[:200])
+    t_fit = _median_s(lambda: fit_rigid(ref, obs))
+    t_wa = _median_s(lambda: sync.run(trial, mapping))
+    t_rec = _median_s(lambda: sync.run(trial, mapping, sync.SyncParams(method="recorder")))
+    n = trial.markers.n_frames
+    print(
+        f"trial: {n} marker frames ({n / trial.markers.rate_hz:.0f} s), "
+        f"{trial.wheels['right'].n_samples} wheel samples"
+    )
+    print(f"fit_rigid, chair cluster, all frames : {t_fit * 1e3:7.1f} ms  (reference, 1.00)")
+    print(f"sync.run wheel-angle                 : {t_wa * 1e3:7.1f} ms  ({t_wa / t_fit:.2f} x)")
+    print(f"sync.run recorder                    : {t_rec * 1e3:7.1f} ms  ({t_rec / t_fit:.2f} x)")
+
+
+if __name__ == "__main__":
+    main()

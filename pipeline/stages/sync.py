@@ -1,0 +1,983 @@
+"""Sync stage: put SmartWheel samples on the marker (mocap) clock.
+
+Clock model (absolute device times in seconds, shared convention)::
+
+    t_marker = offset_s + t_wheel * (1 + drift_ppm * 1e-6)
+
+with ``t_marker = markers.device_time_ns / 1e9`` and ``t_wheel = wheel.device_time_ns / 1e9``.
+Every ``time_s`` produced here is on the marker clock, in seconds from the first marker frame.
+
+Methods (``SyncParams.method``)
+-------------------------------
+``"wheel-angle"`` (default)
+    Matches the SmartWheel encoder angle with the rotation, relative to the wheelchair, of
+    the marker cluster fixed on the same wheel (``mapping.wheels[side]``). Coarse offset:
+    normalised cross-correlation of the high-passed angular velocities on a common uniform
+    grid, searched within ``max_offset_s`` of the ``recorder`` estimate (or of "both streams
+    start together" when log times are unusable), with parabolic peak interpolation. The
+    sign of the mocap angle relative to the encoder is taken from the sign of the peak.
+    Refinement: Gauss-Newton least squares of offset and drift on the angle residual (one
+    free constant per run of visible frames, so occlusion gaps need no unwrapping), with
+    outlier rejection. The drift so fitted (when the wheel moves over at least
+    ``min_drift_span_s``) is combined with the recorder's drift by inverse variance, then
+    the offset is refitted: a 6 s sprint cannot pin the drift alone (standard error
+    ~50 ppm with 1 mm marker noise), a 30 s trial can (~4 ppm). ``quality`` is the
+    correlation of the two angular velocities over the moving frames after alignment, in
+    [0, 1]. Still phases carry no information; they only add noise. Falls back to
+    ``params.fallback`` (reason in ``WheelSync.notes``) when the wheel markers are absent,
+    the wheel hardly moves, or ``quality < min_quality``. The mocap wheel angle is computed
+    by :func:`mocap_wheel_angle` (the wheelchair rotation is fitted at 30 Hz and
+    interpolated, the wheel angle by a closed-form planar fit about the axle).
+``"recorder"``
+    Both streams' MCAP ``log_time`` are on the recorder's clock. A robust line
+    (least squares, refitted without > ``outlier_mad`` MAD residuals; intercept = median
+    residual) of ``log_time`` against device time for the markers and for the wheel gives the
+    offset and drift. It is only as accurate as the difference between the two devices'
+    median transport latencies, which it cannot see (typically a few ms). ``quality`` is
+    NaN; the residual jitter of both fits is in ``notes``.
+``"fixed"``
+    Offset and drift from the trial metadata ``extra`` keys ``wheel_clock_offset_s`` and
+    (optional, default 0) ``wheel_clock_drift_ppm``; ``..._<side>`` variants (e.g.
+    ``wheel_clock_offset_s_left``) take precedence. ``quality`` is NaN.
+
+After the clock is fixed, forces, moments and wheel angle are resampled onto the marker frame
+times by linear interpolation in corrected time (NaN outside the wheel recording span and
+next to NaN samples).
+
+Examples
+--------
+>>> SyncParams().method, SyncParams().fallback
+('wheel-angle', 'recorder')
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from pipeline.errors import (
+    ConfigError,
+    DataQualityError,
+    InputError,
+    MappingError,
+    MetadataError,
+    TimestampError,
+)
+from pipeline.io.trial import SIDES, MarkerStream, Trial, WheelStream
+from pipeline.kinematics.rigid import fit_rigid, reference_from_frames
+from pipeline.mapping import Cluster, MarkerMapping
+from pipeline.signal import interp_linear, masked_xcorr, moving_mean, parabolic_peak, robust_line
+
+__all__ = [
+    "PARAMETER_DOCS",
+    "SYNC_METHODS",
+    "SyncParams",
+    "SyncResult",
+    "WheelSync",
+    "mocap_wheel_angle",
+    "run",
+]
+
+SYNC_METHODS = ("recorder", "wheel-angle", "fixed")
+
+#: Documentation of every :class:`SyncParams` field (unit and default are in the text).
+PARAMETER_DOCS: dict[str, str] = {
+    "method": "clock-sync method: 'wheel-angle' (default), 'recorder' or 'fixed'",
+    "fallback": "method used when 'wheel-angle' is impossible or unreliable "
+    "('recorder' by default; None: raise an InputError instead)",
+    "max_offset_s": "half-width (s) of the cross-correlation search around the recorder "
+    "estimate of the offset (default 1.0)",
+    "estimate_drift": "estimate the linear clock drift (ppm); if false drift is 0 (default true)",
+    "highpass_s": "window (s) of the moving mean removed from the angular velocities before "
+    "cross-correlation (default 0.5)",
+    "still_rad_s": "wheel angular speed (rad/s) below which a frame counts as still (default 0.3)",
+    "min_moving_s": "minimum moving time (s) for the 'wheel-angle' method (default 1.0)",
+    "min_drift_span_s": "minimum time span (s) between the first and last moving frames to "
+    "fit the drift with 'wheel-angle' (then combined with the recorder's estimate by inverse "
+    "variance); shorter: the recorder's drift (default 5.0)",
+    "min_quality": "minimum velocity correlation for a 'wheel-angle' result to be kept "
+    "(default 0.5)",
+    "outlier_mad": "residuals beyond this many scaled MADs are rejected in robust fits (default 5.0)",
+    "max_rate_error": "largest relative error between the median wheel sample interval and "
+    "1/rate_hz before the wheel stream is rejected (default 0.05)",
+    "min_rate_hz": "lowest acceptable wheel sample rate (Hz, default 50)",
+}
+
+
+@dataclass(frozen=True)
+class SyncParams:
+    """Parameters of the sync stage (see :data:`PARAMETER_DOCS` for each field)."""
+
+    method: str = "wheel-angle"
+    fallback: str | None = "recorder"
+    max_offset_s: float = 1.0
+    estimate_drift: bool = True
+    highpass_s: float = 0.5
+    still_rad_s: float = 0.3
+    min_moving_s: float = 1.0
+    min_drift_span_s: float = 5.0
+    min_quality: float = 0.5
+    outlier_mad: float = 5.0
+    max_rate_error: float = 0.05
+    min_rate_hz: float = 50.0
+
+    def __post_init__(self) -> None:
+        if self.method not in SYNC_METHODS:
+            raise ConfigError("sync.method", f"must be one of {SYNC_METHODS}, got {self.method!r}")
+        if self.fallback is not None and self.fallback not in ("recorder", "fixed"):
+            raise ConfigError(
+                "sync.fallback", f"must be 'recorder', 'fixed' or None, got {self.fallback!r}"
+            )
+        for f in fields(self):
+            if f.name in ("method", "fallback", "estimate_drift"):
+                continue
+            value = getattr(self, f.name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ConfigError(f"sync.{f.name}", f"must be a positive number, got {value!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class WheelSync:
+    """One SmartWheel put on the marker clock.
+
+    Attributes
+    ----------
+    side
+        ``"left"`` or ``"right"``.
+    method
+        Method actually used (may be the fallback; see ``notes``).
+    offset_s, drift_ppm
+        Clock model ``t_marker = offset_s + t_wheel * (1 + drift_ppm * 1e-6)`` on absolute
+        device times (s).
+    quality
+        ``wheel-angle``: correlation of mocap and encoder angular velocities over the moving
+        frames after alignment, in [0, 1]. NaN for ``recorder`` and ``fixed``.
+    time_s
+        (S,) native wheel sample times on the marker clock, s from the first marker frame.
+    forces, moments, angle_rad
+        (S, 3) N, (S, 3) N m, (S,) rad at the native wheel rate (wheel frame).
+    frame_forces, frame_moments, frame_angle_rad
+        The same resampled onto the marker frame times: (N, 3), (N, 3), (N,); NaN outside
+        the wheel recording span.
+    rate_hz
+        Effective wheel sample rate measured on the marker clock (Hz).
+    notes
+        Human-readable remarks (fallback reasons, fit diagnostics).
+    """
+
+    side: str
+    method: str
+    offset_s: float
+    drift_ppm: float
+    quality: float
+    time_s: np.ndarray
+    forces: np.ndarray
+    moments: np.ndarray
+    angle_rad: np.ndarray
+    frame_forces: np.ndarray
+    frame_moments: np.ndarray
+    frame_angle_rad: np.ndarray
+    rate_hz: float = float("nan")
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.time_s.shape[0])
+
+
+_SERIES = ("fx", "fy", "fz", "mx", "my", "mz", "angle_rad")
+_META_KEY = b"ttpipe.sync"
+
+
+@dataclass(frozen=True, eq=False)
+class SyncResult:
+    """Result of the sync stage.
+
+    Attributes
+    ----------
+    marker_time_s
+        (N,) marker frame times, s from the first frame.
+    wheels
+        :class:`WheelSync` by side; empty if the trial has no SmartWheel.
+    """
+
+    marker_time_s: np.ndarray
+    wheels: dict[str, WheelSync] = field(default_factory=dict)
+
+    # -- cache form ------------------------------------------------------------------------
+    def to_table(self) -> pa.Table:
+        """One long table, exactly invertible by :meth:`from_table`.
+
+        Columns ``kind`` (``"marker"``: marker frame times only; ``"native"``: native wheel
+        samples; ``"frame"``: wheel series resampled on the marker frames), ``side`` (``""``
+        for marker rows), ``time_s`` (s, marker clock), ``fx fy fz`` (N), ``mx my mz`` (N m),
+        ``angle_rad``. Per-wheel scalars are JSON in the schema metadata key ``ttpipe.sync``.
+        """
+        n = int(self.marker_time_s.shape[0])
+        kinds: list[np.ndarray] = [np.full(n, "marker", dtype=object)]
+        sides: list[np.ndarray] = [np.full(n, "", dtype=object)]
+        times: list[np.ndarray] = [np.asarray(self.marker_time_s, dtype=np.float64)]
+        values: list[np.ndarray] = [np.full((n, 7), np.nan)]
+        header: dict[str, Any] = {"version": 1, "wheels": {}}
+        for side in sorted(self.wheels):
+            w = self.wheels[side]
+            s = w.n_samples
+            kinds += [np.full(s, "native", dtype=object), np.full(n, "frame", dtype=object)]
+            sides += [np.full(s, side, dtype=object), np.full(n, side, dtype=object)]
+            times += [w.time_s, np.asarray(self.marker_time_s, dtype=np.float64)]
+            values.append(np.column_stack([w.forces, w.moments, w.angle_rad]))
+            values.append(np.column_stack([w.frame_forces, w.frame_moments, w.frame_angle_rad]))
+            header["wheels"][side] = {
+                "method": w.method,
+                "offset_s": float(w.offset_s),
+                "drift_ppm": float(w.drift_ppm),
+                "quality": float(w.quality),
+                "rate_hz": float(w.rate_hz),
+                "notes": list(w.notes),
+            }
+        vals = np.concatenate(values, axis=0)
+        cols: dict[str, pa.Array] = {
+            "kind": pa.array(np.concatenate(kinds).tolist(), pa.string()),
+            "side": pa.array(np.concatenate(sides).tolist(), pa.string()),
+            "time_s": pa.array(np.concatenate(times), pa.float64()),
+        }
+        for i, name in enumerate(_SERIES):
+            cols[name] = pa.array(np.ascontiguousarray(vals[:, i]), pa.float64())
+        table = pa.table(cols)
+        return table.replace_schema_metadata({_META_KEY: json.dumps(header).encode()})
+
+    @classmethod
+    def from_table(cls, table: pa.Table) -> SyncResult:
+        """Inverse of :meth:`to_table` (bit-exact, NaN preserved)."""
+        from pipeline.errors import CacheError
+
+        meta = table.schema.metadata or {}
+        if _META_KEY not in meta:
+            raise CacheError("sync table lacks its 'ttpipe.sync' schema metadata")
+        try:
+            header = json.loads(meta[_META_KEY])
+            kind = np.asarray(table.column("kind").to_pylist(), dtype=object)
+            side = np.asarray(table.column("side").to_pylist(), dtype=object)
+            time = table.column("time_s").to_numpy().astype(np.float64)
+            vals = (
+                np.column_stack([table.column(c).to_numpy().astype(np.float64) for c in _SERIES])
+                if table.num_rows
+                else np.zeros((0, 7))
+            )
+        except (KeyError, ValueError, TypeError) as exc:
+            raise CacheError(f"sync table is malformed ({exc})") from None
+        marker_time = time[kind == "marker"].copy()
+        wheels: dict[str, WheelSync] = {}
+        for s, h in header.get("wheels", {}).items():
+            nat = (kind == "native") & (side == s)
+            frm = (kind == "frame") & (side == s)
+            v, fv = vals[nat], vals[frm]
+            wheels[s] = WheelSync(
+                side=s,
+                method=str(h["method"]),
+                offset_s=float(h["offset_s"]),
+                drift_ppm=float(h["drift_ppm"]),
+                quality=float(h["quality"]),
+                time_s=time[nat].copy(),
+                forces=np.ascontiguousarray(v[:, 0:3]),
+                moments=np.ascontiguousarray(v[:, 3:6]),
+                angle_rad=np.ascontiguousarray(v[:, 6]),
+                frame_forces=np.ascontiguousarray(fv[:, 0:3]),
+                frame_moments=np.ascontiguousarray(fv[:, 3:6]),
+                frame_angle_rad=np.ascontiguousarray(fv[:, 6]),
+                rate_hz=float(h["rate_hz"]),
+                notes=tuple(str(x) for x in h.get("notes", ())),
+            )
+        return cls(marker_time_s=marker_time, wheels=wheels)
+
+    # -- output table ----------------------------------------------------------------------
+    def summary_table(self) -> pa.Table:
+        """The ``sync`` output table, one row per wheel, WITHOUT the trial id columns.
+
+        Columns: ``wheel`` (side of the SmartWheel: the runner prepends the trial's own
+        ``side`` column, the recorded side), ``method``, ``offset_s`` (s), ``drift_ppm``,
+        ``quality``, ``n_samples``, ``rate_hz`` (effective, on the marker clock), ``notes``
+        (``"; "``-joined). See schemas/tables/sync.json.
+        """
+        rows = [self.wheels[s] for s in SIDES if s in self.wheels]
+        return pa.table(
+            {
+                "wheel": pa.array([w.side for w in rows], pa.string()),
+                "method": pa.array([w.method for w in rows], pa.string()),
+                "offset_s": pa.array([float(w.offset_s) for w in rows], pa.float64()),
+                "drift_ppm": pa.array([float(w.drift_ppm) for w in rows], pa.float64()),
+                "quality": pa.array([float(w.quality) for w in rows], pa.float64()),
+                "n_samples": pa.array([w.n_samples for w in rows], pa.int64()),
+                "rate_hz": pa.array([float(w.rate_hz) for w in rows], pa.float64()),
+                "notes": pa.array(["; ".join(w.notes) for w in rows], pa.string()),
+            }
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# run
+# ---------------------------------------------------------------------------------------------
+
+
+class _Impossible(Exception):
+    """Internal: a method cannot be applied to this wheel (the message is the reason)."""
+
+
+def run(trial: Trial, mapping: MarkerMapping, params: SyncParams = SyncParams()) -> SyncResult:
+    """Synchronise every SmartWheel of ``trial`` onto its marker clock.
+
+    Parameters
+    ----------
+    trial
+        The trial (markers and zero, one or two wheels).
+    mapping
+        Marker mapping; ``mapping.wheels[side]`` (wheel markers) and the wheelchair cluster
+        carrying ``wheel_centre_left``/``wheel_centre_right`` are used by ``wheel-angle``.
+    params
+        Stage parameters.
+
+    Returns
+    -------
+    SyncResult
+        With an empty ``wheels`` dict if the trial has no SmartWheel (not an error).
+
+    Raises
+    ------
+    DataQualityError
+        A wheel whose median sample interval is far from ``1 / rate_hz`` or slower than
+        ``min_rate_hz`` (channel ``/smartwheel/<side>``).
+    TimestampError
+        Wheel device times not increasing, or log times unusable for ``recorder``.
+    MetadataError
+        ``fixed`` without a numeric ``wheel_clock_offset_s`` in the trial metadata.
+    InputError
+        ``wheel-angle`` impossible and no fallback configured.
+    """
+    marker_time = trial.markers.time_s()
+    wheels: dict[str, WheelSync] = {}
+    for side in SIDES:
+        wheel = trial.wheels.get(side) if trial.wheels else None
+        if wheel is None:
+            continue
+        _check_rate(trial, wheel, params)
+        notes: list[str] = []
+        method = params.method
+        quality = float("nan")
+        if method == "wheel-angle":
+            try:
+                c, d, quality, more = _by_wheel_angle(trial, mapping, wheel, params)
+                notes += more
+            except _Impossible as why:
+                if params.fallback is None:
+                    raise InputError(
+                        trial.source, _channel(wheel), f"wheel-angle sync impossible: {why}"
+                    ) from None
+                notes.append(f"wheel-angle sync impossible ({why}); fell back to {params.fallback}")
+                method = params.fallback
+        if method == "recorder":
+            c, d, more = _by_recorder(trial, wheel, params)
+            notes += more
+        elif method == "fixed":
+            c, d = _by_fixed(trial, wheel)
+        wheels[side] = _apply(trial, wheel, marker_time, method, c, d, quality, tuple(notes))
+    return SyncResult(marker_time_s=marker_time, wheels=wheels)
+
+
+def _channel(wheel: WheelStream) -> str:
+    return f"/smartwheel/{wheel.side}"
+
+
+def _wheel_rel_s(wheel: WheelStream) -> np.ndarray:
+    """(S,) wheel device time in s from its first sample (exact int difference first)."""
+    return (wheel.device_time_ns - wheel.device_time_ns[0]) * 1e-9
+
+
+def _check_rate(trial: Trial, wheel: WheelStream, params: SyncParams) -> None:
+    ch = _channel(wheel)
+    if wheel.n_samples < 2:
+        raise DataQualityError(trial.source, ch, f"only {wheel.n_samples} sample(s)")
+    step = np.diff(wheel.device_time_ns)
+    if np.any(step <= 0):
+        i = int(np.argmax(step <= 0))
+        raise TimestampError(
+            trial.source, ch, f"device time not strictly increasing at sample {i + 1}"
+        )
+    median_s = float(np.median(step)) * 1e-9
+    rate = wheel.rate_hz
+    measured = 1.0 / median_s
+    if not math.isfinite(rate) or rate < params.min_rate_hz or measured < params.min_rate_hz:
+        raise DataQualityError(
+            trial.source,
+            ch,
+            f"implausible sample rate: nominal {rate:g} Hz, measured {measured:.4g} Hz "
+            f"(minimum {params.min_rate_hz:g} Hz)",
+        )
+    if abs(median_s * rate - 1.0) > params.max_rate_error:
+        raise DataQualityError(
+            trial.source,
+            ch,
+            f"implausible sample rate: median interval {median_s * 1e3:.4g} ms, but nominal "
+            f"rate {rate:g} Hz implies {1e3 / rate:.4g} ms",
+        )
+
+
+def _apply(
+    trial: Trial,
+    wheel: WheelStream,
+    marker_time: np.ndarray,
+    method: str,
+    c: float,
+    d: float,
+    quality: float,
+    notes: tuple[str, ...],
+) -> WheelSync:
+    """Build the :class:`WheelSync` from the relative clock (c, d).
+
+    ``c`` is the marker-clock time (s from the first marker frame) of the first wheel sample
+    and ``d`` the drift (dimensionless): ``time_s = c + tw * (1 + d)`` with ``tw`` the wheel
+    time from its first sample.
+    """
+    time_s = c + _wheel_rel_s(wheel) * (1.0 + d)
+    values = np.column_stack([wheel.forces, wheel.moments, wheel.angle_rad])
+    frame = interp_linear(marker_time, time_s, values)
+    span = float(time_s[-1] - time_s[0])
+    return WheelSync(
+        side=wheel.side,
+        method=method,
+        offset_s=_absolute_offset(trial, wheel, c, d),
+        drift_ppm=float(d * 1e6),
+        quality=float(quality),
+        time_s=time_s,
+        forces=wheel.forces.copy(),
+        moments=wheel.moments.copy(),
+        angle_rad=wheel.angle_rad.copy(),
+        frame_forces=np.ascontiguousarray(frame[:, 0:3]),
+        frame_moments=np.ascontiguousarray(frame[:, 3:6]),
+        frame_angle_rad=np.ascontiguousarray(frame[:, 6]),
+        rate_hz=(wheel.n_samples - 1) / span if span > 0 else float("nan"),
+        notes=notes,
+    )
+
+
+def _absolute_offset(trial: Trial, wheel: WheelStream, c: float, d: float) -> float:
+    """offset_s of the absolute clock model from the relative one (see :func:`_apply`)."""
+    tm0 = int(trial.markers.device_time_ns[0]) if trial.markers.n_frames else 0
+    tw0 = int(wheel.device_time_ns[0])
+    return float(c + (tm0 - tw0) * 1e-9 - d * tw0 * 1e-9)
+
+
+def _relative_offset(trial: Trial, wheel: WheelStream, offset_s: float, d: float) -> float:
+    tm0 = int(trial.markers.device_time_ns[0]) if trial.markers.n_frames else 0
+    tw0 = int(wheel.device_time_ns[0])
+    return float(offset_s + (tw0 - tm0) * 1e-9 + d * tw0 * 1e-9)
+
+
+# ---------------------------------------------------------------------------------------------
+# fixed
+# ---------------------------------------------------------------------------------------------
+
+
+def _by_fixed(trial: Trial, wheel: WheelStream) -> tuple[float, float]:
+    """Offset/drift from ``wheel_clock_offset_s[_<side>]`` / ``wheel_clock_drift_ppm[_<side>]``."""
+    extra = trial.info.extra or {}
+
+    def number(base: str, default: float | None) -> float:
+        for key in (f"{base}_{wheel.side}", base):
+            if key in extra:
+                try:
+                    value = float(extra[key])
+                except (TypeError, ValueError):
+                    value = float("nan")
+                if not math.isfinite(value):
+                    raise MetadataError(trial.source, key, f"not a finite number: {extra[key]!r}")
+                return value
+        if default is None:
+            raise MetadataError(
+                trial.source, base, "absent from the trial metadata (needed by sync method 'fixed')"
+            )
+        return default
+
+    offset = number("wheel_clock_offset_s", None)
+    d = number("wheel_clock_drift_ppm", 0.0) * 1e-6
+    return _relative_offset(trial, wheel, offset, d), d
+
+
+# ---------------------------------------------------------------------------------------------
+# recorder
+# ---------------------------------------------------------------------------------------------
+
+
+def _by_recorder(
+    trial: Trial, wheel: WheelStream, params: SyncParams
+) -> tuple[float, float, list[str]]:
+    """Relative clock (c, d) from the recorder's log times (see the module doc)."""
+    c, d, _, notes = _recorder_fit(trial, wheel, params)
+    return c, d, notes
+
+
+def _recorder_fit(
+    trial: Trial, wheel: WheelStream, params: SyncParams
+) -> tuple[float, float, float, list[str]]:
+    """(c, d, standard error of d, notes) from robust lines of log time vs device time."""
+    mk = trial.markers
+    if mk.n_frames < 2:
+        raise TimestampError(trial.source, "/markers", "fewer than 2 frames: cannot sync")
+    log0 = int(mk.log_time_ns[0])
+    fits = []
+    for name, dev, log in (
+        ("/markers", mk.device_time_ns, mk.log_time_ns),
+        (_channel(wheel), wheel.device_time_ns, wheel.log_time_ns),
+    ):
+        x = (dev - dev[0]) * 1e-9
+        y = (log - log0) * 1e-9
+        slope, icpt, jitter, slope_se = robust_line(x, y, params.estimate_drift, params.outlier_mad)
+        if not abs(slope - 1.0) < 1e-3:
+            raise TimestampError(
+                trial.source,
+                name,
+                f"log_time does not follow the device clock (slope {slope:.6g}); "
+                "recorder sync impossible",
+            )
+        fits.append((slope, icpt, jitter, slope_se))
+    (bm, am, jm, sm), (bw, aw, jw, sw) = fits
+    c = (aw - am) / bm
+    d = bw / bm - 1.0 if params.estimate_drift else 0.0
+    sd_d = math.hypot(sm, sw) if params.estimate_drift else math.inf
+    note = (
+        f"recorder fit: log-time jitter (scaled MAD) markers {jm * 1e3:.3g} ms, "
+        f"wheel {jw * 1e3:.3g} ms; accuracy limited by the latency difference"
+    )
+    return c, d, sd_d, [note]
+
+
+# ---------------------------------------------------------------------------------------------
+# wheel-angle
+# ---------------------------------------------------------------------------------------------
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return v / n
+
+
+def _subsample(ok: np.ndarray, n_max: int) -> np.ndarray:
+    """At most ``n_max`` indices of True entries, evenly spread."""
+    idx = np.flatnonzero(ok)
+    if idx.size > n_max:
+        idx = idx[np.linspace(0, idx.size - 1, n_max).round().astype(np.int64)]
+    return idx
+
+
+def _reference(obs: np.ndarray, given: dict, labels: list[str]) -> np.ndarray:
+    """Cluster reference (K, 3): the stored one, else from up to 200 fully visible frames."""
+    if given and all(lab in given for lab in labels):
+        return np.asarray([given[lab] for lab in labels], dtype=np.float64)
+    full = np.all(np.isfinite(obs), axis=(1, 2))
+    return reference_from_frames(obs[_subsample(full, 200)])
+
+
+def _chair_rotation(
+    markers: MarkerStream, cluster: Cluster, decimate: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Wheelchair rotation (N, 3, 3) per frame, fitted on every ``decimate``-th frame.
+
+    The chair turns slowly, so the rotation is fitted on a decimated set of frames and
+    interpolated element-wise in between (error ~ (rotation step)^2 / 8, negligible at
+    30 Hz); frames farther than 0.25 s from a fitted frame are NaN. Also returns the fitted
+    (R, t) at the decimated frames and their indices, for the landmark calibration.
+    """
+    present = [lab for lab in cluster.markers if lab in markers.labels]
+    if len(present) < 3:
+        return None
+    obs = markers.positions[:, [markers.index(lab) for lab in present], :]
+    ref = _reference(obs, dict(cluster.reference), present)
+    if not np.all(np.isfinite(ref)):
+        return None
+    n = obs.shape[0]
+    idx = np.unique(np.concatenate([np.arange(0, n, decimate), [n - 1]]))
+    rot, trans, _ = fit_rigid(ref, obs[idx])
+    good = np.isfinite(rot[:, 0, 0])
+    if not good.any():
+        return None
+    t = markers.time_s()
+    tf = t[idx[good]]
+    full = interp_linear(t, tf, rot[good].reshape(-1, 9)).reshape(n, 3, 3)
+    if tf.size > 1:  # no interpolation across long gaps of the fit
+        j = np.clip(np.searchsorted(tf, t, side="right") - 1, 0, tf.size - 2)
+        full[(tf[j + 1] - tf[j]) > 0.25] = np.nan
+    return full, (rot[good], trans[good]), idx[good]
+
+
+def _chair(
+    markers: MarkerStream, mapping: MarkerMapping
+) -> tuple[np.ndarray, np.ndarray | None] | None:
+    """(R_chair (N, 3, 3), mediolateral axis in the chair frame (3,) or None), or None."""
+    names = ("wheel_centre_left", "wheel_centre_right")
+    decimate = max(1, int(round(markers.rate_hz / 30.0))) if markers.rate_hz > 0 else 1
+    for cluster in mapping.clusters:
+        if not any(n in cluster.landmarks for n in names):
+            continue
+        fitted = _chair_rotation(markers, cluster, decimate)
+        if fitted is None:
+            continue
+        full, (rot, trans), at = fitted
+        local = {}
+        for n in names:
+            if n in cluster.calibration:
+                local[n] = np.asarray(cluster.calibration[n], dtype=np.float64)
+                continue
+            label = mapping.label(n)
+            if label is None or label not in markers.labels:
+                continue
+            p = markers.get(label)[at]
+            loc = np.einsum("nji,nj->ni", rot, p - trans)  # R^T (p - t)
+            ok = np.all(np.isfinite(loc), axis=1)
+            if ok.any():
+                local[n] = np.median(loc[ok], axis=0)
+        axis = None
+        if len(local) == 2:
+            axis = _unit(local["wheel_centre_right"] - local["wheel_centre_left"])
+        return full, axis
+    return None
+
+
+def _lab_axis(markers: MarkerStream, mapping: MarkerMapping) -> np.ndarray | None:
+    """Median left-to-right wheel-centre direction in the laboratory, or None."""
+    left, right = mapping.label("wheel_centre_left"), mapping.label("wheel_centre_right")
+    if left not in markers.labels or right not in markers.labels:
+        return None
+    v = _unit(markers.get(right) - markers.get(left))
+    ok = np.all(np.isfinite(v), axis=1)
+    return _unit(np.median(v[ok], axis=0)) if ok.any() else None
+
+
+def mocap_wheel_angle(
+    markers: MarkerStream, mapping: MarkerMapping, side: str, file: str = "<memory>"
+) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Wheel angle (rad, wrapped to (-pi, pi]) of a wheel's marker cluster, per marker frame.
+
+    The wheel markers (``mapping.wheels[side]``) are expressed in the wheelchair frame (the
+    cluster carrying ``wheel_centre_left/right``; the laboratory if there is none). The axle
+    is the common normal of the planes traced by the wheel cluster's axes over up to 400
+    frames (kept if the wheel turned enough; otherwise the wheel-centre line), oriented from
+    ``wheel_centre_left`` to ``wheel_centre_right`` when those are known. The angle is the
+    right-handed rotation about that axle of the visible markers relative to the cluster
+    reference (closed-form planar Procrustes per frame, so 2 visible markers suffice). NaN
+    where fewer than 2 markers (or less than 2 cm of lever arm about the axle) are seen.
+
+    Parameters
+    ----------
+    markers
+        The marker stream (m, laboratory frame).
+    mapping
+        The marker mapping.
+    side
+        ``"left"`` or ``"right"``.
+    file
+        The recording, for error messages.
+
+    Returns
+    -------
+    theta : (N,) rad, an arbitrary constant apart.
+    notes : remarks (laboratory frame used, axle from the wheel-centre line).
+
+    Raises
+    ------
+    MappingError
+        Fewer than 3 of the mapping's ``wheels[side]`` markers are in the recording.
+    DataQualityError
+        The wheel cluster is never fully seen, or the wheel never turns enough to find its
+        axle and the wheel centres are unknown (channel ``/markers``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from pipeline.io.trial import MarkerStream
+    >>> ang = np.linspace(0.0, 6.0, 50)  # three markers turning about the lab y axis
+    >>> loc = np.array([[0.2, 0.0, 0.0], [0.0, 0.0, 0.15], [-0.1, 0.0, -0.1]])
+    >>> rot = np.stack([[np.cos(ang), 0 * ang, np.sin(ang)], [0 * ang, 1 + 0 * ang, 0 * ang],
+    ...                 [-np.sin(ang), 0 * ang, np.cos(ang)]]).transpose(2, 0, 1)
+    >>> pos = np.einsum("nij,kj->nki", rot, loc)
+    >>> mk = MarkerStream(("A", "B", "C"), pos, np.arange(50), np.arange(50) * 8_333_333,
+    ...                   np.arange(50) * 8_333_333, 120.0)
+    >>> theta, notes = mocap_wheel_angle(mk, MarkerMapping(wheels={"right": ("A", "B", "C")}),
+    ...                                  "right")
+    >>> step = np.angle(np.exp(1j * np.diff(theta)))  # wrapped frame-to-frame increments
+    >>> bool(np.allclose(np.abs(step), 6.0 / 49))
+    True
+    """
+    wanted = tuple(mapping.wheels.get(side, ()))
+    labels = [lab for lab in wanted if lab in markers.labels]
+    if len(labels) < 3:
+        missing = [lab for lab in wanted if lab not in markers.labels] or ["3 wheel markers"]
+        raise MappingError(file, missing, f"the wheel-angle sync of the {side} wheel")
+    notes: list[str] = []
+    chair = _chair(markers, mapping)
+    lab = markers.positions[:, [markers.index(x) for x in labels], :]
+    if chair is not None:
+        r_chair, hint = chair
+        q = np.einsum("nji,nkj->nki", r_chair, lab)  # rotation only: R^T p
+    else:
+        q, hint = lab, _lab_axis(markers, mapping)
+        notes.append("no wheelchair cluster: wheel angle taken relative to the laboratory")
+    ref = _reference(q, {}, labels)
+    if not np.all(np.isfinite(ref)):
+        raise DataQualityError(
+            file, "/markers", f"the {side} wheel cluster {labels} is never fully seen"
+        )
+    full = np.all(np.isfinite(q), axis=(1, 2))
+    rot, _, _ = fit_rigid(ref, q[_subsample(full, 400)])
+    rot = rot[np.isfinite(rot[:, 0, 0])]
+    axle = None
+    if rot.shape[0] >= 3:
+        cols = np.swapaxes(rot, 1, 2)  # (n, 3 columns, 3 coords)
+        centred = (cols - cols.mean(axis=0)).reshape(-1, 3)
+        _, sv, vt = np.linalg.svd(centred, full_matrices=False)
+        if sv[1] > 0.3 * sv[0] and sv[2] < 0.3 * sv[1]:
+            axle = vt[2]
+    if axle is None:
+        if hint is None:
+            raise DataQualityError(
+                file, "/markers", f"the {side} wheel does not turn enough to find its axle"
+            )
+        axle = hint
+        notes.append("axle taken along the wheel-centre line")
+    elif hint is not None and float(axle @ hint) < 0:
+        axle = -axle
+    axle = _unit(axle)
+    # planar Procrustes about the axle, visible markers only
+    seen = np.all(np.isfinite(q), axis=2)  # (N, K)
+    w = seen.astype(np.float64)
+    count = w.sum(axis=1)
+    safe = np.maximum(count, 1.0)
+    refp = ref - np.outer(ref @ axle, axle)
+    obs = np.where(seen[..., None], q, 0.0)
+    obs = obs - (obs @ axle)[..., None] * axle
+    c_ref = (w @ refp) / safe[:, None]
+    c_obs = np.einsum("nk,nkj->nj", w, obs) / safe[:, None]
+    a = (refp[None] - c_ref[:, None, :]) * w[..., None]
+    o = (obs - c_obs[:, None, :]) * w[..., None]
+    dot = np.einsum("nkj,nkj->n", a, o)
+    crs = np.einsum("nkj,j->n", np.cross(a, o), axle)
+    lever = np.einsum("nkj,nkj->n", a, a)
+    theta = np.arctan2(crs, dot)
+    theta[(count < 2) | (lever < 0.02**2)] = np.nan
+    return theta, tuple(notes)
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def _by_wheel_angle(
+    trial: Trial, mapping: MarkerMapping, wheel: WheelStream, params: SyncParams
+) -> tuple[float, float, float, list[str]]:
+    """Relative clock (c, d), quality and notes by matching the wheel angles."""
+    mk = trial.markers
+    if mk.n_frames < 16:
+        raise _Impossible(f"only {mk.n_frames} marker frame(s)")
+    try:
+        theta, more = mocap_wheel_angle(mk, mapping, wheel.side, trial.source)
+    except InputError as exc:
+        raise _Impossible(exc.problem) from None
+    notes = list(more)
+    tm = mk.time_s()
+    tw = _wheel_rel_s(wheel)
+    aw = wheel.angle_rad
+    # -- prior from the recorder ---------------------------------------------------------
+    try:
+        c0, d0, sd_d0, _ = _recorder_fit(trial, wheel, params)
+    except TimestampError:
+        c0, d0, sd_d0 = 0.0, 0.0, math.inf
+        notes.append("log times unusable: offset searched around 'both streams start together'")
+    # -- angular velocities at mid-sample times ------------------------------------------
+    seen = np.isfinite(theta)
+    pair = seen[1:] & seen[:-1]
+    dt_m = np.diff(tm)
+    nominal = 1.0 / mk.rate_hz if mk.rate_hz > 0 else float(np.median(dt_m))
+    pair &= dt_m < 1.5 * nominal
+    with np.errstate(invalid="ignore", divide="ignore"):
+        wm = np.where(pair, _wrap(np.diff(theta)) / dt_m, np.nan)
+        ww = np.diff(aw) / np.diff(tw)
+    tm_mid = 0.5 * (tm[1:] + tm[:-1])
+    tw_mid = 0.5 * (tw[1:] + tw[:-1])
+    moving = np.abs(ww) > params.still_rad_s
+    moving_s = float(np.sum(np.diff(tw)[moving & np.isfinite(ww)]))
+    if moving_s < params.min_moving_s:
+        raise _Impossible(f"the wheel moves for only {moving_s:.3g} s")
+    if np.sum(pair) < 16:
+        raise _Impossible("the wheel cluster is almost never seen")
+    # -- coarse: cross-correlation on a uniform grid --------------------------------------
+    step = nominal
+    grid_m = np.arange(0.0, tm[-1] + step / 2, step)
+    grid_w = np.arange(0.0, tw[-1] + step / 2, step)
+    xm = interp_linear(grid_m, tm_mid, wm)
+    xw = interp_linear(grid_w, tw_mid, ww)
+    win = max(int(round(params.highpass_s / step)), 3)
+    xm = xm - moving_mean(xm, win)
+    xw = xw - moving_mean(xw, win)
+    lo = int(math.floor((c0 - params.max_offset_s) / step))
+    hi = int(math.ceil((c0 + params.max_offset_s) / step))
+    lags, r = masked_xcorr(xm, xw, lo, hi, min_overlap=max(16, int(params.min_moving_s / step)))
+    if not np.isfinite(r).any():
+        raise _Impossible("the streams do not overlap within the offset search range")
+    k = int(np.nanargmax(np.abs(r)))
+    sign = 1.0 if r[k] > 0 else -1.0
+    c = float((lags[k] + parabolic_peak(sign * r, k)) * step)
+    if sign < 0:
+        notes.append("encoder angle = -(mocap angle about the axle): opposite sign conventions")
+    # -- refinement: least squares of (c, d) on the angle residual -----------------------
+    unwrapped = np.concatenate([[0.0], np.cumsum(np.where(pair, _wrap(np.diff(theta)), 0.0))])
+    first = seen & ~np.concatenate([[False], pair])  # a new run also starts after a gap
+    run_id = np.where(seen, np.cumsum(first) - 1, -1)
+    span_moving = _moving_span(tw_mid, moving)
+    fit_drift = params.estimate_drift and span_moving >= params.min_drift_span_s
+    y = sign * unwrapped
+    keep = seen.copy()
+    d = 0.0
+    if params.estimate_drift and not fit_drift:
+        d = d0
+        notes.append(
+            f"moving span {span_moving:.3g} s < {params.min_drift_span_s:g} s: "
+            f"drift taken from the recorder ({d0 * 1e6:.4g} ppm)"
+        )
+    fit = _refine(y, tm, keep, run_id, tw, aw, c, d, fit_drift, c0, params)
+    c, d, sd_d, rejected = fit
+    if rejected:
+        notes.append(f"{rejected} outlier frame(s) rejected in the angle fit")
+    if fit_drift and math.isfinite(sd_d0):
+        # combine both drift estimates by inverse variance, then refit the offset alone
+        w_a, w_r = 1.0 / max(sd_d, 1e-12) ** 2, 1.0 / max(sd_d0, 1e-12) ** 2
+        d_comb = (w_a * d + w_r * d0) / (w_a + w_r)
+        notes.append(
+            f"drift: wheel-angle {d * 1e6:.4g} +/- {sd_d * 1e6:.2g} ppm, recorder "
+            f"{d0 * 1e6:.4g} +/- {sd_d0 * 1e6:.2g} ppm, combined {d_comb * 1e6:.4g} ppm"
+        )
+        c, d, _, _ = _refine(y, tm, keep, run_id, tw, aw, c, d_comb, False, c0, params)
+    # -- quality: velocity correlation over the moving frames ----------------------------
+    tau_mid = (tm_mid - c) / (1.0 + d)
+    ww_at = interp_linear(tau_mid, tw_mid, ww)
+    both = np.isfinite(wm) & np.isfinite(ww_at) & (np.abs(ww_at) > params.still_rad_s)
+    quality = 0.0
+    if both.sum() >= 16:
+        a, b = sign * wm[both], ww_at[both]
+        a, b = a - a.mean(), b - b.mean()
+        den = math.sqrt(float(a @ a) * float(b @ b))
+        quality = float(np.clip(float(a @ b) / den, 0.0, 1.0)) if den > 0 else 0.0
+    if quality < params.min_quality:
+        raise _Impossible(
+            f"poor match (velocity correlation {quality:.3g} < {params.min_quality:g})"
+        )
+    return c, d, quality, notes
+
+
+def _refine(
+    y: np.ndarray,
+    tm: np.ndarray,
+    keep: np.ndarray,
+    run_id: np.ndarray,
+    tw: np.ndarray,
+    aw: np.ndarray,
+    c: float,
+    d: float,
+    fit_drift: bool,
+    c0: float,
+    params: SyncParams,
+) -> tuple[float, float, float, int]:
+    """Gauss-Newton fit of the offset (and drift) on the angle residual, with one round of
+    outlier rejection; ``keep`` is updated in place.
+
+    Returns ``(c, d, sd_d, n_rejected)``; ``sd_d`` is the standard error of the drift
+    (dimensionless; inf when the drift is not fitted), from the residual variance (white
+    noise assumed, so an optimistic figure for correlated mocap noise).
+    """
+    rejected = 0
+    sd_d = math.inf
+    for rejection in range(2):
+        for _ in range(30):
+            res, jac, used = _residual(y, tm, keep, run_id, tw, aw, c, d, fit_drift)
+            if used.sum() < 16:
+                raise _Impossible("too few matched frames after alignment")
+            delta, *_ = np.linalg.lstsq(jac, -res, rcond=None)
+            c += float(delta[0])
+            if fit_drift:
+                d += float(delta[1]) * 1e-6
+            if abs(delta[0]) < 1e-9 and (not fit_drift or abs(delta[1]) < 1e-4):
+                break
+            if abs(c - c0) > params.max_offset_s + 1.0:
+                raise _Impossible("the offset refinement diverged")
+        res, jac, used = _residual(y, tm, keep, run_id, tw, aw, c, d, fit_drift)
+        if rejection == 0:
+            med = np.median(res)
+            scale = 1.4826 * np.median(np.abs(res - med))
+            bad = np.zeros_like(keep)
+            bad[np.flatnonzero(used)] = np.abs(res - med) > params.outlier_mad * max(scale, 1e-9)
+            if not bad.any():
+                break
+            keep &= ~bad
+            rejected = int(bad.sum())
+    if fit_drift:
+        n_runs = np.unique(run_id[used]).size
+        dof = max(int(used.sum()) - n_runs - jac.shape[1], 1)
+        sigma2 = float(res @ res) / dof
+        try:
+            cov = np.linalg.inv(jac.T @ jac) * sigma2
+            sd_d = math.sqrt(max(float(cov[1, 1]), 0.0)) * 1e-6
+        except np.linalg.LinAlgError:
+            sd_d = math.inf
+    return c, d, sd_d, rejected
+
+
+def _moving_span(t: np.ndarray, moving: np.ndarray) -> float:
+    idx = np.flatnonzero(moving)
+    return float(t[idx[-1]] - t[idx[0]]) if idx.size else 0.0
+
+
+def _residual(
+    y: np.ndarray,
+    tm: np.ndarray,
+    keep: np.ndarray,
+    run_id: np.ndarray,
+    tw: np.ndarray,
+    aw: np.ndarray,
+    c: float,
+    d: float,
+    fit_drift: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Angle residual demeaned per run of visible frames, its Jacobian and the used mask.
+
+    Model: ``y(t) = aw(tau) + k_run`` with ``tau = (t - c) / (1 + d)``. Jacobian columns:
+    d r / d c (s^-1 ... rad/s) and d r / d drift_ppm.
+    """
+    tau = (tm - c) / (1.0 + d)
+    inside = keep & (tau >= tw[0]) & (tau <= tw[-1])
+    idx = np.flatnonzero(inside)
+    tq = tau[idx]
+    j = np.clip(np.searchsorted(tw, tq, side="right") - 1, 0, tw.shape[0] - 2)
+    slope = (aw[j + 1] - aw[j]) / (tw[j + 1] - tw[j])
+    model = aw[j] + slope * (tq - tw[j])
+    # smoother derivative for the Jacobian: central difference of neighbouring intervals
+    omega = slope
+    res = y[idx] - model
+    cols = [omega / (1.0 + d)]
+    if fit_drift:
+        cols.append(omega * tq / (1.0 + d) * 1e-6)
+    jac = np.column_stack(cols)
+    groups = run_id[idx]
+    _, inv, counts = np.unique(groups, return_inverse=True, return_counts=True)
+
+    def demean(v: np.ndarray) -> np.ndarray:
+        sums = np.bincount(inv, weights=v)
+        return v - (sums / counts)[inv]
+
+    res = demean(res)
+    jac = np.column_stack([demean(jac[:, i]) for i in range(jac.shape[1])])
+    used = np.zeros(tm.shape[0], dtype=bool)
+    used[idx] = True
+    return res, jac, used
