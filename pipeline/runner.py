@@ -52,8 +52,8 @@ __all__ = ["RunSummary", "StageRecord", "TrialOutcome", "discover", "run"]
 #: Exit codes of ``ttpipe run``.
 EXIT_OK, EXIT_PARTIAL, EXIT_USAGE, EXIT_LOCKED = 0, 1, 2, 3
 
-PER_TRIAL_TABLES = ("angles", "landmarks", "sync", "cycles", "phase_stats")
-PER_PARTICIPANT_TABLES = ("participant_stats", "profiles")
+PER_TRIAL_TABLES = ("angles", "landmarks", "sync", "cycles", "phase_stats", "profiles")
+PER_PARTICIPANT_TABLES = ("participant_stats",)
 COHORT_TABLES = ("cohort_stats",)
 
 
@@ -172,18 +172,25 @@ class RunState:
     def __init__(self, out: Path) -> None:
         self.path = out / ".ttpipe" / "state.json"
         self.trials: dict[str, dict[str, Any]] = {}
+        self.participants: dict[str, str] = {}
         self.cohort_key = ""
         if self.path.is_file():
             try:
                 data = json.loads(self.path.read_text(encoding="utf-8"))
                 self.trials = dict(data.get("trials", {}))
+                self.participants = dict(data.get("participants", {}))
                 self.cohort_key = str(data.get("cohort_key", ""))
             except (OSError, ValueError, AttributeError):
-                self.trials, self.cohort_key = {}, ""
+                self.trials, self.participants, self.cohort_key = {}, {}, ""
 
     def save(self) -> None:
         blob = json.dumps(
-            {"version": 1, "trials": self.trials, "cohort_key": self.cohort_key},
+            {
+                "version": 1,
+                "trials": self.trials,
+                "participants": self.participants,
+                "cohort_key": self.cohort_key,
+            },
             sort_keys=True,
             indent=1,
         ).encode()

@@ -215,6 +215,7 @@ class TrialPipeline:
             "sync": sync_result.summary_table(),
             "cycles": ph.cycles_table(),
             "phase_stats": stats.phase_stats_from_trial_stats(tstats),
+            "profiles": stats.profiles_from_trial_stats(tstats),
         }
         stem = f"{ids['session']}_{ids['trial']}"
         params = {s: self.config.params(s) for s in self.config.sections}

@@ -1,0 +1,132 @@
+"""Cohort reductions over the per-trial tables: participant statistics, representative cycles,
+and the inter-participant statistics of the paper's Table 2.
+
+Called by the runner after every trial is done. Work is per participant (memory holds one
+participant's phase statistics and profiles at a time) and incremental: a participant whose
+trials' output keys did not change is not recomputed, and nothing of theirs is rewritten.
+The cohort table is recomputed from the (small) per-participant tables whenever any
+participant changed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import shutil
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from pipeline import __version__
+from pipeline.cache import stage_key
+from pipeline.config import Config
+from pipeline.io.tables import atomic_write_table, conform, read_table
+
+if TYPE_CHECKING:
+    from pipeline.runner import RunState
+
+__all__ = ["reduce_cohort"]
+
+
+def _with_participant(table: pa.Table, participant: str) -> pa.Table:
+    if "participant" in table.column_names:
+        table = table.drop(["participant"])
+    return table.add_column(0, "participant", pa.array([participant] * table.num_rows, pa.string()))
+
+
+def _meta(config: Config, inputs: list[str]) -> dict[str, str]:
+    import json
+
+    from pipeline.cache import canonical
+
+    return {
+        "ttpipe": json.dumps(
+            {"version": __version__, "parameters": canonical(config.params("stats")), "inputs": inputs},
+            sort_keys=True,
+        )
+    }
+
+
+def reduce_participant(
+    out: Path, participant: str, trials: list[dict[str, Any]], config: Config
+) -> None:
+    """participant_stats and the representative-cycle flag of one participant's profiles."""
+    from pipeline.stages import stats
+
+    ps_parts, prof_parts = [], []
+    for t in trials:
+        rel_ps = t["outputs"].get("phase_stats")
+        rel_pr = t["outputs"].get("profiles")
+        if rel_ps:
+            ps_parts.append(_with_participant(read_table(out / rel_ps), participant))
+        if rel_pr:
+            prof_parts.append((rel_pr, _with_participant(read_table(out / rel_pr), participant)))
+    inputs = sorted(t["keys"]["outputs"] for t in trials)
+    meta = _meta(config, inputs)
+    if ps_parts:
+        ps = pa.concat_tables([p.replace_schema_metadata(None) for p in ps_parts])
+        pstats = conform(stats.participant_stats(ps), "participant_stats")
+        atomic_write_table(
+            out / "participant_stats" / f"participant={participant}" / "participant_stats.parquet",
+            pstats.drop(["participant"]),
+            meta,
+        )
+    if prof_parts:
+        allp = pa.concat_tables([t.replace_schema_metadata(None) for _, t in prof_parts])
+        marked = stats.mark_representative(allp)
+        offset = 0
+        for rel, part in prof_parts:
+            n = part.num_rows
+            new = marked.slice(offset, n)
+            offset += n
+            same = pc.all(pc.equal(part.column("representative"), new.column("representative")))
+            if n and not same.as_py():
+                keep_meta = part.schema.metadata
+                table = conform(new, "profiles").drop(["participant"])
+                atomic_write_table(out / rel, table.replace_schema_metadata(keep_meta))
+
+
+def reduce_cohort(out: Path, config: Config, state: RunState) -> None:
+    """Recompute what the changed participants and the cohort need; drop departed ones."""
+    from pipeline.stages import STAGE_VERSIONS, stats
+
+    by_p: dict[str, list[dict[str, Any]]] = {}
+    for t in state.trials.values():
+        p = t.get("ids", {}).get("participant")
+        if p is not None and t.get("outputs"):
+            by_p.setdefault(p, []).append(t)
+    for p, trials in sorted(by_p.items()):
+        trials.sort(key=lambda t: (t["ids"]["session"], t["ids"]["trial"]))
+        key = stage_key(
+            "participant", STAGE_VERSIONS["stats"], config.params("stats"),
+            sorted(t["keys"]["outputs"] for t in trials),
+        )
+        target = out / "participant_stats" / f"participant={p}" / "participant_stats.parquet"
+        if state.participants.get(p) == key and target.is_file():
+            continue
+        reduce_participant(out, p, trials, config)
+        state.participants[p] = key
+    for p in sorted(set(state.participants) - set(by_p)):
+        with contextlib.suppress(FileNotFoundError):
+            shutil.rmtree(out / "participant_stats" / f"participant={p}")
+        del state.participants[p]
+
+    parts = []
+    for p in sorted(by_p):
+        f = out / "participant_stats" / f"participant={p}" / "participant_stats.parquet"
+        if f.is_file():
+            parts.append(_with_participant(read_table(f).replace_schema_metadata(None), p))
+    if parts:
+        cohort = stats.cohort_stats(pa.concat_tables(parts))
+    else:
+        cohort = stats.cohort_stats(
+            pa.table({c: pa.array([], t) for c, t in (
+                ("participant", pa.string()), ("phase", pa.string()), ("method", pa.string()),
+                ("angle", pa.string()), ("statistic", pa.string()), ("value_deg", pa.float64()),
+            )})
+        )
+    inputs = sorted(state.participants.values())
+    atomic_write_table(
+        out / "cohort_stats" / "cohort_stats.parquet", conform(cohort, "cohort_stats"), _meta(config, inputs)
+    )

@@ -1,0 +1,207 @@
+"""The runner: outputs, cache behaviour, incremental runs, explain, lock, readers of the output."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import duckdb
+import pandas as pd
+import pyarrow.dataset as ds
+import pyarrow.parquet as pq
+import pytest
+
+from pipeline import runner
+from pipeline.cli import main
+from pipeline.config import Config
+from pipeline.errors import LockError
+
+from .conftest import FIXTURES
+
+TABLES = ("angles", "landmarks", "sync", "cycles", "phase_stats", "profiles", "participant_stats")
+
+
+def _copy_cohort(dst: Path) -> Path:
+    src = FIXTURES / "sim"
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("*.truth.parquet"))
+    return dst
+
+
+def _snapshot(out: Path) -> dict[str, tuple[int, bytes]]:
+    """mtime and bytes of every output file (cache and state excluded)."""
+    snap = {}
+    for p in sorted(out.rglob("*.parquet")):
+        rel = p.relative_to(out).as_posix()
+        if rel.startswith((".cache/", "runs/")):
+            continue
+        snap[rel] = (p.stat().st_mtime_ns, p.read_bytes())
+    return snap
+
+
+@pytest.fixture(scope="module")
+def cold(tmp_path_factory):
+    root = tmp_path_factory.mktemp("run")
+    inputs = _copy_cohort(root / "in")
+    out = root / "out"
+    summary = runner.run([inputs], out, jobs=1)
+    return inputs, out, summary
+
+
+def test_cold_run_writes_every_table(cold):
+    inputs, out, summary = cold
+    assert summary.exit_code == 0, summary.format()
+    assert summary.trials == 4 and summary.ok == 4 and summary.failed == 0
+    assert summary.frames > 0
+    for table in TABLES:
+        files = list((out / table).rglob("*.parquet"))
+        assert files, table
+        assert all(f.parent.name.startswith("participant=") for f in files)
+    assert (out / "cohort_stats" / "cohort_stats.parquet").is_file()
+    assert list((out / "runs").glob("run-*.parquet"))
+
+
+def test_outputs_carry_provenance(cold):
+    _, out, _ = cold
+    f = next((out / "angles").rglob("*.parquet"))
+    meta = pq.read_schema(f).metadata
+    import json
+
+    prov = json.loads(meta[b"ttpipe"])
+    assert prov["version"] and len(prov["input_sha256"]) == 64
+    assert "landmarks" in prov["parameters"] and prov["keys"]["angles"]
+
+
+def test_duckdb_and_pandas_read_the_angles_dataset(cold):
+    _, out, summary = cold
+    con = duckdb.connect()
+    n, n_part, methods = con.execute(
+        f"SELECT count(*), count(DISTINCT participant), string_agg(DISTINCT method, ',' ORDER BY method) "
+        f"FROM read_parquet('{out}/angles/*/*.parquet', hive_partitioning = true)"
+    ).fetchone()
+    assert n == 2 * summary.frames  # one row per frame and method
+    assert n_part == 2 and methods == "tt,yxy"
+    df = pd.read_parquet(out / "angles")
+    assert len(df) == n and set(df["participant"].astype(str)) == {"P01", "P02"}
+    table = ds.dataset(out / "angles", partitioning="hive").to_table()
+    assert table.num_rows == n
+
+
+def test_warm_rerun_recomputes_and_rewrites_nothing(cold):
+    inputs, out, _ = cold
+    before = _snapshot(out)
+    summary = runner.run([inputs], out, jobs=1)
+    assert summary.exit_code == 0
+    assert summary.unchanged == 4 and summary.misses == 0
+    assert _snapshot(out) == before
+
+
+def test_changing_a_landmarks_parameter_reruns_downstream_only(cold, tmp_path):
+    inputs, out, _ = cold
+    work = tmp_path / "out"
+    shutil.copytree(out, work)
+    cfg = Config.load().replace("landmarks", max_gap_frames=5)
+    summary = runner.run([inputs], work, cfg, jobs=1)
+    assert summary.exit_code == 0
+    by_stage: dict[str, set[str]] = {}
+    for o in summary.outcomes:
+        for r in o.records:
+            by_stage.setdefault(r.stage, set()).add(r.status)
+    assert by_stage["landmarks"] == {"miss"}
+    assert by_stage["frames"] == {"miss"} and by_stage["angles"] == {"miss"}
+    assert by_stage["sync"] == {"hit"}
+    # load is read (to recompute landmarks) but sync is not recomputed
+    assert "miss" not in by_stage.get("sync", set())
+
+
+def test_incremental_add_modify_delete(cold, tmp_path):
+    inputs0, out0, _ = cold
+    inputs = tmp_path / "in"
+    shutil.copytree(inputs0, inputs)
+    out = tmp_path / "out"
+    shutil.copytree(out0, out)
+    # the state records absolute paths: re-run once on the copies (all cache hits)
+    first = runner.run([inputs], out, jobs=1)
+    assert first.misses <= first.trials  # only loads; every stage result comes from the cache
+    from pipeline.simulate import simulate_trial, write_simulated
+
+    # add: a new participant's sprint
+    write_simulated(simulate_trial("P03", 1, "right", seed=5), inputs)
+    # modify: regenerate P01 sprint 1 with another seed (same path, new content)
+    mod = inputs / "P01" / "P01_sprint1.mcap"
+    new = simulate_trial("P01", 1, "right", seed=99)
+    from pipeline.io import write_trial
+
+    write_trial(mod, new.trial)
+    # delete: P02 sprint 2
+    (inputs / "P02" / "P02_sprint2.mcap").unlink()
+    summary = runner.run([inputs], out, jobs=1)
+    assert summary.exit_code == 0, summary.format()
+    status = {Path(o.source).name: o.status for o in summary.outcomes}
+    assert status["P03_sprint1.mcap"] == "ok" and status["P01_sprint1.mcap"] == "ok"
+    assert status["P01_sprint2.mcap"] == "unchanged" and status["P02_sprint1.mcap"] == "unchanged"
+    assert summary.removed == 1
+    con = duckdb.connect()
+    for table in ("angles", "cycles", "phase_stats", "profiles", "landmarks", "sync"):
+        rows = con.execute(
+            f"SELECT DISTINCT participant, trial FROM read_parquet('{out}/{table}/*/*.parquet', "
+            "hive_partitioning = true) ORDER BY 1, 2"
+        ).fetchall()
+        assert ("P02", "sprint2") not in rows, table
+        assert ("P03", "sprint1") in rows, table
+    parts = {p.name for p in (out / "participant_stats").iterdir()}
+    assert parts == {"participant=P01", "participant=P02", "participant=P03"}
+    n = pq.read_table(out / "cohort_stats" / "cohort_stats.parquet").column("n_participants")
+    assert max(n.to_pylist()) == 3
+    manifest = pq.read_table(sorted((out / "runs").glob("*.parquet"))[-1]).to_pandas()
+    ran = manifest[manifest.status == "miss"]
+    assert set(ran.source.map(lambda s: Path(s).name)) == {"P03_sprint1.mcap", "P01_sprint1.mcap"}
+
+
+def test_one_bad_trial_does_not_stop_the_others(cold, tmp_path):
+    inputs0, _, _ = cold
+    inputs = tmp_path / "in"
+    shutil.copytree(inputs0, inputs)
+    (inputs / "P02" / "broken.mcap").write_bytes(b"this is not an mcap file")
+    out = tmp_path / "out"
+    summary = runner.run([inputs], out, jobs=1)
+    assert summary.exit_code == runner.EXIT_PARTIAL
+    assert summary.failed == 1 and summary.ok == 4
+    src, err = summary.failures[0]
+    assert src.endswith("broken.mcap") and "broken.mcap" in err and "MCAP" in err
+    manifest = pq.read_table(summary.manifest).to_pandas()
+    failed = manifest[manifest.trial_status == "failed"]
+    assert len(failed) == 1 and "MCAP" in failed.reason.iloc[0]
+
+
+def test_explain_says_hit_or_miss_and_why(cold, capsys):
+    inputs, out, _ = cold
+    assert main(["run", str(inputs), "--out", str(out), "--explain"]) == 0
+    text = capsys.readouterr().out
+    assert "landmarks" in text and "hit" in text and "miss" not in text
+    assert main(["run", str(inputs), "--out", str(out), "--explain", "--config", _cfg(out)]) == 0
+    text = capsys.readouterr().out
+    assert "landmarks    miss  parameters, code version or an upstream input changed" in text
+    assert "sync         hit" in text
+
+
+def _cfg(out: Path) -> str:
+    f = out.parent / "gap.toml"
+    f.write_text("[landmarks]\nmax_gap_frames = 3\n")
+    return str(f)
+
+
+def test_lock_no_wait_refuses_a_second_run(cold, tmp_path):
+    inputs, _, _ = cold
+    out = tmp_path / "out"
+    with runner.output_lock(out):
+        with pytest.raises(LockError):
+            runner.run([inputs], out, jobs=1, wait=False)
+        rc = main(["run", str(inputs), "--out", str(out), "--no-wait", "-q"])
+        assert rc == runner.EXIT_LOCKED
+
+
+def test_cli_run_exit_code_and_summary(cold, tmp_path, capsys):
+    inputs, out, _ = cold
+    assert main(["run", str(inputs), "--out", str(out), "-q"]) == 0
+    err = capsys.readouterr().err
+    assert "trials: 4" in err and "4 unchanged" in err
