@@ -1,0 +1,144 @@
+"""Stage 5: shoulder angles, ISB Euler YXY and Tilt-and-Torsion, one row per frame and method.
+
+From the shoulder rotation ``R = R_trunk.T @ R_humerus`` of the frames stage (right-side
+convention; left trials were mirrored):
+
+========  ======================  ==============  =========================
+method    plane_of_elevation_deg  elevation_deg   internal_rotation_deg
+========  ======================  ==============  =========================
+``yxy``   θ1                      -θ2             θ3
+``tt``    θ1                      -θ2             θ1 + θ3
+========  ======================  ==============  =========================
+
+with (θ1, θ2, θ3) the intrinsic Euler YXY angles on the ISB branch θ2 <= 0
+(:mod:`pipeline.kinematics.angles`). Where the elevation is within
+``plane_undefined_below_deg`` of 0° (or 180°) the plane of elevation (and YXY θ3) is
+undefined: NaN, and ``gimbal_lock`` is True; TT's internal rotation stays defined at 0°
+elevation. With ``unwrap`` the plane of elevation and internal rotation of each method are
+unwrapped over the trial (±360° jumps removed, NaN-aware), so a series crossing ±180° stays
+continuous; elevation is never wrapped.
+
+``landmarks_status`` is the worst status among the landmarks the frame's angles used: the
+trunk definition's landmarks, the acromion, both epicondyles, and the ulnar styloid where the
+humerus used the forearm (``humerus_fallback`` False).
+
+The returned table has no id columns; the runner prepends participant, session, trial,
+sprint, side, and the statistics stage adds phase, cycle, included
+(schemas/tables/angles.json). Rows: every frame for ``yxy``, then every frame for ``tt``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+import pyarrow as pa
+
+from pipeline.kinematics.angles import tt_angles, unwrap_deg, yxy_angles
+from pipeline.mapping import TRUNK_DEFINITIONS
+from pipeline.stages.frames import Frames
+from pipeline.stages.landmarks import STATUS, Landmarks
+
+__all__ = ["METHODS", "PARAMETER_DOCS", "AngleParams", "run", "schema"]
+
+METHODS = ("yxy", "tt")
+
+
+@dataclass(frozen=True)
+class AngleParams:
+    """Parameters of the angles stage (config section ``[angles]``).
+
+    Attributes
+    ----------
+    plane_undefined_below_deg
+        Elevation (deg) within which of 0° or 180° the plane of elevation is undefined
+        (gimbal lock): NaN and flagged. Default 1e-6°.
+    unwrap
+        Unwrap plane of elevation and internal rotation over the trial (default True).
+    """
+
+    plane_undefined_below_deg: float = 1e-6
+    unwrap: bool = True
+
+
+#: One-line documentation of every :class:`AngleParams` field, with its unit.
+PARAMETER_DOCS: dict[str, str] = {
+    "plane_undefined_below_deg": "elevation closer than this to 0 or 180 deg leaves the plane "
+    "of elevation undefined (deg)",
+    "unwrap": "unwrap plane of elevation and internal rotation over the trial (bool)",
+}
+assert set(PARAMETER_DOCS) == {f.name for f in fields(AngleParams)}
+
+
+def schema() -> pa.Schema:
+    """Arrow schema of the table :func:`run` returns (angles.json without id/statistics)."""
+    return pa.schema(
+        [
+            pa.field("frame", pa.int64(), nullable=False),
+            pa.field("time_s", pa.float64(), nullable=False),
+            pa.field("method", pa.string(), nullable=False),
+            pa.field("plane_of_elevation_deg", pa.float64()),
+            pa.field("elevation_deg", pa.float64()),
+            pa.field("internal_rotation_deg", pa.float64()),
+            pa.field("gimbal_lock", pa.bool_(), nullable=False),
+            pa.field("humerus_fallback", pa.bool_(), nullable=False),
+            pa.field("landmarks_status", pa.string(), nullable=False),
+            pa.field("reference_frame", pa.string(), nullable=False),
+        ]
+    )
+
+
+def _used_status(frames: Frames, landmarks: Landmarks) -> np.ndarray:
+    trunk_names = TRUNK_DEFINITIONS[frames.trunk]
+    arm = ("acromion", "lateral_epicondyle", "medial_epicondyle")
+    worst = landmarks.worst_status(trunk_names + arm)
+    styloid = landmarks.status_of("ulnar_styloid")
+    return np.where(frames.fallback, worst, np.maximum(worst, styloid)).astype(np.int8)
+
+
+def run(frames: Frames, landmarks: Landmarks, params: AngleParams = AngleParams()) -> pa.Table:
+    """The angles table (degrees) of one trial, without id columns.
+
+    Parameters
+    ----------
+    frames
+        Output of the frames stage.
+    landmarks
+        Output of the landmarks stage (for ``landmarks_status``), same frames.
+    params
+        :class:`AngleParams`.
+
+    Returns
+    -------
+    pyarrow.Table
+        Columns of :func:`schema`; 2 N rows (``yxy`` block, then ``tt`` block).
+    """
+    r = frames.relative
+    thr = float(params.plane_undefined_below_deg)
+    yxy = yxy_angles(r, gimbal_lock_below_deg=thr)
+    tt = tt_angles(r, plane_undefined_below_deg=thr)
+    series = {
+        "yxy": (yxy[:, 0], 0.0 - yxy[:, 1], yxy[:, 2]),
+        "tt": (tt[:, 0], tt[:, 1], tt[:, 2]),
+    }
+    n = frames.n_frames
+    status = np.array(STATUS, dtype=object)[_used_status(frames, landmarks).astype(np.intp)]
+    blocks: dict[str, list[np.ndarray]] = {k: [] for k in schema().names}
+    for method in METHODS:
+        plane, elevation, rotation = series[method]
+        gimbal = np.isnan(plane) & np.isfinite(elevation)
+        if params.unwrap:
+            plane, rotation = unwrap_deg(plane), unwrap_deg(rotation)
+        blocks["frame"].append(frames.frame)
+        blocks["time_s"].append(frames.time_s)
+        blocks["method"].append(np.full(n, method, dtype=object))
+        blocks["plane_of_elevation_deg"].append(plane)
+        blocks["elevation_deg"].append(elevation)
+        blocks["internal_rotation_deg"].append(rotation)
+        blocks["gimbal_lock"].append(gimbal)
+        blocks["humerus_fallback"].append(frames.fallback)
+        blocks["landmarks_status"].append(status)
+        blocks["reference_frame"].append(np.full(n, frames.reference_frame, dtype=object))
+    sch = schema()
+    arrays = [pa.array(np.concatenate(blocks[f.name]), f.type) for f in sch]
+    return pa.Table.from_arrays(arrays, schema=sch)

@@ -1,0 +1,313 @@
+"""Stage 4: trunk (or wheelchair) and humerus coordinate systems from the landmarks.
+
+Trunk ``"paper"`` (Chénier et al.): y from T12 to C7, x perpendicular to y and to the
+wheelchair mediolateral axis (pointing forward), z = x × y, origin C7. The mediolateral axis
+is ``wheel_centre_right - wheel_centre_left`` *per frame* (after the landmarks stage's
+mirroring of left trials); a frame where a wheel centre is missing (even after the landmarks
+stage's reconstruction and interpolation) has no trunk frame: nothing is invented here.
+
+Trunk ``"wheelchair"``: the wheelchair frame from ``wheelchair_rear_right``,
+``wheelchair_rear_left`` and ``wheelchair_front`` (z right, x forward, y up); angles are
+then humerus relative to the wheelchair.
+
+Glenohumeral centre: ``acromion + R_trunk @ (0, -gh_offset_ratio × inter-acromial distance,
+0)`` (Rab et al. 2002: 0.17 × the inter-acromial distance straight down the trunk y axis).
+
+Humerus (ISB, Wu et al. 2005, right arm): y from the epicondyles' midpoint to GH; by default
+z is perpendicular to y and to the forearm (ulnar styloid to the epicondyles' midpoint). Where
+the elbow flexion is below ``fallback_below_deg`` (or above 180° minus it) the forearm is too
+close to the humerus axis and the epicondyle definition is used (x normal to the GH, EL, EM
+plane); it is also used where the ulnar styloid is missing but the epicondyles are not.
+``fallback`` flags those frames (the two definitions differ by the carrying angle, so the
+humeral rotation can step by a few degrees where a trial switches).
+
+Examples
+--------
+>>> import numpy as np
+>>> from pipeline.stages.landmarks import Landmarks
+>>> names = ("c7", "t12", "acromion", "lateral_epicondyle", "medial_epicondyle",
+...          "ulnar_styloid", "wheel_centre_left", "wheel_centre_right")
+>>> p = np.array([[0, 1.4, 0], [0, 1.0, 0], [0, 1.4, 0.2], [0, 1.1, 0.23], [0, 1.1, 0.17],
+...               [0.25, 1.1, 0.2], [0, 0.3, -0.3], [0, 0.3, 0.3]], dtype=float)[None]
+>>> lm = Landmarks(names, p, np.zeros((1, 8)), [0], [0.0])
+>>> fr = run(lm, "paper", 0.38)
+>>> np.round(fr.relative[0], 6) + 0.0, bool(fr.fallback[0])
+(array([[1., 0., 0.],
+       [0., 1., 0.],
+       [0., 0., 1.]]), False)
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from pipeline.errors import ConfigError, DataQualityError, ShapeError
+from pipeline.kinematics.frames import (
+    DEFAULT_FALLBACK_BELOW_DEG,
+    RAB_GH_RATIO,
+    glenohumeral_from_acromion,
+    humerus_frame,
+    relative_rotation,
+    trunk_frame,
+    wheelchair_frame,
+)
+from pipeline.mapping import HUMERUS_LANDMARKS, TRUNK_DEFINITIONS
+from pipeline.stages.landmarks import MISSING, Landmarks
+
+__all__ = ["PARAMETER_DOCS", "REFERENCE_FRAMES", "FrameParams", "Frames", "run"]
+
+#: Name of the reference frame the angles are expressed in, per trunk definition.
+REFERENCE_FRAMES = {"paper": "trunk", "wheelchair": "wheelchair"}
+_META_KEY = b"ttpipe"
+_MATRICES = ("trunk_rotation", "humerus_rotation", "relative")
+_VECTORS = ("trunk_origin", "humerus_origin")
+
+
+@dataclass(frozen=True)
+class FrameParams:
+    """Parameters of the frames stage (config section ``[frames]``).
+
+    Attributes
+    ----------
+    gh_offset_ratio
+        Glenohumeral centre below the acromion, as a fraction of the inter-acromial distance,
+        along the trunk y axis (-). Default 0.17 (Rab et al. 2002).
+    fallback_below_deg
+        Elbow flexion (deg) below which (or above 180° minus which) the humerus frame uses the
+        epicondyles instead of the forearm. Default 20°: with ~1 mm marker noise on a ~0.25 m
+        forearm, the forearm-humerus plane normal is then known to about
+        ``0.001 / (0.25 sin 20°)`` rad ≈ 0.7°, while it degrades as 1 / sin(flexion) below;
+        in sports-wheelchair propulsion the elbow rarely extends beyond 20° flexion, so most
+        frames keep the forearm definition.
+    inter_acromial_distance_m
+        Inter-acromial distance (m) for the GH estimate; ``None`` (default) uses the trial's
+        (``TrialInfo.inter_acromial_distance_m``).
+    """
+
+    gh_offset_ratio: float = RAB_GH_RATIO
+    fallback_below_deg: float = DEFAULT_FALLBACK_BELOW_DEG
+    inter_acromial_distance_m: float | None = None
+
+
+#: One-line documentation of every :class:`FrameParams` field, with its unit.
+PARAMETER_DOCS: dict[str, str] = {
+    "gh_offset_ratio": "GH below the acromion as a fraction of the inter-acromial distance (-)",
+    "fallback_below_deg": "elbow flexion below which the humerus uses the epicondyles, "
+    "not the forearm (deg)",
+    "inter_acromial_distance_m": "inter-acromial distance for the GH estimate "
+    "(m; null = the trial's metadata)",
+}
+assert set(PARAMETER_DOCS) == {f.name for f in fields(FrameParams)}
+
+
+@dataclass(frozen=True, eq=False)
+class Frames:
+    """Segment frames of one trial (output of the frames stage).
+
+    Rotations are (N, 3, 3) with the segment's x, y, z axes as columns, in the laboratory
+    frame (mirrored to the right side for left trials); origins (N, 3) in metres. NaN where a
+    frame could not be built.
+
+    Attributes
+    ----------
+    trunk_rotation, trunk_origin
+        Trunk (paper definition) or wheelchair frame.
+    humerus_rotation, humerus_origin
+        ISB humerus frame; its origin is the estimated glenohumeral centre.
+    relative
+        ``trunk_rotation.T @ humerus_rotation``: the humerus in the trunk (or wheelchair).
+    fallback
+        (N,) bool: humerus frame built from the epicondyles (no forearm).
+    reference_frame
+        ``"trunk"`` (paper) or ``"wheelchair"``.
+    trunk
+        The trunk definition (``"paper"`` or ``"wheelchair"``).
+    frame, time_s
+        (N,) marker frame numbers and times (s, from the first marker frame).
+    source
+        File the trial came from.
+    """
+
+    trunk_rotation: np.ndarray
+    trunk_origin: np.ndarray
+    humerus_rotation: np.ndarray
+    humerus_origin: np.ndarray
+    relative: np.ndarray
+    fallback: np.ndarray
+    reference_frame: str
+    trunk: str
+    frame: np.ndarray
+    time_s: np.ndarray
+    source: str = "<memory>"
+
+    def __post_init__(self) -> None:
+        n = np.asarray(self.frame).shape[0]
+        for name in _MATRICES:
+            arr = np.ascontiguousarray(getattr(self, name), dtype=np.float64)
+            if arr.shape != (n, 3, 3):
+                raise ShapeError(f"{name} must be ({n}, 3, 3), got {arr.shape}")
+            object.__setattr__(self, name, arr)
+        for name in _VECTORS:
+            arr = np.ascontiguousarray(getattr(self, name), dtype=np.float64)
+            if arr.shape != (n, 3):
+                raise ShapeError(f"{name} must be ({n}, 3), got {arr.shape}")
+            object.__setattr__(self, name, arr)
+        for name, dt in (("fallback", np.bool_), ("frame", np.int64), ("time_s", np.float64)):
+            arr = np.ascontiguousarray(getattr(self, name), dtype=dt)
+            if arr.shape != (n,):
+                raise ShapeError(f"{name} must be ({n},), got {arr.shape}")
+            object.__setattr__(self, name, arr)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.frame.shape[0])
+
+    def to_table(self) -> pa.Table:
+        """Wide table, one row per frame: ``frame, time_s, fallback`` and one float64 column
+        per matrix entry (``relative_r01`` is row 0, column 1) and origin coordinate
+        (``trunk_origin_x``); scalars in the schema metadata (``ttpipe``). Cache-only (no
+        schemas/tables file)."""
+        cols: dict[str, Any] = {
+            "frame": pa.array(self.frame, pa.int64()),
+            "time_s": pa.array(self.time_s, pa.float64()),
+            "fallback": pa.array(self.fallback, pa.bool_()),
+        }
+        for name in _MATRICES:
+            m = getattr(self, name)
+            for i in range(3):
+                for j in range(3):
+                    cols[f"{name}_r{i}{j}"] = pa.array(m[:, i, j], pa.float64())
+        for name in _VECTORS:
+            v = getattr(self, name)
+            for k, axis in enumerate("xyz"):
+                cols[f"{name}_{axis}"] = pa.array(v[:, k], pa.float64())
+        meta = {"stage": "frames", "reference_frame": self.reference_frame,
+                "trunk": self.trunk, "source": self.source}
+        table = pa.table(cols)
+        return table.replace_schema_metadata({_META_KEY: json.dumps(meta).encode()})
+
+    @classmethod
+    def from_table(cls, table: pa.Table) -> Frames:
+        """Inverse of :meth:`to_table`, bit-exact (NaN preserved)."""
+        raw = (table.schema.metadata or {}).get(_META_KEY)
+        meta = json.loads(raw) if raw else {}
+        if meta.get("stage") != "frames":
+            raise ShapeError("table is not a frames-stage table (no 'ttpipe' metadata)")
+
+        def col(name: str) -> np.ndarray:
+            return table.column(name).to_numpy(zero_copy_only=False)
+
+        n = table.num_rows
+        arrays: dict[str, np.ndarray] = {}
+        for name in _MATRICES:
+            m = np.empty((n, 3, 3))
+            for i in range(3):
+                for j in range(3):
+                    m[:, i, j] = col(f"{name}_r{i}{j}")
+            arrays[name] = m
+        for name in _VECTORS:
+            arrays[name] = np.stack([col(f"{name}_{a}") for a in "xyz"], axis=1)
+        return cls(
+            **arrays,
+            fallback=col("fallback").astype(bool),
+            reference_frame=meta["reference_frame"],
+            trunk=meta["trunk"],
+            frame=col("frame").astype(np.int64),
+            time_s=col("time_s").astype(np.float64),
+            source=meta.get("source", "<memory>"),
+        )
+
+
+def _unbuildable(landmarks: Landmarks, needed: tuple[str, ...], what: str) -> DataQualityError:
+    never = [n for n in needed if (landmarks.status_of(n) == MISSING).all()]
+    if never:
+        problem = f"cannot build the {what}: landmark(s) {', '.join(never)} missing in every frame"
+        return DataQualityError(landmarks.source, ", ".join(never), problem)
+    problem = (
+        f"cannot build the {what}: landmarks {', '.join(needed)} are never all available "
+        "(or are degenerate) in the same frame"
+    )
+    return DataQualityError(landmarks.source, ", ".join(needed), problem)
+
+
+def run(
+    landmarks: Landmarks,
+    trunk: str,
+    inter_acromial_distance_m: float,
+    params: FrameParams = FrameParams(),
+) -> Frames:
+    """Build the trunk/wheelchair and humerus frames and the shoulder rotation per frame.
+
+    Parameters
+    ----------
+    landmarks
+        Output of the landmarks stage (right side; left trials already mirrored).
+    trunk
+        ``"paper"`` (C7, T12, wheel centres) or ``"wheelchair"`` (rear and front markers).
+    inter_acromial_distance_m
+        The trial's inter-acromial distance (m); ``params.inter_acromial_distance_m``
+        overrides it when not ``None``.
+    params
+        :class:`FrameParams`.
+
+    Returns
+    -------
+    Frames
+
+    Raises
+    ------
+    ConfigError
+        Unknown trunk definition, or a non-positive inter-acromial distance / offset ratio.
+    DataQualityError
+        The trunk or the humerus frame cannot be built in any frame; names the file and
+        the landmark(s) concerned.
+    """
+    if trunk not in TRUNK_DEFINITIONS:
+        raise ConfigError("frames.trunk", f"must be one of {sorted(TRUNK_DEFINITIONS)}, got {trunk!r}")
+    iad = params.inter_acromial_distance_m
+    iad = float(inter_acromial_distance_m if iad is None else iad)
+    if not (np.isfinite(iad) and iad > 0):
+        raise ConfigError("frames.inter_acromial_distance_m", f"must be a positive distance (m), got {iad}")
+    ratio = float(params.gh_offset_ratio)
+    if not (np.isfinite(ratio) and ratio >= 0):
+        raise ConfigError("frames.gh_offset_ratio", f"must be a non-negative ratio, got {ratio}")
+    g = landmarks.get
+    if trunk == "paper":
+        r_trunk, o_trunk = trunk_frame(
+            g("c7"), g("t12"), g("wheel_centre_right") - g("wheel_centre_left")
+        )
+    else:
+        r_trunk, o_trunk = wheelchair_frame(
+            g("wheelchair_rear_right"), g("wheelchair_rear_left"), g("wheelchair_front")
+        )
+    if landmarks.n_frames and not np.isfinite(r_trunk).all(axis=(1, 2)).any():
+        raise _unbuildable(landmarks, TRUNK_DEFINITIONS[trunk], f"{REFERENCE_FRAMES[trunk]} frame")
+    gh = glenohumeral_from_acromion(g("acromion"), r_trunk, np.array([0.0, -ratio * iad, 0.0]))
+    el, em, us = g("lateral_epicondyle"), g("medial_epicondyle"), g("ulnar_styloid")
+    # no ulnar styloid: a point on the humerus axis makes the elbow straight -> epicondyles
+    no_us = ~np.isfinite(us).all(axis=1)
+    mid = 0.5 * (el + em)
+    us = np.where(no_us[:, None], 2.0 * mid - gh, us)
+    r_hum, o_hum, fallback = humerus_frame(gh, el, em, us, params.fallback_below_deg)
+    if landmarks.n_frames and not np.isfinite(r_hum).all(axis=(1, 2)).any():
+        needed = ("acromion",) + HUMERUS_LANDMARKS[1:3] + TRUNK_DEFINITIONS[trunk]
+        raise _unbuildable(landmarks, needed, "humerus frame")
+    fallback &= np.isfinite(r_hum).all(axis=(1, 2))
+    return Frames(
+        trunk_rotation=r_trunk,
+        trunk_origin=o_trunk,
+        humerus_rotation=r_hum,
+        humerus_origin=o_hum,
+        relative=relative_rotation(r_trunk, r_hum),
+        fallback=fallback,
+        reference_frame=REFERENCE_FRAMES[trunk],
+        trunk=trunk,
+        frame=landmarks.frame,
+        time_s=landmarks.time_s,
+        source=landmarks.source,
+    )

@@ -1,0 +1,327 @@
+"""Landmarks stage (and the NaN-aware low-pass) on synthetic trials with closed-form truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow as pa
+import pytest
+from scipy import signal
+from scipy.spatial.transform import Rotation
+
+from pipeline.errors import ConfigError, DataQualityError
+from pipeline.filters import lowpass, padding_samples
+from pipeline.io.trial import MarkerStream, Trial, TrialInfo
+from pipeline.mapping import MarkerMapping
+from pipeline.stages import landmarks as stage
+from pipeline.stages.landmarks import (
+    INTERPOLATED,
+    MISSING,
+    OBSERVED,
+    RECONSTRUCTED,
+    STATUS,
+    LandmarkParams,
+    Landmarks,
+)
+
+RATE = 120.0
+CLUSTER_LOCAL = np.array([[0.0, 0.0, 0.0], [0.08, 0.01, 0.0], [0.01, 0.07, 0.0], [0.02, 0.02, 0.06]])
+LANDMARK_LOCAL = np.array([0.03, -0.12, 0.02])  # medial epicondyle in the cluster frame
+
+
+def _trial(labels, positions, side="right", source="synth.mcap") -> Trial:
+    n = positions.shape[0]
+    ms = MarkerStream(
+        tuple(labels), positions, np.arange(n) + 100, np.arange(n) * 8_333_333 + 5_000,
+        np.arange(n), RATE,
+    )
+    return Trial(TrialInfo("P01", side=side), ms, source=source)
+
+
+def _cluster_trial(n=200, seed=1):
+    """A 4-marker cluster moved by known rotations, carrying a landmark with its own marker."""
+    rot = Rotation.from_rotvec(
+        np.cumsum(np.random.default_rng(seed).normal(0, 0.05, (n, 3)), axis=0)
+    ).as_matrix()
+    trans = np.stack([np.linspace(0, 2, n), np.sin(np.linspace(0, 3, n)), np.full(n, 1.0)], 1)
+    cl = np.einsum("nij,kj->nki", rot, CLUSTER_LOCAL) + trans[:, None]
+    lm = np.einsum("nij,j->ni", rot, LANDMARK_LOCAL) + trans
+    pos = np.concatenate([cl, lm[:, None]], axis=1)
+    mapping = MarkerMapping.from_dict(
+        {
+            "landmarks": {"medial_epicondyle": "EM"},
+            "clusters": {"arm": {"markers": ["A1", "A2", "A3", "A4"],
+                                 "landmarks": ["medial_epicondyle"]}},
+        }
+    )
+    return pos, lm, mapping, ("A1", "A2", "A3", "A4", "EM")
+
+
+def test_cluster_reconstructs_hidden_landmark_exactly():
+    pos, truth, mapping, labels = _cluster_trial()
+    pos[50:120, 4] = np.nan  # landmark hidden for 70 frames (> max_gap_frames)
+    pos[60:70, 1] = np.nan  # one cluster marker also hidden: 3 of 4 remain
+    lm = stage.run(_trial(labels, pos), mapping)
+    got = lm.get("medial_epicondyle")
+    np.testing.assert_allclose(got, truth, atol=1e-9, rtol=0)
+    st = lm.status_of("medial_epicondyle")
+    assert (st[50:120] == RECONSTRUCTED).all() and (st[:50] == OBSERVED).all()
+    assert lm.fractions()["medial_epicondyle"]["reconstructed"] == pytest.approx(70 / 200)
+
+
+def test_stored_calibration_used_when_landmark_never_seen():
+    pos, truth, _, labels = _cluster_trial()
+    pos[:, 4] = np.nan
+    ref = {f"A{k + 1}": tuple(CLUSTER_LOCAL[k] + 0.5) for k in range(4)}  # any common frame
+    mapping = MarkerMapping.from_dict(
+        {
+            "landmarks": {},
+            "clusters": {"arm": {"markers": list(ref), "landmarks": ["medial_epicondyle"],
+                                 "reference": ref,
+                                 "calibration": {"medial_epicondyle": tuple(LANDMARK_LOCAL + 0.5)}}},
+        }
+    )
+    lm = stage.run(_trial(labels, pos), mapping)
+    np.testing.assert_allclose(lm.get("medial_epicondyle"), truth, atol=1e-9, rtol=0)
+    assert (lm.status_of("medial_epicondyle") == RECONSTRUCTED).all()
+
+
+def test_too_few_cluster_markers_or_bad_fit_gives_missing():
+    pos, truth, mapping, labels = _cluster_trial()
+    pos[50:120, 4] = np.nan
+    pos[80:90, 1:3] = np.nan  # only 2 cluster markers: no fit
+    pos[100, 0] += 0.05  # one marker 5 cm off: RMS residual > 1 cm -> rejected
+    lm = stage.run(_trial(labels, pos), mapping, LandmarkParams(max_gap_frames=0))
+    st = lm.status_of("medial_epicondyle")
+    assert (st[80:90] == MISSING).all() and st[100] == MISSING
+    assert np.isnan(lm.get("medial_epicondyle")[80:90]).all()
+    keep = st == RECONSTRUCTED
+    np.testing.assert_allclose(lm.get("medial_epicondyle")[keep], truth[keep], atol=1e-9)
+
+
+def _line_trial(n=100):
+    t = np.arange(n, dtype=float)
+    c7 = np.stack([0.01 * t, 0.5 - 0.002 * t, 1.2 + 0.003 * t], 1)  # straight line
+    t12 = c7 + [0.0, 0.0, -0.35]
+    return np.stack([c7, t12], 1), MarkerMapping.from_dict(
+        {"landmarks": {"c7": "C7", "t12": "T12"}}
+    )
+
+
+def test_short_gap_interpolated_exactly_long_gap_and_edges_missing():
+    pos, mapping = _line_trial()
+    truth = pos.copy()
+    pos[10:15, 0] = np.nan  # 5 frames: filled
+    pos[40:60, 0] = np.nan  # 20 frames: stays missing
+    pos[:3, 1] = np.nan  # leading gap: not bounded, stays missing
+    lm = stage.run(_trial(("C7", "T12"), pos), mapping)
+    np.testing.assert_allclose(lm.get("c7")[10:15], truth[10:15, 0], atol=1e-12)
+    assert (lm.status_of("c7")[10:15] == INTERPOLATED).all()
+    assert np.isnan(lm.get("c7")[40:60]).all() and (lm.status_of("c7")[40:60] == MISSING).all()
+    assert (lm.status_of("t12")[:3] == MISSING).all()
+    frac = lm.fractions()["c7"]
+    assert frac == pytest.approx(
+        {"observed": 0.75, "reconstructed": 0.0, "interpolated": 0.05, "missing": 0.2}
+    )
+    worst = lm.worst_status(["c7", "t12"])
+    assert worst[0] == MISSING and worst[12] == INTERPOLATED and worst[30] == OBSERVED
+
+
+def test_cubic_gap_is_exact_for_a_cubic_trajectory():
+    t = np.arange(80, dtype=float) / RATE
+    x = 0.3 + 0.5 * t - 2.0 * t**2 + 1.5 * t**3
+    pos = np.stack([np.stack([x, x * 0, x * 0 + 1], 1), np.stack([x, x * 0, x * 0 + 0.6], 1)], 1)
+    truth = pos[:, 0].copy()
+    pos[30:38, 0] = np.nan
+    lm = stage.run(_trial(("C7", "T12"), pos), _line_trial()[1])
+    np.testing.assert_allclose(lm.get("c7"), truth, atol=1e-12)
+
+
+def test_nan_frames_propagate_and_codes():
+    assert STATUS == ("observed", "reconstructed", "interpolated", "missing")
+    assert (OBSERVED, RECONSTRUCTED, INTERPOLATED, MISSING) == (0, 1, 2, 3)
+    pos, mapping = _line_trial()
+    pos[20:40] = np.nan  # every marker lost for 20 frames
+    lm = stage.run(_trial(("C7", "T12"), pos), mapping)
+    assert np.isnan(lm.positions[20:40]).all()
+    assert (lm.status[20:40] == MISSING).all() and lm.status.dtype == np.int8
+    assert np.isfinite(lm.positions[:20]).all()
+
+
+def _chair_trial(n=60, seed=3):
+    """Right-side landmarks and wheel centres, chair yawed and moving, plus mirror plane."""
+    rng = np.random.default_rng(seed)
+    yaw = np.linspace(0.0, 0.4, n)
+    base = np.stack([np.linspace(0, 3, n), 0.1 * np.sin(yaw), np.zeros(n)], 1)
+    rz = Rotation.from_euler("z", yaw[:, None]).as_matrix()
+    local = {  # chair frame: x forward, y left, z up
+        "WL": [0, 0.3, 0.3], "WR": [0, -0.3, 0.3], "C7": [-0.1, -0.02, 1.0],
+        "T12": [-0.12, -0.02, 0.65], "AC": [0.0, -0.2, 0.95], "EL": [0.05, -0.27, 0.7],
+        "EM": [0.07, -0.2, 0.7], "US": [0.3, -0.25, 0.65],
+    }
+    labels = tuple(local)
+    pos = np.stack([np.einsum("nij,j->ni", rz, local[k]) + base for k in labels], 1)
+    pos[:, 2:] += rng.normal(0, 0.02, (n, len(labels) - 2, 3))  # arm moves
+    mapping = MarkerMapping.from_dict(
+        {"landmarks": {"wheel_centre_left": "WL", "wheel_centre_right": "WR", "c7": "C7",
+                       "t12": "T12", "acromion": "AC", "lateral_epicondyle": "EL",
+                       "medial_epicondyle": "EM", "ulnar_styloid": "US"}}
+    )
+    return labels, pos, mapping
+
+
+def _reflect(pos, point, normal):
+    d = np.einsum("nlk,nk->nl", pos - point[:, None], normal)
+    return pos - 2 * d[..., None] * normal[:, None]
+
+
+def test_left_trial_is_mirrored_and_wheel_names_swap():
+    labels, pos, mapping = _chair_trial()
+    wl, wr = pos[:, 0].copy(), pos[:, 1].copy()
+    point = (wl + wr) / 2
+    normal = (wr - wl) / np.linalg.norm(wr - wl, axis=1, keepdims=True)
+    left = _reflect(pos, point, normal)  # what a left-side recording of the same motion is
+    # In the left recording, the image of the left wheel centre is on the right
+    left_labels = ("WR_", "WL_") + labels[2:]
+    left_mapping = MarkerMapping.from_dict(
+        {"landmarks": {**{k: v for k, v in mapping.landmarks.items()
+                          if not k.startswith("wheel")},
+                       "wheel_centre_left": "WL_", "wheel_centre_right": "WR_"}}
+    )
+    right_lm = stage.run(_trial(labels, pos), mapping)
+    left_lm = stage.run(_trial(left_labels, left, side="left"), left_mapping)
+    assert left_lm.mirrored and left_lm.side == "left" and not right_lm.mirrored
+    assert left_lm.names == right_lm.names
+    np.testing.assert_allclose(left_lm.positions, right_lm.positions, atol=1e-12)
+
+
+def test_left_trial_median_plane_used_where_wheel_centres_missing():
+    labels, pos, mapping = _chair_trial()
+    pos[:, :2] = pos[0, :2]  # chair still: one plane for the whole trial
+    truth = _reflect(pos, (pos[:, 0] + pos[:, 1]) / 2, np.tile([0.0, -1.0, 0.0], (len(pos), 1)))
+    pos[10:40, 0] = np.nan  # left wheel centre lost (too long to interpolate)
+    lm = stage.run(_trial(labels, pos, side="left"), mapping)
+    body = [lm.index(n) for n in ("c7", "acromion", "ulnar_styloid")]
+    np.testing.assert_allclose(lm.positions[:, body], truth[:, [2, 4, 7]], atol=1e-12)
+    # the recorded left wheel centre is now the right one, with its gap
+    assert (lm.status_of("wheel_centre_right")[10:40] == MISSING).all()
+
+
+def test_left_trial_without_any_wheel_reference_is_an_error():
+    pos, mapping = _line_trial()
+    with pytest.raises(DataQualityError, match="synth.mcap.*mirrored"):
+        stage.run(_trial(("C7", "T12"), pos, side="left"), mapping)
+
+
+def test_bad_inputs_raise_data_quality_errors_naming_file_and_marker():
+    pos, mapping = _line_trial()
+    with pytest.raises(DataQualityError, match=r"synth\.mcap.*NaN") as exc:
+        stage.run(_trial(("C7", "T12"), np.full_like(pos, np.nan)), mapping)
+    assert exc.value.file == "synth.mcap"
+    mm = pos * 1000.0  # millimetres declared as metres
+    with pytest.raises(DataQualityError, match="C7|T12") as exc:
+        stage.run(_trial(("C7", "T12"), mm), mapping)
+    assert "100 m" in exc.value.problem
+    cm = pos.copy()
+    cm[:, 1] = cm[:, 0] + [0.0, 0.0, -35.0]  # C7-T12 35 m apart
+    with pytest.raises(DataQualityError, match="c7-t12") as exc:
+        stage.run(_trial(("C7", "T12"), cm), mapping)
+    assert exc.value.channel == "T12"
+
+
+def test_landmark_never_seen_stays_missing_without_error():
+    pos, mapping = _line_trial()
+    pos[:, 1] = np.nan
+    lm = stage.run(_trial(("C7", "T12"), pos), mapping)
+    assert (lm.status_of("t12") == MISSING).all()
+    assert lm.fractions()["t12"]["missing"] == 1.0
+
+
+def test_table_round_trip_is_exact_and_matches_schema():
+    pos, truth, mapping, labels = _cluster_trial(n=50)
+    pos[10:40, 4] = np.nan
+    pos[5, :] = np.nan
+    labels2, pos2, mapping2 = _chair_trial(n=50)
+    lm = stage.run(_trial(labels2, pos2, side="left"), mapping2)
+    lm = Landmarks(lm.names, lm.positions, lm.status, lm.frame, lm.time_s, lm.side, lm.mirrored,
+                   lm.source)
+    pos3 = lm.positions.copy()
+    pos3[3:7, 2] = np.nan
+    lm = Landmarks(lm.names, pos3, np.where(np.isnan(pos3[..., 0]), MISSING, lm.status),
+                   lm.frame, lm.time_s, lm.side, lm.mirrored, lm.source)
+    table = lm.to_table()
+    back = Landmarks.from_table(table)
+    assert back.names == lm.names and back.side == "left" and back.mirrored
+    for attr in ("positions", "status", "frame", "time_s"):
+        np.testing.assert_array_equal(getattr(back, attr), getattr(lm, attr))
+    assert back.positions.tobytes() == lm.positions.tobytes()  # bit-exact, NaN included
+    shuffled = table.take(np.random.default_rng(0).permutation(table.num_rows))
+    again = Landmarks.from_table(shuffled)  # e.g. a dataset read back in another row order
+    assert again.positions.tobytes() == lm.positions.tobytes()
+    np.testing.assert_array_equal(again.status, lm.status)
+    tables = pytest.importorskip("pipeline.io.tables")
+    n = table.num_rows
+    ids = {"participant": pa.array(["P01"] * n), "session": pa.array(["1"] * n),
+           "trial": pa.array(["1"] * n), "sprint": pa.array([1] * n, pa.int32()),
+           "side": pa.array(["left"] * n)}
+    full = pa.table({**ids, **{c: table.column(c) for c in table.column_names}})
+    full = full.replace_schema_metadata(table.schema.metadata)
+    conformed = tables.conform(full, "landmarks")
+    assert Landmarks.from_table(conformed).positions.tobytes() == lm.positions.tobytes()
+
+
+def test_lowpass_matches_scipy_on_finite_runs_and_keeps_nan():
+    rng = np.random.default_rng(0)
+    x = np.cumsum(rng.normal(size=(300, 3)), axis=0)
+    x[100:105] = np.nan
+    x[200:210] = np.nan
+    x[110:120] = x[110:120]  # a 95-frame run and a 90-frame run, plus a short one below
+    x[230:232] = np.nan  # leaves a 20-frame run 210..230 (> 15 padding) and 232..300
+    x[290:292] = np.nan  # leaves a short 8-frame run at the end
+    sos = signal.butter(4, 6.0, fs=RATE, output="sos")
+    y = lowpass(x, RATE, 6.0, 4)
+    np.testing.assert_array_equal(np.isnan(y), np.isnan(x))
+    for a, b in ((0, 100), (105, 200), (210, 230), (232, 290)):
+        np.testing.assert_allclose(y[a:b], signal.sosfiltfilt(sos, x[a:b], axis=0), atol=1e-12)
+    assert padding_samples(4) == 15
+    np.testing.assert_array_equal(y[292:], x[292:])  # too short to filter: unfiltered
+    with pytest.raises(ConfigError, match="lowpass_hz"):
+        lowpass(x, RATE, 70.0)
+
+
+def test_lowpass_in_stage_preserves_slow_motion():
+    t = np.arange(600) / RATE
+    c7 = np.stack([0.1 * np.sin(2 * np.pi * 0.5 * t), t * 0, t * 0 + 1.2], 1)
+    noisy = c7 + np.random.default_rng(1).normal(0, 0.002, c7.shape)
+    pos = np.stack([noisy, c7 - [0, 0, 0.35]], 1)
+    lm = stage.run(_trial(("C7", "T12"), pos), _line_trial()[1],
+                   LandmarkParams(lowpass_hz=6.0))
+    raw_err = np.sqrt(np.mean((noisy - c7)[60:-60] ** 2))
+    filt_err = np.sqrt(np.mean((lm.get("c7") - c7)[60:-60] ** 2))
+    assert filt_err < raw_err / 3
+
+
+def test_parameter_docs_cover_every_field():
+    from dataclasses import fields
+
+    assert set(stage.PARAMETER_DOCS) == {f.name for f in fields(LandmarkParams)}
+    assert all(stage.PARAMETER_DOCS.values())
+
+
+def test_other_landmarks_of_a_cluster_join_the_fit():
+    pos, truth, _, labels = _cluster_trial()
+    n = len(pos)
+    rot = Rotation.from_rotvec(
+        np.cumsum(np.random.default_rng(1).normal(0, 0.05, (n, 3)), axis=0)
+    ).as_matrix()
+    lateral = pos[:, 4] + np.einsum("nij,j->ni", rot, [0.0, 0.0, 0.06])  # rigid partner
+    pos = np.concatenate([pos, lateral[:, None]], axis=1)
+    pos[50:120, 4] = np.nan  # medial hidden
+    pos[60:70, 1:3] = np.nan  # only 2 plate markers left: the lateral epicondyle is the 3rd
+    mapping = MarkerMapping.from_dict(
+        {"landmarks": {"medial_epicondyle": "EM", "lateral_epicondyle": "EL"},
+         "clusters": {"arm": {"markers": ["A1", "A2", "A3", "A4"],
+                              "landmarks": ["lateral_epicondyle", "medial_epicondyle"]}}}
+    )
+    lm = stage.run(_trial(labels + ("EL",), pos), mapping, LandmarkParams(max_gap_frames=0))
+    assert (lm.status_of("medial_epicondyle")[50:120] == RECONSTRUCTED).all()
+    np.testing.assert_allclose(lm.get("medial_epicondyle"), truth, atol=1e-9, rtol=0)
