@@ -5,14 +5,14 @@ sees markers with 1 mm Gaussian noise per coordinate, occlusions, cluster recons
 for left trials, mirroring. Figures are printed (``pytest -s``) and recorded as junit
 properties. Two landmark settings are measured: the defaults (no filter) and a 10 Hz
 zero-lag low-pass (``lowpass_hz=10``, the setting we recommend for 1 mm marker noise). The
-spec's bounds (TT plane/elevation <= 1 deg, TT rotation <= 2 deg, reconstructed arm
-landmarks <= 2 mm) are asserted for the low-pass setting; the defaults are held to the
-figures measured when this test was written, with a margin (see each assertion).
+spec's angle bounds (TT plane/elevation <= 1 deg, TT rotation <= 2 deg) are asserted for
+both settings; the landmark bound (reconstructed landmarks <= 2 mm) for the low-pass setting.
 
-Why the defaults are noisier: the far (left) wheel centre is rebuilt from a 7 cm chair plate
-plus the near wheel centre, 0.8 m away; the per-frame fit's rotation noise becomes ~13 mm at
-the far centre, tilting the mediolateral axis (~1 deg) and hence the trunk frame. With true
-wheel centres the unfiltered plane-of-elevation error halves (0.96 -> 0.50 deg, P01 seed 1).
+Why unfiltered reconstruction exceeds 2 mm: with 1 mm noise per coordinate an *observed*
+marker already has 1.7 mm of 3-D error, and the ulnar styloid is rebuilt from a 3-marker
+forearm plate ~15 cm away (lever arm): 3.4 mm unfiltered, 1.6 mm with the 10 Hz low-pass.
+The chair's markers are spread over its frame, so the far wheel centre, 0.8 m away, is
+rebuilt to 2.5 mm unfiltered (1 mm filtered).
 """
 
 from __future__ import annotations
@@ -86,11 +86,9 @@ def _angle_errors(sim, table, statuses=("observed", "reconstructed", "interpolat
     return out
 
 
-#: bounds (deg) per setting: spec bounds with the filter; measured defaults + margin
-#: (measured unfiltered on seven simulated trials: plane 0.85-1.00, elevation 0.39-0.45,
-#: rotation 0.88-1.04 deg; with 10 Hz: plane 0.39-0.46, elevation 0.18-0.27, rotation
-#: 0.38-0.51 deg)
-ANGLE_BOUNDS = {"default": (1.25, 1.0, 2.0), "lowpass10": (1.0, 1.0, 2.0)}
+#: bounds (deg) per setting: the spec's, for both (measured on P03 sprint 2 seed 11:
+#: unfiltered plane 0.50, elevation 0.37, rotation 0.61; with 10 Hz 0.19, 0.17, 0.28)
+ANGLE_BOUNDS = {"default": (1.0, 1.0, 2.0), "lowpass10": (1.0, 1.0, 2.0)}
 
 
 @pytest.mark.parametrize("setting", list(SETTINGS))
@@ -140,10 +138,10 @@ def _reconstruction_errors(sim, lm):
     return out
 
 
-#: 3-D RMS bounds (m). Measured unfiltered: arm 1.4-3.4 mm (the 3-marker forearm plate
-#: limits the ulnar styloid), far wheel centre 12-15 mm; with 10 Hz: arm 0.7-1.5 mm, far
-#: wheel centre 4-6.5 mm (lever-arm limited, see the module docstring).
-LANDMARK_BOUNDS = {"default": (0.0035, 0.016), "lowpass10": (0.002, 0.008)}
+#: 3-D RMS bounds (m): (arm landmarks, far wheel centre). Measured unfiltered: arm 1.7-3.4 mm
+#: (the 3-marker forearm plate limits the ulnar styloid), far wheel centre 2.5 mm; with 10 Hz:
+#: arm 0.6-1.6 mm, far wheel centre 1.0 mm (see the module docstring).
+LANDMARK_BOUNDS = {"default": (0.004, 0.003), "lowpass10": (0.002, 0.002)}
 
 
 @pytest.mark.parametrize("setting", list(SETTINGS))

@@ -141,7 +141,9 @@ def test_clusters_are_rigid_with_the_landmarks_they_carry(right):
                 d = np.linalg.norm(pts[i] - pts[j], axis=1)
                 assert np.ptp(d) < 1e-9, (name, i, j)
                 if i < len(c["markers"]) and j < len(c["markers"]):
-                    assert 0.045 < d[0] < 0.11, (name, i, j, d[0])
+                    # segment plates: 5-10 cm; the chair's markers spread over its frame
+                    hi = 0.9 if name == "wheelchair" else 0.11
+                    assert 0.045 < d[0] < hi, (name, i, j, d[0])
         assert len(c["markers"]) in (3, 4)
         cen = np.mean([p[0] for p in pts[: len(c["markers"])]], axis=0)
         sv = np.linalg.svd(np.array([p[0] for p in pts[: len(c["markers"])]]) - cen,

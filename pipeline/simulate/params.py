@@ -136,9 +136,13 @@ def participant_params(participant: str, seed: int) -> ParticipantParams:
     arm = _plate(rng, 4, np.array([0.0, -0.5 * humerus, arm_off]), normal_axis=2)
     fa_off = u(0.03, 0.05)
     fore = _plate(rng, 3, np.array([0.0, -0.55 * forearm, fa_off]), normal_axis=2)
-    # chair cluster: on the right side frame tube, ahead of and above the rear axle, 3-5 cm
-    # outside it (-y is outward for the right side in the chair frame: x fwd, y left, z up)
-    chair = _plate(rng, 4, np.array([0.25, -u(0.03, 0.05), 0.12]), normal_axis=1)
+    # chair cluster: markers spread over the chair frame as labs place them (right rear frame
+    # tube, right front frame, top of the right backrest post, centre of the footrest), so the
+    # far wheel centre, 0.8 m away, is rebuilt with a small lever-arm error (chair frame: x fwd,
+    # y left, z up, origin right rear wheel centre; -y is outward on the right side)
+    chair = np.array(
+        [[0.0, -0.04, 0.18], [0.38, -0.05, 0.05], [-0.06, -0.03, 0.42], [0.50, 0.38, -0.10]]
+    ) + rng.uniform(-0.01, 0.01, (4, 3))
     ang = np.deg2rad(np.array([0.0, 120.0, 240.0]) + rng.uniform(-10, 10, 3))
     rad = rng.uniform(0.05, 0.058, 3)
     wheel = np.stack([rad * np.cos(ang), -u(0.03, 0.05) * np.ones(3), rad * np.sin(ang)], axis=1)
