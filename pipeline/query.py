@@ -1,0 +1,212 @@
+"""Read-only SQL over a run's output tables, with DuckDB in-process.
+
+Every output dataset found in ``OUT`` (``angles``, ``cycles``, ``phase_stats``,
+``participant_stats``, ``cohort_stats``, ``profiles``, ``landmarks``, ``sync``, ``runs``) is a
+view of that name over ``read_parquet([...its files...], hive_partitioning=true)``, so the
+partition columns (``participant``) come back as columns (strings, never auto-cast).
+
+Safety, in three layers:
+
+1. only one statement, and only ``SELECT`` (including ``WITH``, ``DESCRIBE``...) or
+   ``EXPLAIN``: ``COPY``, ``ATTACH``, ``INSTALL``, ``LOAD``, ``CREATE``, ``SET``, ``PRAGMA``...
+   are refused with :class:`QueryError` before anything runs;
+2. the in-memory connection may read exactly the dataset files (``allowed_paths``) with
+   ``enable_external_access = false`` (no other file, no network, no extension loading);
+3. ``lock_configuration = true`` once the views exist, so SQL cannot undo (2).
+
+Results are returned as Arrow; files are written by our code (atomically), never by SQL.
+
+Examples
+--------
+>>> t = query("out", "SELECT participant, count(*) AS n FROM cycles GROUP BY ALL")  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pyarrow as pa
+
+from pipeline.errors import TtpipeError
+
+__all__ = ["TABLES", "QueryError", "connect", "discover_tables", "format_table", "query"]
+
+#: Datasets registered as views, when present in OUT.
+TABLES = (
+    "angles",
+    "cycles",
+    "phase_stats",
+    "participant_stats",
+    "cohort_stats",
+    "profiles",
+    "landmarks",
+    "sync",
+    "runs",
+)
+
+
+class QueryError(TtpipeError):
+    """A query that is refused (not read-only) or fails (SQL error), or an unusable OUT."""
+
+    def __init__(self, out_dir: str | os.PathLike[str], problem: str) -> None:
+        self.out_dir = str(out_dir)
+        self.problem = problem
+        super().__init__(f"{self.out_dir}: {problem}")
+
+
+def discover_tables(out_dir: str | os.PathLike[str]) -> dict[str, list[Path]]:
+    """Parquet files of each known dataset under ``out_dir`` (hidden files and folders,
+    e.g. temporary files of an unfinished write or ``.ttpipe/``, are skipped)."""
+    out = Path(out_dir)
+    found: dict[str, list[Path]] = {}
+    for name in TABLES:
+        root = out / name
+        if not root.is_dir():
+            continue
+        files = sorted(
+            p.resolve()
+            for p in root.rglob("*.parquet")
+            if p.is_file() and not any(part.startswith(".") for part in p.relative_to(root).parts)
+        )
+        if files:
+            found[name] = files
+    return found
+
+
+_ALLOWED_STATEMENTS = ("SELECT", "EXPLAIN")
+
+
+def _sql_literal(s: str) -> str:
+    return "'" + s.replace("'", "''") + "'"
+
+
+def connect(out_dir: str | os.PathLike[str]):  # -> duckdb.DuckDBPyConnection
+    """A locked, read-only in-memory DuckDB connection with one view per dataset."""
+    import duckdb
+
+    out = Path(out_dir)
+    if not out.is_dir():
+        raise QueryError(out, "no such output directory")
+    tables = discover_tables(out)
+    con = duckdb.connect(
+        ":memory:",
+        config={
+            "autoinstall_known_extensions": "false",
+            "autoload_known_extensions": "false",
+        },
+    )
+    try:
+        paths = [str(p) for files in tables.values() for p in files]
+        if paths:
+            con.execute(f"SET allowed_paths = [{', '.join(_sql_literal(p) for p in paths)}]")
+        con.execute("SET enable_external_access = false")
+        for name, files in tables.items():
+            lst = ", ".join(_sql_literal(str(p)) for p in files)
+            con.execute(
+                f"CREATE VIEW {name} AS SELECT * FROM read_parquet([{lst}], "
+                "hive_partitioning = true, hive_types_autocast = false, union_by_name = true)"
+            )
+        con.execute("SET lock_configuration = true")
+    except duckdb.Error as exc:
+        con.close()
+        raise QueryError(out, f"cannot open the output tables: {exc}") from None
+    return con
+
+
+def _check_read_only(out: Path, sql: str) -> None:
+    import duckdb
+
+    try:
+        statements = duckdb.extract_statements(sql)
+    except duckdb.Error as exc:
+        raise QueryError(out, f"SQL error: {_first_line(exc)}") from None
+    if len(statements) != 1:
+        raise QueryError(out, f"expected exactly one SQL statement, got {len(statements)}")
+    kind = statements[0].type.name
+    if kind not in _ALLOWED_STATEMENTS:
+        raise QueryError(
+            out,
+            f"refused: {kind} statements are not allowed (read-only: only SELECT/WITH/EXPLAIN; "
+            "use --csv or --parquet to save a result)",
+        )
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def query(out_dir: str | os.PathLike[str], sql: str) -> pa.Table:
+    """Run one read-only SQL statement over the output tables of ``out_dir``.
+
+    Parameters
+    ----------
+    out_dir
+        A ``ttpipe run`` output directory.
+    sql
+        One ``SELECT`` (or ``WITH ... SELECT``, ``DESCRIBE``, ``EXPLAIN``) statement; the views
+        are named after the datasets (:data:`TABLES`).
+
+    Returns
+    -------
+    pyarrow.Table
+
+    Raises
+    ------
+    QueryError
+        Refused statement, SQL error (message from DuckDB, with the available views), or a
+        missing directory.
+    """
+    import duckdb
+
+    out = Path(out_dir)
+    _check_read_only(out, sql)
+    con = connect(out)
+    try:
+        rel = con.sql(sql)
+        if rel is None:  # a statement without a result
+            return pa.table({})
+        return rel.to_arrow_table()
+    except duckdb.CatalogException as exc:
+        have = ", ".join(discover_tables(out)) or "none"
+        raise QueryError(out, f"SQL error: {_first_line(exc)} (tables here: {have})") from None
+    except duckdb.PermissionException as exc:
+        raise QueryError(out, f"refused: {_first_line(exc)}") from None
+    except duckdb.Error as exc:
+        raise QueryError(out, f"SQL error: {_first_line(exc)}") from None
+    finally:
+        con.close()
+
+
+def _cell(v: object) -> str:
+    if v is None:
+        return "NULL"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+def format_table(table: pa.Table, max_rows: int = 50) -> str:
+    """An aligned text rendering of ``table`` (numbers right-aligned), at most ``max_rows``
+    rows, with a footer giving the row count."""
+    names = table.column_names
+    shown = table.slice(0, max(max_rows, 0))
+    cols = [[_cell(v) for v in shown.column(i).to_pylist()] for i in range(len(names))]
+    numeric = [
+        pa.types.is_integer(f.type) or pa.types.is_floating(f.type) for f in table.schema
+    ]
+    widths = [max([len(n), *(len(c) for c in col)]) for n, col in zip(names, cols, strict=True)]
+    def fmt(vals: list[str]) -> str:
+        return "  ".join(
+            v.rjust(w) if num else v.ljust(w)
+            for v, w, num in zip(vals, widths, numeric, strict=True)
+        ).rstrip()
+
+    lines = [fmt(names), fmt(["-" * w for w in widths])]
+    for r in range(shown.num_rows):
+        lines.append(fmt([c[r] for c in cols]))
+    n = table.num_rows
+    more = f", showing the first {shown.num_rows}" if shown.num_rows < n else ""
+    lines.append(f"({n} row{'s' if n != 1 else ''}{more})")
+    return "\n".join(lines)

@@ -1,0 +1,411 @@
+"""The report of a run: Table 2 and Fig. 4 of Chénier et al., and one self-contained HTML page.
+
+Reads the hive-partitioned Parquet datasets of an output directory ``OUT`` and writes
+``OUT/report/``:
+
+- ``table2.md`` and ``table2.csv``: the paper's Table 2 layout, phases (push, recovery) ×
+  angles (plane of elevation, elevation, internal rotation) × statistics (min, mean, max,
+  range), Euler YXY and Tilt-and-Torsion side by side as ``"mean (SD)"`` rounded to integers
+  (half away from zero), from ``cohort_stats`` (the CSV also has the unrounded numbers);
+- ``fig4a.png`` ... ``fig4d.png``: plane of elevation (YXY solid, TT dashed), elevation (idem),
+  YXY internal rotation, TT internal rotation; one representative cycle per participant,
+  push 0-100 % then recovery 0-100 % on one axis (0-200);
+- ``report.html``: both, the PNGs embedded as base64, the cohort size, the pipeline version
+  and parameters (the ``ttpipe`` JSON key-value metadata of the Parquet files, if present).
+
+Every file is written atomically (temporary file + ``os.replace``).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+import math
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+
+from pipeline.errors import TtpipeError
+
+__all__ = [
+    "ReportError",
+    "fig4_pngs",
+    "format_mean_sd",
+    "read_dataset",
+    "read_provenance",
+    "representative_profiles",
+    "round_half_away",
+    "table2",
+    "table2_markdown",
+    "write_report",
+]
+
+PHASE_LABELS = {"push": "Push phase", "recovery": "Recovery phase"}
+ANGLE_LABELS = {
+    "plane_of_elevation": "Plane of elevation",
+    "elevation": "Elevation",
+    "internal_rotation": "Internal rotation",
+}
+METHOD_LABELS = {"yxy": "Euler YXY", "tt": "Tilt-and-Torsion"}
+STATISTICS = ("min", "mean", "max", "range")
+
+#: Panels of Fig. 4: file suffix -> (title, angle, methods).
+FIG4_PANELS: dict[str, tuple[str, str, tuple[str, ...]]] = {
+    "a": ("(a) Plane of elevation (Euler YXY, TT)", "plane_of_elevation", ("yxy", "tt")),
+    "b": ("(b) Elevation (Euler YXY, TT)", "elevation", ("yxy", "tt")),
+    "c": ("(c) Internal rotation (Euler YXY)", "internal_rotation", ("yxy",)),
+    "d": ("(d) Internal rotation (TT)", "internal_rotation", ("tt",)),
+}
+
+
+class ReportError(TtpipeError):
+    """The output directory lacks what the report needs."""
+
+    def __init__(self, out_dir: str | os.PathLike[str], problem: str) -> None:
+        self.out_dir = str(out_dir)
+        self.problem = problem
+        super().__init__(f"{self.out_dir}: {problem}")
+
+
+# --------------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------------
+
+
+def _files(out: Path, name: str) -> list[Path]:
+    from pipeline.query import discover_tables  # one definition of "the dataset's files"
+
+    return discover_tables(out).get(name, [])
+
+
+def read_dataset(out_dir: str | os.PathLike[str], name: str) -> pd.DataFrame | None:
+    """One hive-partitioned dataset of ``OUT`` as a DataFrame (partition values as strings),
+    or ``None`` if it has no file."""
+    import pyarrow.dataset as ds
+
+    out = Path(out_dir)
+    files = _files(out, name)
+    if not files:
+        return None
+    root = (out / name).resolve()
+    part_cols = sorted(
+        {seg.split("=", 1)[0] for f in files for seg in f.relative_to(root).parts[:-1] if "=" in seg}
+    )
+    partitioning = (
+        ds.partitioning(pa.schema([(c, pa.string()) for c in part_cols]), flavor="hive")
+        if part_cols
+        else None
+    )
+    dataset = ds.dataset([str(f) for f in files], format="parquet", partitioning=partitioning,
+                         partition_base_dir=str(root))
+    return dataset.to_table().to_pandas()
+
+
+def read_provenance(out_dir: str | os.PathLike[str]) -> dict[str, Any] | None:
+    """The ``ttpipe`` JSON key-value metadata of the run's Parquet files, if any (the cohort
+    table's first, then any other dataset's)."""
+    import pyarrow.parquet as pq
+
+    out = Path(out_dir)
+    for name in ("cohort_stats", "participant_stats", "phase_stats", "cycles", "angles",
+                 "profiles"):
+        for f in _files(out, name)[:1]:
+            try:
+                meta = pq.read_schema(f).metadata or {}
+            except (OSError, pa.ArrowException):
+                continue
+            raw = meta.get(b"ttpipe")
+            if raw:
+                try:
+                    value = json.loads(raw)
+                except ValueError:
+                    continue
+                if isinstance(value, dict):
+                    return value
+    return None
+
+
+# --------------------------------------------------------------------------------------------
+# Table 2
+# --------------------------------------------------------------------------------------------
+
+
+def round_half_away(x: float) -> int | None:
+    """Round to the nearest integer, halves away from zero (the paper's rounding); ``None``
+    for NaN. ``-0`` is returned as ``0``.
+
+    >>> [round_half_away(v) for v in (2.5, -2.5, 0.49, -0.4)]
+    [3, -3, 0, 0]
+    """
+    if x is None or not math.isfinite(x):
+        return None
+    r = int(math.floor(abs(x) + 0.5))
+    return r if x >= 0 else -r if r else 0
+
+
+def format_mean_sd(mean: float, sd: float) -> str:
+    """``"mean (SD)"`` rounded to integers; ``"-"`` for a missing mean, ``"m (-)"`` for a
+    missing SD (one participant).
+
+    >>> format_mean_sd(-49.6, 15.5), format_mean_sd(3.2, float("nan"))
+    ('-50 (16)', '3 (-)')
+    """
+    m = round_half_away(mean)
+    if m is None:
+        return "-"
+    s = round_half_away(sd)
+    return f"{m} ({'-' if s is None else s})"
+
+
+def table2(cohort: pd.DataFrame) -> pd.DataFrame:
+    """Table 2 from the ``cohort_stats`` table: one row per phase, angle and statistic.
+
+    Columns: phase, angle, statistic (labels as in the paper), ``Euler YXY`` and
+    ``Tilt-and-Torsion`` (``"mean (SD)"``), then the unrounded ``yxy_mean_deg``,
+    ``yxy_sd_deg``, ``tt_mean_deg``, ``tt_sd_deg`` and ``n_participants``.
+    """
+    need = {"phase", "angle", "method", "statistic", "mean_deg", "sd_deg", "n_participants"}
+    missing = need - set(cohort.columns)
+    if missing:
+        raise ReportError("cohort_stats", f"missing column(s) {', '.join(sorted(missing))}")
+    idx = cohort.set_index(["phase", "angle", "method", "statistic"])
+    rows = []
+    for phase in PHASE_LABELS:
+        for angle in ANGLE_LABELS:
+            for stat in STATISTICS:
+                row: dict[str, Any] = {
+                    "phase": PHASE_LABELS[phase],
+                    "angle": ANGLE_LABELS[angle],
+                    "statistic": stat,
+                }
+                n = 0
+                for method in METHOD_LABELS:
+                    key = (phase, angle, method, stat)
+                    if key in idx.index:
+                        rec = idx.loc[key]
+                        if isinstance(rec, pd.DataFrame):
+                            rec = rec.iloc[0]
+                        mean, sd = float(rec["mean_deg"]), float(rec["sd_deg"])
+                        n = max(n, int(rec["n_participants"]))
+                    else:
+                        mean = sd = float("nan")
+                    row[METHOD_LABELS[method]] = format_mean_sd(mean, sd)
+                    row[f"{method}_mean_deg"] = mean
+                    row[f"{method}_sd_deg"] = sd
+                row["n_participants"] = n
+                rows.append(row)
+    cols = ["phase", "angle", "statistic", *METHOD_LABELS.values(),
+            "yxy_mean_deg", "yxy_sd_deg", "tt_mean_deg", "tt_sd_deg", "n_participants"]
+    return pd.DataFrame(rows, columns=cols)
+
+
+def table2_markdown(t2: pd.DataFrame, n_participants: int | None = None) -> str:
+    """Markdown rendering of :func:`table2` in the paper's layout."""
+    title = "Table 2. Shoulder angles during propulsion of a sports wheelchair, in degrees"
+    if n_participants is not None:
+        title += f" (mean (SD) across {n_participants} participant{'s' if n_participants != 1 else ''})"
+    lines = [title, "", "| | | Euler YXY | Tilt-and-Torsion |", "|---|---|---|---|"]
+    last_phase = last_angle = None
+    for _, r in t2.iterrows():
+        if r["phase"] != last_phase:
+            lines.append(f"| **{r['phase']}** | | | |")
+            last_phase, last_angle = r["phase"], None
+        angle = r["angle"] if r["angle"] != last_angle else ""
+        last_angle = r["angle"]
+        lines.append(f"| {angle} | {r['statistic']} | {r['Euler YXY']} | {r['Tilt-and-Torsion']} |")
+    return "\n".join(lines) + "\n"
+
+
+def _table2_html(t2: pd.DataFrame) -> str:
+    out = ["<table>", "<thead><tr><th></th><th></th><th>Euler YXY</th><th>Tilt-and-Torsion</th>"
+           "</tr></thead>", "<tbody>"]
+    last_phase = last_angle = None
+    for _, r in t2.iterrows():
+        if r["phase"] != last_phase:
+            out.append(f'<tr class="phase"><th colspan="4">{html.escape(r["phase"])}</th></tr>')
+            last_phase, last_angle = r["phase"], None
+        angle = html.escape(r["angle"]) if r["angle"] != last_angle else ""
+        last_angle = r["angle"]
+        out.append(f"<tr><td>{angle}</td><td>{html.escape(r['statistic'])}</td>"
+                   f"<td>{html.escape(r['Euler YXY'])}</td>"
+                   f"<td>{html.escape(r['Tilt-and-Torsion'])}</td></tr>")
+    out += ["</tbody>", "</table>"]
+    return "\n".join(out)
+
+
+# --------------------------------------------------------------------------------------------
+# Fig. 4
+# --------------------------------------------------------------------------------------------
+
+
+def representative_profiles(prof: pd.DataFrame) -> pd.DataFrame:
+    """The profile rows of each participant's representative cycle.
+
+    Uses the ``representative`` flag; for a participant with no flagged cycle (e.g. a
+    ``profiles`` table written without the cohort reduction) it is chosen here with
+    :func:`pipeline.stages.stats.mark_representative`.
+    """
+    if prof.empty:
+        return prof
+    flagged = prof[prof["representative"].astype(bool)] if "representative" in prof else prof.iloc[:0]
+    todo = sorted(set(prof["participant"]) - set(flagged["participant"]))
+    if todo:
+        from pipeline.stages.stats import mark_representative
+
+        marked = mark_representative(prof[prof["participant"].isin(todo)]).to_pandas()
+        flagged = pd.concat([flagged, marked[marked["representative"]]], ignore_index=True)
+    return flagged
+
+
+def fig4_pngs(prof: pd.DataFrame, dpi: int = 110) -> dict[str, bytes]:
+    """PNG bytes of the four panels of Fig. 4 (keys ``"a"``..``"d"``) from profile rows.
+
+    One line per participant (its representative cycle: :func:`representative_profiles`),
+    push 0-100 % then recovery at 100-200 % of the x axis; YXY solid, TT dashed.
+    """
+    from matplotlib.figure import Figure  # no pyplot: no global state, no GUI backend
+
+    rep = representative_profiles(prof)
+    participants = sorted(set(rep["participant"])) if not rep.empty else []
+    pngs: dict[str, bytes] = {}
+    for key, (title, angle, methods) in FIG4_PANELS.items():
+        fig = Figure(figsize=(6.4, 4.0))
+        ax = fig.add_subplot()
+        for i, participant in enumerate(participants):
+            color = f"C{i % 10}"
+            for method in methods:
+                sel = rep[(rep["participant"] == participant) & (rep["angle"] == angle)
+                          & (rep["method"] == method)]
+                push = sel[sel["phase"] == "push"].sort_values("percent")
+                rec = sel[sel["phase"] == "recovery"].sort_values("percent")
+                x = np.concatenate([push["percent"].to_numpy(float),
+                                    100.0 + rec["percent"].to_numpy(float)])
+                y = np.concatenate([push["value_deg"].to_numpy(float),
+                                    rec["value_deg"].to_numpy(float)])
+                if x.size == 0:
+                    continue
+                label = participant if method == methods[0] else None
+                ax.plot(x, y, color=color, linestyle="-" if method == "yxy" else "--",
+                        linewidth=1.2, label=label)
+        ax.axvline(100.0, color="0.5", linewidth=0.8)
+        ax.set_xlim(0, 200)
+        ax.set_xticks([0, 50, 100, 150, 200], ["0", "50", "100 | 0", "50", "100"])
+        ax.set_xlabel("push (%)                    recovery (%)")
+        ax.set_ylabel("angle (deg)")
+        ax.set_title(title + ("  — solid: YXY, dashed: TT" if len(methods) > 1 else ""),
+                     fontsize=9)
+        if participants:
+            ax.legend(fontsize=7, ncol=2, loc="best")
+        else:
+            ax.text(0.5, 0.5, "no representative cycle", ha="center", va="center",
+                    transform=ax.transAxes)
+        fig.tight_layout()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=dpi)
+        pngs[key] = buf.getvalue()
+    return pngs
+
+
+# --------------------------------------------------------------------------------------------
+# Writing
+# --------------------------------------------------------------------------------------------
+
+
+def _html_page(t2: pd.DataFrame, pngs: dict[str, bytes], n_participants: int,
+               n_cycles: int | None, prov: dict[str, Any] | None, out: Path) -> str:
+    from pipeline import __version__
+
+    version = (prov or {}).get("version", "unknown (no ttpipe metadata in the Parquet files)")
+    params = (prov or {}).get("parameters")
+    figs = "\n".join(
+        f'<figure><img alt="Fig. 4{k}" src="data:image/png;base64,'
+        f'{base64.b64encode(png).decode("ascii")}"><figcaption>{html.escape(FIG4_PANELS[k][0])}'
+        "</figcaption></figure>"
+        for k, png in pngs.items()
+    )
+    params_html = (
+        f"<pre>{html.escape(json.dumps(params, indent=2, sort_keys=True))}</pre>"
+        if params is not None
+        else "<p>No parameters recorded in the Parquet metadata.</p>"
+    )
+    cycles_txt = f", {n_cycles} included cycles" if n_cycles is not None else ""
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8">
+<title>ttpipe report: {html.escape(out.name)}</title>
+<style>
+body {{ font-family: sans-serif; max-width: 60em; margin: 2em auto; color: #222; }}
+table {{ border-collapse: collapse; }} td, th {{ padding: 0.2em 0.8em; text-align: left; }}
+tr.phase th {{ border-top: 1px solid #888; padding-top: 0.6em; }}
+td:nth-child(3), td:nth-child(4) {{ text-align: right; }}
+figure {{ display: inline-block; margin: 0.5em; }} img {{ max-width: 28em; }}
+pre {{ background: #f4f4f4; padding: 0.8em; overflow-x: auto; font-size: 0.8em; }}
+</style></head><body>
+<h1>Shoulder angles during wheelchair propulsion</h1>
+<p>Output directory: <code>{html.escape(str(out))}</code><br>
+Cohort: {n_participants} participant{'s' if n_participants != 1 else ''}{cycles_txt}<br>
+Pipeline version: {html.escape(str(version))} (report written by ttpipe {html.escape(__version__)})</p>
+<h2>Table 2. Shoulder angles, in degrees: mean (SD) across participants</h2>
+{_table2_html(t2)}
+<h2>Fig. 4. One representative cycle per participant</h2>
+{figs}
+<h2>Parameters</h2>
+{params_html}
+</body></html>
+"""
+
+
+def write_report(
+    out_dir: str | os.PathLike[str], log: Callable[[str], None] | None = print
+) -> dict[str, Path]:
+    """Write ``OUT/report/`` (Table 2, Fig. 4, report.html); returns name -> path.
+
+    Raises :class:`ReportError` if ``OUT`` has no ``cohort_stats`` dataset.
+    """
+    from pipeline.io.tables import atomic_write_bytes
+
+    say = log or (lambda _msg: None)
+    out = Path(out_dir)
+    if not out.is_dir():
+        raise ReportError(out, "no such output directory")
+    say(f"reading {out}")
+    cohort = read_dataset(out, "cohort_stats")
+    if cohort is None:
+        raise ReportError(out, "no cohort_stats table (run `ttpipe run` first)")
+    prof = read_dataset(out, "profiles")
+    pstats = read_dataset(out, "participant_stats")
+    prov = read_provenance(out)
+    n_participants = int(cohort["n_participants"].max()) if len(cohort) else 0
+    if pstats is not None and "participant" in pstats:
+        n_participants = max(n_participants, int(pstats["participant"].nunique()))
+    n_cycles = None
+    cycles = read_dataset(out, "cycles")
+    if cycles is not None and {"included", "phase"} <= set(cycles.columns):
+        n_cycles = int((cycles["included"].astype(bool) & (cycles["phase"] == "push")).sum())
+
+    report = out / "report"
+    written: dict[str, Path] = {}
+
+    def put(name: str, data: bytes) -> None:
+        path = report / name
+        atomic_write_bytes(path, data)
+        written[name] = path
+        say(f"wrote {path}")
+
+    t2 = table2(cohort)
+    put("table2.md", table2_markdown(t2, n_participants).encode("utf-8"))
+    put("table2.csv", t2.to_csv(index=False, float_format="%.6g").encode("utf-8"))
+    say("drawing Fig. 4")
+    pngs = fig4_pngs(prof if prof is not None else pd.DataFrame(
+        columns=["participant", "phase", "method", "angle", "percent", "value_deg",
+                 "representative"]))
+    for k, png in pngs.items():
+        put(f"fig4{k}.png", png)
+    put("report.html", _html_page(t2, pngs, n_participants, n_cycles, prov, out).encode("utf-8"))
+    return written

@@ -1,0 +1,423 @@
+"""Phases stage: push detection, offsets, exclusions, frame labels, Arrow round trip.
+
+Expected values come from closed forms: pushes are half-sines ``A sin(pi (t - t0) / T)``
+whose 5 N / 2 N threshold crossings are ``t0 + T/pi * asin(5/A)`` and
+``t0 + T - T/pi * asin(2/A)``.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pyarrow as pa
+import pytest
+
+from pipeline.errors import ConfigError
+from pipeline.offsets import fit_offsets, remove_offsets
+from pipeline.stages.phases import (
+    PARAMETER_DOCS,
+    PhaseParams,
+    Phases,
+    build_phases,
+    detect_pushes,
+    label_angles,
+    run,
+)
+
+FS = 240.0
+MARKER_HZ = 120.0
+FRAME = 1.0 / MARKER_HZ
+
+
+def half_sine_trial(starts, durations, amplitudes, total_s=30.0, mz_sign=None, seed=0,
+                    noise_n=0.0, offsets=False):
+    """Wheel samples with half-sine pushes; returns t, forces, moments, angle, truth."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, total_s, 1.0 / FS)
+    f = np.zeros_like(t)
+    sign = np.ones_like(t)
+    mz_sign = mz_sign if mz_sign is not None else [1.0] * len(starts)
+    for s, d, a, sg in zip(starts, durations, amplitudes, mz_sign, strict=True):
+        m = (t >= s) & (t <= s + d)
+        f[m] = a * np.sin(np.pi * (t[m] - s) / d)
+        sign[m] = sg
+    forces = np.column_stack([0.8 * f, -0.6 * f, np.zeros_like(f)])
+    moments = np.column_stack([np.zeros_like(f), np.zeros_like(f), 0.25 * f * sign])
+    theta = 2 * np.pi * 0.8 * t  # the wheel turns at 0.8 rev/s
+    if offsets:
+        forces = forces + np.column_stack(
+            [2.0 + 3.0 * np.sin(theta), 3.0 * np.cos(theta), 1.5 + 0.0 * theta]
+        )
+    if noise_n:
+        forces = forces + rng.normal(0.0, noise_n, forces.shape)
+    truth_start = np.array([s + d / np.pi * math.asin(5.0 / a)
+                            for s, d, a in zip(starts, durations, amplitudes, strict=True)])
+    truth_end = np.array([s + d - d / np.pi * math.asin(2.0 / a)
+                          for s, d, a in zip(starts, durations, amplitudes, strict=True)])
+    return t, forces, moments, theta, truth_start, truth_end
+
+
+def regular(n=12, first=2.0, period=1.3, seed=0):
+    rng = np.random.default_rng(seed)
+    durations = rng.uniform(0.4, 0.7, n)
+    amplitudes = rng.uniform(40.0, 120.0, n)
+    starts = first + period * np.arange(n) + rng.uniform(-0.05, 0.05, n)
+    return starts, durations, amplitudes
+
+
+def test_detects_known_instants_within_one_marker_frame():
+    starts, durations, amplitudes = regular()
+    t, f, m, _, ts, te = half_sine_trial(starts, durations, amplitudes)
+    p = detect_pushes(t, f, m)
+    assert len(p) == len(starts)
+    # sub-sample interpolation: well inside one marker frame, within one wheel sample
+    assert np.max(np.abs(p.start_s - ts)) < 1.0 / FS
+    assert np.max(np.abs(p.end_s - te)) < 1.0 / FS
+    assert np.all(p.peak_force_n == pytest.approx(amplitudes, rel=1e-3))
+    assert not p.braking.any()
+
+
+def test_frame_labels_match_true_boundaries_within_one_frame():
+    starts, durations, amplitudes = regular(seed=3)
+    t, f, m, _, ts, te = half_sine_trial(starts, durations, amplitudes)
+    mt = np.arange(0.0, 30.0, FRAME)
+    phases = build_phases(detect_pushes(t, f, m), mt, "right")
+    # independent labelling with the true boundaries, by a plain loop
+    truth = []
+    for time in mt:
+        lab = None
+        for k in range(len(ts)):
+            if ts[k] <= time < te[k]:
+                lab = ("push", k + 1)
+            elif k + 1 < len(ts) and te[k] <= time < ts[k + 1]:
+                lab = ("recovery", k + 1)
+        truth.append(lab)
+    got = list(zip(phases.frame_phase, phases.frame_cycle, strict=True))
+    mismatched = [i for i, (g, tr) in enumerate(zip(got, truth, strict=True))
+                  if (g[0] is None and tr is not None) or (g[0] is not None and (g[0], g[1]) != tr)]
+    # every mismatch sits within one frame of a true boundary
+    bounds = np.concatenate([ts, te])
+    for i in mismatched:
+        assert np.min(np.abs(bounds - mt[i])) <= FRAME
+    assert len(mismatched) <= 2 * len(ts)
+
+
+def test_last_recovery_is_not_a_cycle_and_numbering_starts_at_one():
+    starts, durations, amplitudes = regular(n=5)
+    t, f, m, _, ts, te = half_sine_trial(starts, durations, amplitudes)
+    ph = build_phases(detect_pushes(t, f, m), np.arange(0, 30, FRAME), "right")
+    ct = ph.cycles_table().to_pandas()
+    assert ct["phase"].tolist() == ["push", "recovery"] * 4 + ["push"]
+    assert ct["cycle"].tolist() == [1, 1, 2, 2, 3, 3, 4, 4, 5]
+    rec = ct[ct.phase == "recovery"]
+    np.testing.assert_allclose(rec["start_s"], te[:-1], atol=1 / FS)
+    np.testing.assert_allclose(rec["end_s"], ts[1:], atol=1 / FS)
+    np.testing.assert_allclose(ct["duration_s"], ct["end_s"] - ct["start_s"], rtol=0, atol=0)
+    # frames after the end of the last push have no phase
+    after = ph.marker_time_s >= te[-1] + 1 / FS
+    assert all(x is None for x in ph.frame_phase[after])
+    assert np.all(ph.frame_cycle[after] == -1)
+
+
+def test_pushes_one_and_two_excluded_with_reason():
+    starts, durations, amplitudes = regular(n=6)
+    t, f, m, _, _, _ = half_sine_trial(starts, durations, amplitudes)
+    ct = build_phases(detect_pushes(t, f, m), np.arange(0, 30, FRAME), "right").cycles_table()
+    df = ct.to_pandas()
+    first = df[df.cycle <= 2]
+    assert not first["included"].any()
+    assert first["excluded_reason"].str.contains("transitional").all()
+    rest = df[df.cycle > 2]
+    assert rest["included"].all() and rest["excluded_reason"].isna().all()
+    # exclude_first_pushes=0 keeps them
+    ct0 = build_phases(detect_pushes(t, f, m), np.arange(0, 30, FRAME), "right",
+                       PhaseParams(exclude_first_pushes=0)).cycles_table()
+    assert all(ct0.column("included").to_pylist())
+
+
+def test_braking_push_flagged_and_excluded():
+    starts, durations, amplitudes = regular(n=6)
+    signs = [1, 1, 1, -1, 1, 1]
+    t, f, m, _, _, _ = half_sine_trial(starts, durations, amplitudes, mz_sign=signs)
+    p = detect_pushes(t, f, m)
+    assert p.braking.tolist() == [s < 0 for s in signs]
+    # mean of Mz = 0.25 A sin(pi (t - s) / d) over the detected window [ts, te], closed form
+    _, _, _, _, ts, te = half_sine_trial(starts, durations, amplitudes)
+    ph_s, ph_e = np.pi * (ts - starts) / durations, np.pi * (te - starts) / durations
+    expected = (0.25 * amplitudes * durations / np.pi * (np.cos(ph_s) - np.cos(ph_e))
+                / (te - ts) * np.array(signs))
+    np.testing.assert_allclose(p.mean_mz_nm, expected, rtol=0.01)
+    df = build_phases(p, np.arange(0, 30, FRAME), "right").cycles_table().to_pandas()
+    push4 = df[(df.cycle == 4) & (df.phase == "push")].iloc[0]
+    assert push4.braking and not push4.included and "braking" in push4.excluded_reason
+    assert not df[(df.cycle == 4) & (df.phase == "recovery")].iloc[0].included
+    assert not df[df.phase == "recovery"]["braking"].any()
+    keep = build_phases(p, np.arange(0, 30, FRAME), "right", PhaseParams(exclude_braking=False))
+    row = keep.cycles_table().to_pandas().query("cycle == 4 and phase == 'push'").iloc[0]
+    assert row.braking and row.included
+
+
+def test_short_blips_and_low_peaks_are_not_pushes():
+    # a 13.6 N, 30 ms transient (like the real file at 3.16 s), a 8 N long bump, a 60 N push
+    starts = [3.16, 5.0, 8.0]
+    durations = [0.04, 0.5, 0.5]
+    amplitudes = [13.6, 8.0, 60.0]
+    t, f, m, _, ts, _ = half_sine_trial(starts, durations, amplitudes, total_s=10.0)
+    p = detect_pushes(t, f, m)
+    assert len(p) == 1 and abs(p.start_s[0] - ts[2]) < 1 / FS
+
+
+def test_dip_shorter_than_min_phase_is_merged():
+    # two half-sines 50 ms apart are one push
+    t, f, m, _, ts, te = half_sine_trial([2.0, 2.55], [0.5, 0.5], [60.0, 60.0], total_s=5.0)
+    p = detect_pushes(t, f, m)
+    assert len(p) == 1
+    assert abs(p.start_s[0] - ts[0]) < 1 / FS and abs(p.end_s[0] - te[1]) < 1 / FS
+
+
+def test_no_spurious_pushes_on_noise_and_sine_offsets_with_offset_removal():
+    starts, durations, amplitudes = regular(n=20, period=1.3)
+    t, f, m, theta, ts, te = half_sine_trial(starts, durations, amplitudes, total_s=30.0,
+                                             noise_n=1.0, offsets=True, seed=7)
+    params = PhaseParams(offset_removal="recovery", min_peak_force_n=5.0)
+    p = detect_pushes(t, f, m, params, angle_rad=theta)
+    assert len(p) == len(starts)
+    # 1 N of noise moves a threshold crossing by a few ms: nearly all within one frame
+    err = np.abs(np.concatenate([p.start_s - ts, p.end_s - te]))
+    assert np.mean(err <= FRAME) >= 0.95 and err.max() <= 2 * FRAME
+    # the offsets found are the ones added (a, b, c of Fx, Fy, Fz)
+    np.testing.assert_allclose(p.offsets.coefficients[:, :3],
+                               [[2.0, 0.0, 1.5], [3.0, 0.0, 0.0], [0.0, 3.0, 0.0]], atol=0.1)
+    # the same data without offset removal is wrong (merged or spurious pushes)
+    raw = detect_pushes(t, f, m, PhaseParams(min_peak_force_n=5.0))
+    assert len(raw) != len(starts) or np.max(np.abs(raw.end_s - te)) > FRAME
+
+
+def test_baseline_offset_removal():
+    starts, durations, amplitudes = regular(n=8)
+    t, f, m, theta, ts, te = half_sine_trial(starts, durations, amplitudes, offsets=True)
+    # a baseline recording: the wheel turned by hand, offsets only
+    tb = np.arange(0.0, 10.0, 1 / FS)
+    thb = 2 * np.pi * 0.5 * tb + 1.0
+    fb = np.column_stack([2.0 + 3.0 * np.sin(thb), 3.0 * np.cos(thb), 1.5 + 0 * thb])
+    model = fit_offsets(thb, np.concatenate([fb, np.zeros_like(fb)], axis=1))
+    p = detect_pushes(t, f, m, PhaseParams(offset_removal="baseline"), angle_rad=theta,
+                      baseline=model)
+    assert len(p) == 8 and np.max(np.abs(p.end_s - te)) < 1 / FS
+    with pytest.raises(ConfigError):
+        detect_pushes(t, f, m, PhaseParams(offset_removal="baseline"), angle_rad=theta)
+    with pytest.raises(ConfigError):
+        detect_pushes(t, f, m, PhaseParams(offset_removal="recovery"))
+
+
+def test_fit_offsets_closed_form_and_nan():
+    theta = np.linspace(0, 6 * np.pi, 1000)
+    v = np.column_stack([1.0 + 2.0 * np.sin(theta) - 0.5 * np.cos(theta), -3.0 + 0 * theta])
+    v[10] = np.nan
+    model = fit_offsets(theta, v)
+    np.testing.assert_allclose(model.coefficients, [[1.0, -3.0], [2.0, 0.0], [-0.5, 0.0]],
+                               atol=1e-12)
+    assert model.n_samples == 999
+    out = remove_offsets(theta, v, model)
+    assert np.isnan(out[10]).all() and np.nanmax(np.abs(out)) < 1e-9
+    assert fit_offsets(theta[:2], v[:2]).n_samples == 2  # too few: zero model
+    assert not fit_offsets(theta[:2], v[:2]).coefficients.any()
+
+
+def test_moment_criterion():
+    starts, durations, amplitudes = regular(n=6)
+    t, f, m, _, _, _ = half_sine_trial(starts, durations, amplitudes)
+    p = detect_pushes(t, f, m, PhaseParams(criterion="moment"))
+    # |Mz| = 0.25 A sin: crossings of 1.5 N m and 0.5 N m in closed form
+    a = 0.25 * amplitudes
+    ts = starts + durations / np.pi * np.arcsin(1.5 / a)
+    te = starts + durations - durations / np.pi * np.arcsin(0.5 / a)
+    assert len(p) == 6
+    assert np.max(np.abs(p.start_s - ts)) < 1 / FS and np.max(np.abs(p.end_s - te)) < 1 / FS
+
+
+def test_missing_angles_exclude_a_phase():
+    starts, durations, amplitudes = regular(n=6)
+    t, f, m, _, ts, te = half_sine_trial(starts, durations, amplitudes)
+    mt = np.arange(0.0, 30.0, FRAME)
+    missing = np.zeros(mt.size, dtype=bool)
+    in_push4 = (mt >= ts[3]) & (mt < te[3])
+    missing[np.flatnonzero(in_push4)[: int(0.5 * in_push4.sum())]] = True  # half the push
+    in_push5 = np.flatnonzero((mt >= ts[4]) & (mt < te[4]))
+    missing[in_push5[:3]] = True  # a few frames only: kept
+    df = build_phases(detect_pushes(t, f, m), mt, "right", angles_missing=missing)
+    ct = df.cycles_table().to_pandas().set_index(["cycle", "phase"])
+    assert not ct.loc[(4, "push"), "included"]
+    assert "missing angles" in ct.loc[(4, "push"), "excluded_reason"]
+    assert ct.loc[(5, "push"), "included"] and ct.loc[(4, "recovery"), "included"]
+    assert not df.frame_included[in_push4].any()
+
+
+def test_phase_outside_marker_recording_is_excluded():
+    starts, durations, amplitudes = regular(n=6)
+    t, f, m, _, ts, _ = half_sine_trial(starts, durations, amplitudes)
+    mt = np.arange(0.0, ts[5] - 0.2, FRAME)  # markers stop before push 6
+    ct = build_phases(detect_pushes(t, f, m), mt, "right").cycles_table().to_pandas()
+    last = ct[(ct.cycle == 6)].iloc[0]
+    assert not last.included and "marker recording" in last.excluded_reason
+
+
+def _sync(t, f, m, theta, side="right"):
+    wheel = SimpleNamespace(side=side, time_s=t, forces=f, moments=m, angle_rad=theta)
+    return SimpleNamespace(marker_time_s=np.arange(0.0, 30.0, FRAME), wheels={side: wheel})
+
+
+def test_run_from_sync_result_and_missing_wheel():
+    starts, durations, amplitudes = regular(n=6)
+    t, f, m, theta, ts, _ = half_sine_trial(starts, durations, amplitudes)
+    ph = run(_sync(t, f, m, theta), "right")
+    assert ph.available and ph.n_pushes == 6
+    none = run(_sync(t, f, m, theta), "left")
+    assert not none.available and "no SmartWheel on the left side" in none.reason
+    assert none.cycles_table().num_rows == 0
+    assert none.frame_cycle.shape == (3600,) and not none.frame_included.any()
+    # the recovery rows got their own peak force (noise-free: the small tails only)
+    ct = ph.cycles_table().to_pandas()
+    assert (ct[ct.phase == "recovery"]["peak_force_n"] < 5.0).all()
+
+
+def test_arrow_round_trip_is_exact_with_nan():
+    starts, durations, amplitudes = regular(n=6)
+    t, f, m, theta, _, _ = half_sine_trial(starts, durations, amplitudes)
+    ph = run(_sync(t, f, m, theta), "right", params=PhaseParams(offset_removal="recovery"))
+    # a NaN statistic must survive too
+    ph = Phases(ph.side, ph.marker_time_s, ph.cycle, ph.phase, ph.start_s, ph.end_s,
+                np.where(ph.cycle == 3, np.nan, ph.peak_force_n), ph.mean_mz_nm, ph.braking,
+                ph.excluded_reason, ph.reason, ph.params)
+    back = Phases.from_table(ph.to_table())
+    for name in ("marker_time_s", "cycle", "start_s", "end_s", "peak_force_n", "mean_mz_nm",
+                 "braking", "frame_cycle", "frame_included"):
+        a, b = getattr(ph, name), getattr(back, name)
+        assert a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)
+    assert back.phase == ph.phase and back.excluded_reason == ph.excluded_reason
+    assert back.params == ph.params and list(back.frame_phase) == list(ph.frame_phase)
+    a, b = back.cycles_table(), ph.cycles_table()
+    assert a.schema == b.schema
+    for name in a.column_names:
+        np.testing.assert_array_equal(a.column(name).to_numpy(zero_copy_only=False),
+                                      b.column(name).to_numpy(zero_copy_only=False))
+    none = Phases.from_table(run(_sync(t, f, m, theta), "left").to_table())
+    assert not none.available and none.cycles_table().num_rows == 0
+
+
+def test_label_angles_adds_phase_cycle_included():
+    starts, durations, amplitudes = regular(n=6)
+    t, f, m, theta, ts, te = half_sine_trial(starts, durations, amplitudes)
+    ph = run(_sync(t, f, m, theta), "right")
+    mt = ph.marker_time_s
+    angles = pa.table({
+        "frame": np.repeat(np.arange(mt.size), 2),
+        "time_s": np.repeat(mt, 2),
+        "method": ["yxy", "tt"] * mt.size,
+        "elevation_deg": np.zeros(2 * mt.size),
+    })
+    out = label_angles(angles, ph)
+    assert out.column_names[-3:] == ["phase", "cycle", "included"]
+    assert out.schema.field("cycle").type == pa.int32()
+    df = out.to_pandas()
+    i = np.searchsorted(mt, (ts[3] + te[3]) / 2)
+    assert df.loc[2 * i, "phase"] == "push" and df.loc[2 * i, "cycle"] == 4
+    assert bool(df.loc[2 * i, "included"])
+    assert df["cycle"].isna().sum() == 2 * int((ph.frame_cycle < 0).sum())
+    np.testing.assert_array_equal(df["included"].to_numpy()[0::2], ph.frame_included)
+    # labelling twice replaces, does not duplicate
+    assert label_angles(out, ph).column_names == out.column_names
+
+
+def test_params_validation_and_docs():
+    assert set(PARAMETER_DOCS) == set(PhaseParams.__dataclass_fields__)
+    with pytest.raises(ConfigError, match="phases.criterion"):
+        PhaseParams(criterion="grip")
+    with pytest.raises(ConfigError, match="end_threshold_n"):
+        PhaseParams(start_threshold_n=1.0, end_threshold_n=2.0)
+    with pytest.raises(ConfigError, match="max_missing_fraction"):
+        PhaseParams(max_missing_fraction=1.5)
+    with pytest.raises(ConfigError):
+        PhaseParams.from_dict({"bogus": 1})
+    assert PhaseParams.from_dict(PhaseParams().to_dict()) == PhaseParams()
+
+
+def test_run_from_angles_uses_missing_fraction_per_frame():
+    from pipeline.stages.phases import missing_from_angles, run_from_angles
+
+    starts, durations, amplitudes = regular(n=6)
+    t, f, m, theta, ts, te = half_sine_trial(starts, durations, amplitudes)
+    sync = _sync(t, f, m, theta)
+    mt = sync.marker_time_s
+    elev = np.ones(mt.size)
+    elev[(mt >= ts[4]) & (mt < te[4])] = np.nan  # push 5 has no elevation in either method
+    angles = pa.table({
+        "time_s": np.repeat(mt, 2), "method": ["yxy", "tt"] * mt.size,
+        "plane_of_elevation_deg": np.zeros(2 * mt.size), "elevation_deg": np.repeat(elev, 2),
+        "internal_rotation_deg": np.zeros(2 * mt.size),
+    }).slice(0, 2 * mt.size - 2)  # the last frame has no row at all
+    frac = missing_from_angles(angles, mt)
+    np.testing.assert_allclose(frac[np.isnan(elev)][:-1], 1 / 3)
+    assert frac[-1] == 1.0 and frac[0] == 0.0
+    ct = run_from_angles(sync, "right", angles, PhaseParams(max_missing_fraction=0.3))
+    df = ct.cycles_table().to_pandas().set_index(["cycle", "phase"])
+    assert not df.loc[(5, "push"), "included"] and df.loc[(4, "push"), "included"]
+    assert ct.unavailable_reason == ""
+
+
+# ---- against the simulator's ground truth --------------------------------------------------
+
+SIM_TRIALS = [("P01", 1, "right", 0), ("P02", 2, "left", 1), ("P03", 3, "right", 2),
+              ("P04", 4, "left", 3), ("P05", 1, "right", 4), ("P06", 2, "left", 5)]
+
+
+def true_clock_sync(sim):
+    """A SyncResult-like object with the wheel on the marker clock by the TRUE clock model
+    (so that only the phase detection is under test)."""
+    trial, meta = sim.trial, sim.truth.schema.metadata
+    offset = float(meta[b"wheel_clock_offset_s"])
+    drift = float(meta[b"wheel_clock_drift_ppm"])
+    w = trial.wheels[trial.info.side]
+    t_marker = offset + (w.device_time_ns / 1e9) * (1 + drift * 1e-6)
+    t0 = trial.markers.device_time_ns[0] / 1e9
+    wheel = SimpleNamespace(side=w.side, time_s=t_marker - t0, forces=w.forces,
+                            moments=w.moments, angle_rad=w.angle_rad)
+    return SimpleNamespace(marker_time_s=trial.markers.time_s(), wheels={w.side: wheel})
+
+
+@pytest.mark.parametrize("offsets", ["none", "recovery"])
+def test_simulated_push_boundaries_within_one_frame_of_truth(offsets):
+    simulate = pytest.importorskip("pipeline.simulate")
+    n_total = n_ok = 0
+    for participant, sprint, side, seed in SIM_TRIALS[:4]:
+        sim = simulate.simulate_trial(participant, sprint, side, seed)
+        ph = run(true_clock_sync(sim), side, params=PhaseParams(offset_removal=offsets))
+        truth = sim.pushes  # complete pushes only
+        pushes = ph.cycles_table().to_pandas().query("phase == 'push'")
+        assert len(pushes) == len(truth), (participant, sprint)
+        err = np.abs(np.column_stack([pushes.start_s - truth[:, 0], pushes.end_s - truth[:, 1]]))
+        n_total += len(truth)
+        n_ok += int((err <= FRAME).all(axis=1).sum())
+        # frame labels vs the truth's labels: differences only next to a boundary
+        tp = sim.truth.column("phase").to_pylist()
+        diff = np.flatnonzero([a != b for a, b in zip(ph.frame_phase, tp, strict=True)])
+        bounds = truth.ravel()
+        if diff.size:
+            assert np.min(np.abs(ph.marker_time_s[diff][:, None] - bounds), axis=1).max() <= FRAME
+    assert n_ok / n_total >= 0.98, f"{n_ok}/{n_total} pushes within one frame"
+
+
+def test_simulated_trial_through_the_sync_stage():
+    simulate = pytest.importorskip("pipeline.simulate")
+    sync = pytest.importorskip("pipeline.stages.sync")
+    from pipeline.simulate.markers import mapping_for
+
+    sim = simulate.simulate_trial("P02", 1, "left", 11)
+    result = sync.run(sim.trial, mapping_for("left"))
+    ph = run(result, "left")
+    starts = ph.start_s[[p == "push" for p in ph.phase]]
+    assert len(starts) == len(sim.pushes)
+    assert np.max(np.abs(starts - sim.pushes[:, 0])) <= FRAME
