@@ -16,7 +16,7 @@ from pipeline.cli import main
 from pipeline.config import Config
 from pipeline.errors import LockError
 
-from .conftest import FIXTURES
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 
 TABLES = ("angles", "landmarks", "sync", "cycles", "phase_stats", "profiles", "participant_stats")
 
