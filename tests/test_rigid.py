@@ -74,3 +74,36 @@ def test_reference_from_frames_and_landmark_transfer():
 def test_shapes_are_checked():
     with pytest.raises(ShapeError):
         fit_rigid(REF, np.zeros((3, 5, 3)))
+
+
+@pytest.mark.parametrize("ref", [REF, REF[:3], REF * [1, 1, 0]], ids=["4-markers", "3-markers", "planar"])
+def test_quaternion_solution_equals_svd_kabsch_on_noisy_occluded_data(ref):
+    """The closed-form (Horn/QCP) rotation equals SVD Kabsch, the textbook solution."""
+    from pipeline.kinematics.rigid import _rotation_svd
+
+    n = 2000
+    rng = np.random.default_rng(7)
+    rot = Rotation.random(n, random_state=7).as_matrix()
+    obs = np.einsum("nij,kj->nki", rot, ref) + rng.normal(0, 0.002, (n, len(ref), 3))
+    obs[rng.random((n, len(ref))) < 0.1] = np.nan
+    r, t, _ = fit_rigid(ref, obs)
+    # reference: Kabsch by SVD on the same centred, visible markers
+    seen = np.isfinite(obs).all(axis=2)
+    ok = seen.sum(axis=1) >= 3
+    for i in np.flatnonzero(ok)[:200]:
+        a = ref[seen[i]] - ref[seen[i]].mean(axis=0)
+        b = obs[i, seen[i]] - obs[i, seen[i]].mean(axis=0)
+        expected = _rotation_svd((a.T @ b)[None])[0]
+        np.testing.assert_allclose(r[i], expected, atol=1e-10)
+    assert np.isnan(r[~ok]).all()
+    np.testing.assert_allclose(np.linalg.det(r[ok]), 1.0, atol=1e-12)
+
+
+def test_ill_conditioned_frames_fall_back_to_svd():
+    """A cluster turned by 180 deg about an axis gives a repeated eigenvalue in Horn's matrix."""
+    ref = REF
+    flip = Rotation.from_rotvec([0.0, 0.0, np.pi]).as_matrix()
+    obs = (ref @ flip.T)[None]
+    r, _, rms = fit_rigid(ref, obs)
+    np.testing.assert_allclose(r[0], flip, atol=1e-9)
+    assert rms[0] < 1e-9

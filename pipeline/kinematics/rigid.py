@@ -59,7 +59,6 @@ def fit_rigid(
         raise ShapeError(f"observed must be (N, {ref.shape[0]}, 3), got {obs.shape}")
     if min_markers < 3:
         raise ShapeError("min_markers must be at least 3")
-    n = obs.shape[0]
     seen = np.all(np.isfinite(obs), axis=2) & np.all(np.isfinite(ref), axis=1)[None, :]
     w = seen.astype(np.float64)  # (N, K)
     count = w.sum(axis=1)  # (N,)
@@ -72,17 +71,17 @@ def fit_rigid(
     a = (ref0 - c_ref[:, None, :]) * w[..., None]  # (N, K, 3)
     b = (obs0 - c_obs[:, None, :]) * w[..., None]
     h = np.einsum("nki,nkj->nij", a, b)  # (N, 3, 3) cross-covariance
-    u, s, vt = np.linalg.svd(h)
-    v = np.swapaxes(vt, 1, 2)
-    ut = np.swapaxes(u, 1, 2)
-    d = np.sign(np.linalg.det(v @ ut))
-    d = np.where(d == 0, 1.0, d)
-    diag = np.ones((n, 3))
-    diag[:, 2] = d
-    rot = (v * diag[:, None, :]) @ ut
-    # degenerate geometry: the reference cloud of the visible markers must span a plane
-    sv_ref = np.linalg.svd(np.einsum("nki,nkj->nij", a, a), compute_uv=False)
-    ok &= np.sqrt(np.maximum(sv_ref[:, 1], 0.0)) > collinear_tol_m
+    e0 = 0.5 * (np.einsum("nki,nki->n", a, a) + np.einsum("nki,nki->n", b, b))
+    rot = _rotation_from_covariance(h, e0, ok)
+    # degenerate geometry: the visible reference markers must span a plane. The reference is
+    # fixed, so this depends only on which markers are seen: check each visibility pattern once.
+    pattern = seen.astype(np.int64) @ (1 << np.arange(seen.shape[1], dtype=np.int64))
+    for pat in np.unique(pattern[ok]):
+        sel = ((int(pat) >> np.arange(seen.shape[1])) & 1).astype(bool)
+        pts = ref[sel] - ref[sel].mean(axis=0)
+        sv = np.linalg.svd(pts, compute_uv=False)
+        if not (sv.size > 1 and sv[1] / np.sqrt(max(sel.sum(), 1)) > collinear_tol_m):
+            ok &= pattern != pat
     trans = c_obs - np.einsum("nij,nj->ni", rot, c_ref)
     pred = np.einsum("nij,kj->nki", rot, ref) + trans[:, None, :]
     res2 = np.where(seen, np.sum((pred - np.where(seen[..., None], obs, 0.0)) ** 2, axis=2), 0.0)
@@ -91,6 +90,97 @@ def fit_rigid(
     trans[~ok] = np.nan
     rms[~ok] = np.nan
     return rot, trans, rms
+
+
+def _adjugate_column(m: dict[tuple[int, int], np.ndarray], j: int) -> list[np.ndarray]:
+    """Column ``j`` of the adjugate of a stack of symmetric 4x4 matrices given entrywise."""
+
+    def det3(r: list[int], c: list[int]) -> np.ndarray:
+        (a, b, cc), (d, e, f), (g, h, i) = ([m[ri, ci] for ci in c] for ri in r)
+        return a * (e * i - f * h) - b * (d * i - f * g) + cc * (d * h - e * g)
+
+    out = []
+    for i in range(4):
+        rows = [r for r in range(4) if r != j]
+        cols = [c for c in range(4) if c != i]
+        out.append(((-1) ** (i + j)) * det3(rows, cols))
+    return out
+
+
+def _rotation_from_covariance(h: np.ndarray, e0: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Proper rotations maximising tr(R h) per frame (Horn's quaternion, QCP eigenvalue).
+
+    The largest eigenvalue of Horn's symmetric 4x4 matrix is found by Newton iterations on
+    its characteristic polynomial from the upper bound ``e0`` (Theobald 2005), the
+    eigenvector from the adjugate of (K - lambda I). Frames where that is ill-conditioned (a
+    nearly repeated largest eigenvalue) are solved by SVD (Kabsch with the reflection fix).
+    """
+    n = h.shape[0]
+    sxx, sxy, sxz = h[:, 0, 0], h[:, 0, 1], h[:, 0, 2]
+    syx, syy, syz = h[:, 1, 0], h[:, 1, 1], h[:, 1, 2]
+    szx, szy, szz = h[:, 2, 0], h[:, 2, 1], h[:, 2, 2]
+    k = {
+        (0, 0): sxx + syy + szz, (0, 1): syz - szy, (0, 2): szx - sxz, (0, 3): sxy - syx,
+        (1, 1): sxx - syy - szz, (1, 2): sxy + syx, (1, 3): szx + sxz,
+        (2, 2): -sxx + syy - szz, (2, 3): syz + szy,
+        (3, 3): -sxx - syy + szz,
+    }
+    for (i, j) in list(k):
+        k[j, i] = k[i, j]
+    # characteristic polynomial of the traceless K: x^4 + c2 x^2 + c1 x + c0
+    c2 = -2.0 * np.einsum("nij,nij->n", h, h)
+    c1 = -8.0 * (
+        sxx * (syy * szz - syz * szy) - sxy * (syx * szz - syz * szx) + sxz * (syx * szy - syy * szx)
+    )
+    col0 = _adjugate_column(k, 0)
+    c0 = sum(k[0, i] * col0[i] for i in range(4))  # det(K) by the first row
+    lam = e0.copy()
+    for _ in range(50):
+        lam2 = lam * lam
+        p = (lam2 + c2) * lam2 + c1 * lam + c0
+        dp = 4.0 * lam2 * lam + 2.0 * c2 * lam + c1
+        with np.errstate(divide="ignore", invalid="ignore"):
+            step = np.where(dp != 0, p / dp, 0.0)
+        lam = lam - step
+        if not np.any(np.abs(step) > 1e-14 * np.maximum(np.abs(lam), 1e-300)):
+            break
+    a = {key: (val - lam if key[0] == key[1] else val) for key, val in k.items()}
+    cols = [np.stack(_adjugate_column(a, j), axis=1) for j in range(4)]  # 4 x (N, 4)
+    norms = np.stack([np.einsum("ni,ni->n", c, c) for c in cols], axis=1)  # (N, 4)
+    best = np.argmax(norms, axis=1)
+    q = np.stack(cols, axis=1)[np.arange(n), best]  # (N, 4)
+    qn = np.sqrt(norms[np.arange(n), best])
+    scale = np.maximum(e0, 1e-300)
+    good = ok & np.isfinite(qn) & (qn > 1e-9 * scale**3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = q / qn[:, None]
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    rot = np.empty((n, 3, 3))
+    rot[:, 0, 0] = w * w + x * x - y * y - z * z
+    rot[:, 0, 1] = 2 * (x * y - w * z)
+    rot[:, 0, 2] = 2 * (x * z + w * y)
+    rot[:, 1, 0] = 2 * (x * y + w * z)
+    rot[:, 1, 1] = w * w - x * x + y * y - z * z
+    rot[:, 1, 2] = 2 * (y * z - w * x)
+    rot[:, 2, 0] = 2 * (x * z - w * y)
+    rot[:, 2, 1] = 2 * (y * z + w * x)
+    rot[:, 2, 2] = w * w - x * x - y * y + z * z
+    hard = ok & ~good
+    if hard.any():
+        rot[hard] = _rotation_svd(h[hard])
+    return rot
+
+
+def _rotation_svd(h: np.ndarray) -> np.ndarray:
+    """Kabsch by SVD with the reflection fix (the reference implementation)."""
+    u, _s, vt = np.linalg.svd(h)
+    v = np.swapaxes(vt, 1, 2)
+    ut = np.swapaxes(u, 1, 2)
+    d = np.sign(np.linalg.det(v @ ut))
+    d = np.where(d == 0, 1.0, d)
+    diag = np.ones((h.shape[0], 3))
+    diag[:, 2] = d
+    return (v * diag[:, None, :]) @ ut
 
 
 def transform_points(rot: np.ndarray, trans: np.ndarray, local: np.ndarray) -> np.ndarray:
