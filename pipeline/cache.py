@@ -36,7 +36,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from pipeline.errors import CacheError
-from pipeline.io.tables import atomic_write_bytes
+from pipeline.io.tables import atomic_write_bytes, parquet_options
 
 __all__ = ["Cache", "CacheStats", "DigestMemo", "canonical", "file_digest", "stage_key"]
 
@@ -177,11 +177,12 @@ class Cache:
         """Store ``table`` under (stage, key): Parquet first, then its sidecar."""
         data, side = self._paths(stage, key)
         sink = pa.BufferOutputStream()
-        pq.write_table(table, sink, compression="zstd")
+        pq.write_table(table, sink, **parquet_options(table, "lz4"))
         blob = sink.getvalue().to_pybytes()
-        atomic_write_bytes(data, blob)
+        # no fsync: a torn entry fails its digest check and is recomputed
+        atomic_write_bytes(data, blob, durable=False)
         meta = {"size": len(blob), "sha256": hashlib.sha256(blob).hexdigest(), "stage": stage}
-        atomic_write_bytes(side, json.dumps(meta, sort_keys=True).encode())
+        atomic_write_bytes(side, json.dumps(meta, sort_keys=True).encode(), durable=False)
 
     def discard(self, stage: str, key: str) -> None:
         for p in self._paths(stage, key):

@@ -30,13 +30,8 @@ def with_ids(table: pa.Table, ids: dict[str, Any]) -> pa.Table:
     for name in ID_COLUMNS:
         if name in table.column_names:
             table = table.drop(name)
-    cols = {
-        "participant": pa.array([ids["participant"]] * n, pa.string()),
-        "session": pa.array([ids["session"]] * n, pa.string()),
-        "trial": pa.array([ids["trial"]] * n, pa.string()),
-        "sprint": pa.array([ids["sprint"]] * n, pa.int32()),
-        "side": pa.array([ids["side"]] * n, pa.string()),
-    }
+    types = {"sprint": pa.int32()}
+    cols = {c: pa.repeat(pa.scalar(ids[c], types.get(c, pa.string())), n) for c in ID_COLUMNS}
     for i, name in enumerate(ID_COLUMNS):
         table = table.add_column(i, name, cols[name])
     return table

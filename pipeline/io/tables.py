@@ -38,6 +38,7 @@ __all__ = [
     "TableSchemaError",
     "atomic_write_bytes",
     "atomic_write_table",
+    "parquet_options",
     "conform",
     "load_schema",
     "read_table",
@@ -175,19 +176,6 @@ def safe_component(value: str, what: str = "id", file: str = "<metadata>") -> st
     return s
 
 
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def _umask_mode() -> int:
     """File mode a plain ``open()`` would give (mkstemp alone gives 0600)."""
     mask = os.umask(0)
@@ -195,8 +183,13 @@ def _umask_mode() -> int:
     return 0o666 & ~mask
 
 
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (temp file in the same folder, fsync, rename)."""
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, durable: bool = True) -> None:
+    """Write ``data`` to ``path`` atomically (temp file in the same folder, rename).
+
+    With ``durable`` the data are fsynced before the rename, so a power cut leaves either the
+    old or the new file, never a torn one. Cache entries skip it: they are verified against
+    their digest on every read.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -204,13 +197,26 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
-            os.fsync(fh.fileno())
+            if durable:
+                os.fsync(fh.fileno())
         os.chmod(tmp, _umask_mode())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    _fsync_dir(path.parent)
+
+
+def parquet_options(table: pa.Table, compression: str = "zstd") -> dict[str, Any]:
+    """Writer options: dictionary-encode only non-float columns (noisy float64 never repeats,
+    and trying costs more than the compression), zstd at level 1 (fast, ~the size of level 3
+    on measurement data)."""
+    opts: dict[str, Any] = {
+        "compression": compression,
+        "use_dictionary": [f.name for f in table.schema if not pa.types.is_floating(f.type)],
+    }
+    if compression == "zstd":
+        opts["compression_level"] = 1
+    return opts
 
 
 def atomic_write_table(
@@ -219,30 +225,19 @@ def atomic_write_table(
     metadata: Mapping[str, str] | None = None,
     compression: str = "zstd",
 ) -> int:
-    """Write ``table`` as Parquet atomically; returns the file size in bytes.
+    """Write ``table`` as Parquet atomically (fsynced, then renamed); returns its size in bytes.
 
     ``metadata`` entries are added to the file's key-value metadata (e.g. provenance JSON).
     """
-    path = Path(path)
     if metadata:
         merged = dict(table.schema.metadata or {})
         merged.update({k.encode(): v.encode() for k, v in metadata.items()})
         table = table.replace_schema_metadata(merged)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        pq.write_table(table, tmp, compression=compression)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        size = os.path.getsize(tmp)
-        os.chmod(tmp, _umask_mode())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
-    return size
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, **parquet_options(table, compression))
+    blob = sink.getvalue().to_pybytes()
+    atomic_write_bytes(path, blob)
+    return len(blob)
 
 
 def read_table(path: str | os.PathLike[str]) -> pa.Table:
