@@ -3,9 +3,22 @@
 Layout of the file (see schemas/README.md): header, the ``trial`` metadata record, then
 zstd chunks (:data:`CHUNK_SIZE` bytes uncompressed, a few thousand marker frames each)
 holding the schemas, the channels and the messages of ``/markers``, ``/smartwheel/left`` and
-``/smartwheel/right`` merged by log time, then the summary (schemas, channels, statistics,
-chunk and metadata indexes) and the footer. Message ``publish_time`` is the device clock,
-``log_time`` the recorder's clock.
+``/smartwheel/right`` merged by log time, each chunk followed by its message indexes, then
+the data-end record (with the data section CRC), the summary (schemas, channels, statistics,
+chunk and metadata indexes, summary offsets) and the footer. Message ``publish_time`` is the
+device clock, ``log_time`` the recorder's clock.
+
+How it is fast: no per-message Python. The file order (stable sort by log time) and the
+chunk boundaries come from the log times and record sizes alone; each chunk's messages are
+then encoded at once into one reused buffer with numpy (fixed-layout records,
+:mod:`pipeline.io.proto`; records of interleaved channels are copied into place whole, through a
+sliding-window view), CRC'd with :func:`zlib.crc32` and compressed with one reused zstd context;
+indexes and the summary are packed with :mod:`struct`. Memory stays at a few chunks
+whatever the trial length. The records and the chunking rule are those of the stock
+``mcap`` writer (a chunk closes after the message that takes it past ``chunk_size`` bytes),
+so at zstd level 3 the output is byte-identical to ``mcap.writer.Writer`` with data CRCs
+enabled (:func:`_write_trial_stock`, the tested reference and the benchmark baseline).
+Compression is most of the time left, hence the default :data:`ZSTD_LEVEL` of 1.
 
 Output is deterministic (no wall-clock stamps, fixed library string, fixed compression
 level): the same Trial gives byte-identical files. The file is written to a temporary file
@@ -26,30 +39,43 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
-import tempfile
+import struct
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
+import zstandard
+from numpy.lib.stride_tricks import as_strided
 
+from pipeline.io.mcap_records import MAGIC, Op
 from pipeline.io.proto import (
     DESCRIPTOR_SET,
     MARKER_SCHEMA,
     RECORD_HEADER,
     WHEEL_SCHEMA,
+    Layout,
     marker_layout,
     wheel_layout,
 )
 from pipeline.io.trial import SIDES, MarkerStream, Trial, WheelStream
 
-__all__ = ["CHUNK_SIZE", "LIBRARY", "MARKER_TOPIC", "WHEEL_TOPICS", "encode_markers",
+__all__ = ["CHUNK_SIZE", "LIBRARY", "MARKER_TOPIC", "WHEEL_TOPICS", "ZSTD_LEVEL", "encode_markers",
            "encode_wheel", "write_trial"]
 
 MARKER_TOPIC = "/markers"
 WHEEL_TOPICS = {side: f"/smartwheel/{side}" for side in SIDES}
 #: Uncompressed chunk size (bytes): ~3000 marker frames of 26 markers with both wheels.
 CHUNK_SIZE = 4 * 1024 * 1024
+#: zstd level of every chunk (fixed: part of the byte-identical output). Level 1 compresses
+#: ~2x faster than the stock writer's level 3 and to within ~1 % of its size on simulated and
+#: real recordings (random synthetic positions: up to +47 %, where level 2 stays at level 3's
+#: size); see benchmarks/bench_write.py. ``level=3`` gives the stock writer's exact bytes.
+ZSTD_LEVEL = 1
 #: Header ``library`` field: the file-format version, not the package version, so that
 #: fixtures stay byte-identical across releases.
 LIBRARY = "ttpipe-mcap/1"
@@ -59,64 +85,359 @@ WHEEL_UNITS = json.dumps(
 )
 
 
-def encode_markers(markers: MarkerStream, channel_id: int = 1) -> np.ndarray:
-    """Encode every frame as an MCAP Message record (structured array, one row per frame).
+# ------------------------------------------------------------------------------ encode ---
+
+
+Rows = slice | np.ndarray
+
+
+def _records(lay: Layout, n: int, channel_id: int, out: np.ndarray | None) -> np.ndarray:
+    """``n`` records of ``lay`` (fresh, or viewing the uint8 buffer ``out``), constants set.
+
+    The constant bytes (opcode, length, channel id, protobuf tags) are copied from one
+    template record into every row in a single pass.
+    """
+    size = lay.record_size
+    if out is None:
+        out = np.empty(n * size, np.uint8)
+    if out.shape != (n * size,):
+        raise ValueError(f"buffer of {out.shape} bytes, need {n * size} for {n} records")
+    out.reshape(n, size)[:] = lay.empty(1, channel_id).view(np.uint8)
+    return out.view(lay.dtype)
+
+
+def _sequence(n: int, rows: Rows) -> np.ndarray:
+    """Message sequence numbers (row index mod 2**32) of ``rows`` of an ``n``-row stream."""
+    idx = np.arange(*rows.indices(n), dtype=np.uint64) if isinstance(rows, slice) else rows.astype(np.uint64)
+    return idx & 0xFFFFFFFF
+
+
+def encode_markers(
+    markers: MarkerStream,
+    channel_id: int = 1,
+    out: np.ndarray | None = None,
+    rows: Rows = slice(None),
+) -> np.ndarray:
+    """Encode frames as MCAP Message records (structured array, one row per frame).
 
     ``publish_time`` = ``device_time_ns``, ``log_time`` = ``log_time_ns``, ``sequence`` =
     frame index (mod 2**32). ``rec.tobytes()`` is the concatenation of the records.
+
+    Parameters
+    ----------
+    markers, channel_id
+        The stream and the channel id written in every record.
+    out
+        Optional contiguous uint8 array of exactly ``len(rows) * record_size`` bytes: the
+        records are written into it and the returned array is a view of it.
+    rows
+        Which frames (a slice or an integer index array); all by default.
     """
     n, m = markers.n_frames, len(markers.labels)
-    lay = marker_layout(m)
-    rec = lay.empty(n, channel_id)
-    rec["sequence"] = np.arange(n, dtype=np.uint64) & 0xFFFFFFFF
-    rec["log_time"] = markers.log_time_ns.view(np.uint64)
-    rec["publish_time"] = markers.device_time_ns.view(np.uint64)
-    rec["device_time_ns"] = markers.device_time_ns
-    rec["frame"] = markers.frame
+    seq = _sequence(n, rows)
+    rec = _records(marker_layout(m), len(seq), channel_id, out)
+    rec["sequence"] = seq
+    rec["log_time"] = markers.log_time_ns[rows].view(np.uint64)
+    rec["publish_time"] = markers.device_time_ns[rows].view(np.uint64)
+    rec["device_time_ns"] = markers.device_time_ns[rows]
+    rec["frame"] = markers.frame[rows]
     if m:
-        rec["positions"] = markers.positions.reshape(n, 3 * m)
+        rec["positions"] = markers.positions.reshape(n, 3 * m)[rows]
     return rec
 
 
-def encode_wheel(wheel: WheelStream, channel_id: int) -> np.ndarray:
-    """Encode every SmartWheel sample as an MCAP Message record (see :func:`encode_markers`)."""
-    n = wheel.n_samples
-    rec = wheel_layout().empty(n, channel_id)
-    rec["sequence"] = np.arange(n, dtype=np.uint64) & 0xFFFFFFFF
-    rec["log_time"] = wheel.log_time_ns.view(np.uint64)
-    rec["publish_time"] = wheel.device_time_ns.view(np.uint64)
-    rec["device_time_ns"] = wheel.device_time_ns
-    rec["sample"] = wheel.sample
-    rec["forces"] = wheel.forces
-    rec["moments"] = wheel.moments
-    rec["angle_rad"] = wheel.angle_rad
-    rec["channels"] = wheel.channels
+def encode_wheel(
+    wheel: WheelStream, channel_id: int, out: np.ndarray | None = None, rows: Rows = slice(None)
+) -> np.ndarray:
+    """Encode SmartWheel samples as MCAP Message records (see :func:`encode_markers`)."""
+    seq = _sequence(wheel.n_samples, rows)
+    rec = _records(wheel_layout(), len(seq), channel_id, out)
+    rec["sequence"] = seq
+    rec["log_time"] = wheel.log_time_ns[rows].view(np.uint64)
+    rec["publish_time"] = wheel.device_time_ns[rows].view(np.uint64)
+    rec["device_time_ns"] = wheel.device_time_ns[rows]
+    rec["sample"] = wheel.sample[rows]
+    rec["forces"] = wheel.forces[rows]
+    rec["moments"] = wheel.moments[rows]
+    rec["angle_rad"] = wheel.angle_rad[rows]
+    rec["channels"] = wheel.channels[rows]
     return rec
 
 
-def _write(stream, trial: Trial, chunk_size: int) -> None:
-    writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-    writer.start(profile="", library=LIBRARY)
-    writer.add_metadata("trial", trial.info.to_record())
-    marker_schema = writer.register_schema(MARKER_SCHEMA, "protobuf", DESCRIPTOR_SET)
+@dataclass(frozen=True)
+class _Channel:
+    """One channel of the file: ids, topic, metadata, and how to encode its messages."""
+
+    id: int
+    schema_id: int
+    topic: str
+    metadata: dict[str, str]
+    layout: Layout
+    n: int
+    log_time: np.ndarray
+    #: encode(rows, out) -> records of these rows (into ``out`` if given)
+    encode: Callable[[Rows, np.ndarray | None], np.ndarray]
+
+
+def _plan(trial: Trial) -> tuple[list[tuple[int, str]], list[_Channel]]:
+    """Schemas (id, name) and channels, in registration order: markers, then wheels."""
     m = trial.markers
-    streams: list[np.ndarray] = []
-    cid = writer.register_channel(
-        MARKER_TOPIC,
-        "protobuf",
-        marker_schema,
-        {"labels": json.dumps(list(m.labels)), "units": "m", "rate_hz": repr(float(m.rate_hz))},
-    )
-    streams.append(encode_markers(m, cid))
+    schemas = [(1, MARKER_SCHEMA)]
+    meta = {"labels": json.dumps(list(m.labels)), "units": "m", "rate_hz": repr(float(m.rate_hz))}
+    channels = [
+        _Channel(1, 1, MARKER_TOPIC, meta, marker_layout(len(m.labels)), m.n_frames,
+                 m.log_time_ns.view(np.uint64), lambda rows, out: encode_markers(m, 1, out, rows))
+    ]
     sides = [s for s in SIDES if s in trial.wheels]
     if sides:
-        wheel_schema = writer.register_schema(WHEEL_SCHEMA, "protobuf", DESCRIPTOR_SET)
-        for side in sides:
-            w = trial.wheels[side]
-            meta = {"side": side, "rate_hz": repr(float(w.rate_hz)), "units": WHEEL_UNITS}
-            cid = writer.register_channel(WHEEL_TOPICS[side], "protobuf", wheel_schema, meta)
-            streams.append(encode_wheel(w, cid))
-    # merge by log time (stable: markers first, then left, right on equal times)
+        schemas.append((2, WHEEL_SCHEMA))
+    for side in sides:
+        w = trial.wheels[side]
+        meta = {"side": side, "rate_hz": repr(float(w.rate_hz)), "units": WHEEL_UNITS}
+        cid = len(channels) + 1
+        channels.append(
+            _Channel(cid, 2, WHEEL_TOPICS[side], meta, wheel_layout(), w.n_samples,
+                     w.log_time_ns.view(np.uint64),
+                     lambda rows, out, w=w, cid=cid: encode_wheel(w, cid, out, rows))
+        )
+    return schemas, channels
+
+
+# ----------------------------------------------------------------------------- records ---
+
+_U16 = struct.Struct("<H")
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+_OPLEN = struct.Struct("<BQ")
+
+
+def _record(op: int, *parts: bytes) -> bytes:
+    body = b"".join(parts)
+    return _OPLEN.pack(op, len(body)) + body
+
+
+def _str(s: str) -> bytes:
+    b = s.encode("utf-8")
+    return _U32.pack(len(b)) + b
+
+
+def _map(d: dict[str, str]) -> bytes:
+    body = b"".join(_str(k) + _str(v) for k, v in d.items())
+    return _U32.pack(len(body)) + body
+
+
+def _id_map(d: dict[int, int]) -> bytes:
+    """uint16 -> uint64 map (channel message counts, message index offsets)."""
+    body = b"".join(_U16.pack(k) + _U64.pack(v) for k, v in d.items())
+    return _U32.pack(len(body)) + body
+
+
+def _schema_record(sid: int, name: str) -> bytes:
+    return _record(Op.SCHEMA, _U16.pack(sid), _str(name), _str("protobuf"),
+                   _U32.pack(len(DESCRIPTOR_SET)), DESCRIPTOR_SET)
+
+
+def _channel_record(ch: _Channel) -> bytes:
+    return _record(Op.CHANNEL, struct.pack("<HH", ch.id, ch.schema_id), _str(ch.topic),
+                   _str("protobuf"), _map(ch.metadata))
+
+
+def _message_index(cid: int, log: np.ndarray, offsets: np.ndarray) -> bytes:
+    pairs = np.empty((len(log), 2), "<u8")
+    pairs[:, 0] = log
+    pairs[:, 1] = offsets
+    return _record(Op.MESSAGE_INDEX, _U16.pack(cid), _U32.pack(pairs.nbytes), pairs.tobytes())
+
+
+class _Out:
+    """File writer that tracks the position and the CRC of everything written."""
+
+    def __init__(self, f: BinaryIO) -> None:
+        self.f, self.pos, self.crc = f, 0, 0
+
+    def write(self, data: bytes | memoryview) -> None:
+        self.f.write(data)
+        self.crc = zlib.crc32(data, self.crc)
+        self.pos += len(data)
+
+
+# ------------------------------------------------------------------------------ chunks ---
+
+
+def _unit(sizes: list[int]) -> int:
+    """Largest of 8, 4, 2, 1 bytes dividing every record size (gather granularity)."""
+    g = 0
+    for s in sizes:
+        g = math.gcd(g, s)
+    return next(u for u in (8, 4, 2, 1) if g % u == 0) if g else 1
+
+
+def _chunk_bounds(end: np.ndarray, chunk_size: int) -> list[tuple[int, int]]:
+    """Message ranges [a, b) of the chunks: a chunk closes after the message that takes it
+    past ``chunk_size`` bytes (``end`` = cumulative record ends, prefix included)."""
+    bounds, a, start = [], 0, 0
+    n = len(end)
+    while a < n:
+        b = min(int(np.searchsorted(end, start + chunk_size, side="right")), n - 1) + 1
+        bounds.append((a, b))
+        start, a = int(end[b - 1]), b
+    return bounds
+
+
+def _as_rows(r: np.ndarray) -> Rows:
+    """A slice if the rows are consecutive (views instead of copies), else the index array."""
+    if r[-1] - r[0] + 1 == len(r) and np.all(np.diff(r) == 1):
+        return slice(int(r[0]), int(r[-1]) + 1)
+    return r
+
+
+@dataclass
+class _Messages:
+    """Every message of the file in file order (by log time, stable across channels)."""
+
+    which: np.ndarray  # index into the channel list
+    row: np.ndarray  # row in its stream
+    size: np.ndarray  # record bytes
+    log: np.ndarray  # log time (uint64)
+    cid: np.ndarray  # channel id
+
+    @classmethod
+    def merge(cls, channels: list[_Channel]) -> _Messages:
+        counts = [ch.n for ch in channels]
+        which = np.repeat(np.arange(len(channels), dtype=np.int64), counts)
+        row = np.concatenate([np.arange(c, dtype=np.int64) for c in counts])
+        log = np.concatenate([ch.log_time for ch in channels])
+        if len(channels) > 1 or np.any(log[1:] < log[:-1]):
+            order = np.argsort(log, kind="stable")
+            which, row, log = which[order], row[order], log[order]
+        size = np.array([ch.layout.record_size for ch in channels], np.int64)[which]
+        cid = np.array([ch.id for ch in channels], np.int64)[which]
+        return cls(which, row, size, log, cid)
+
+
+def _body(channels: list[_Channel], msgs: _Messages, a: int, b: int, unit: int,
+          buf: np.ndarray, scratch: np.ndarray) -> np.ndarray:
+    """Records of messages [a, b), in file order, encoded into ``buf`` (a view of it)."""
+    w, r, size = msgs.which[a:b], msgs.row[a:b], msgs.size[a:b]
+    body = buf[: int(size.sum())]
+    present = np.unique(w).tolist()
+    if len(present) == 1:  # one channel: encode straight into place
+        channels[present[0]].encode(_as_rows(r), body)
+        return body
+    # channels interleave: encode each, then copy its records into place through a
+    # sliding-window view of the body (row j = the record-sized run of words starting at
+    # word j), so that one fancy assignment moves whole records
+    words = body.view(f"<u{unit}")
+    lens = size // unit
+    dst = np.cumsum(lens) - lens
+    for i in present:
+        sel = w == i
+        k, n_words = int(sel.sum()), channels[i].layout.record_size // unit
+        rec = channels[i].encode(_as_rows(r[sel]), scratch[: k * n_words * unit])
+        window = as_strided(words, shape=(len(words) - n_words + 1, n_words), strides=(unit, unit),
+                            writeable=True)
+        window[dst[sel]] = rec.view(np.uint8).view(f"<u{unit}").reshape(k, n_words)
+    return body
+
+
+def _write(f: BinaryIO, trial: Trial, chunk_size: int, level: int) -> None:
+    schemas, channels = _plan(trial)
+    out = _Out(f)
+    out.write(MAGIC)
+    out.write(_record(Op.HEADER, _str(""), _str(LIBRARY)))
+    meta_offset = out.pos
+    meta = _record(Op.METADATA, _str("trial"), _map(trial.info.to_record()))
+    out.write(meta)
+
+    msgs = _Messages.merge(channels)
+    log, cid = msgs.log, msgs.cid
+    # schemas and channels open the first chunk, in registration order (as the stock writer)
+    prefix = b"".join(
+        [_schema_record(*schemas[0]), _channel_record(channels[0])]
+        + [_schema_record(*s) for s in schemas[1:]]
+        + [_channel_record(ch) for ch in channels[1:]]
+    )
+    end = len(prefix) + np.cumsum(msgs.size)
+    bounds = _chunk_bounds(end, chunk_size)
+    biggest = max((int(end[b - 1] - (end[a - 1] if a else len(prefix))) for a, b in bounds), default=0)
+    buf, scratch = np.empty(biggest, np.uint8), np.empty(biggest, np.uint8)
+    unit = _unit([ch.layout.record_size for ch in channels])
+    zc = zstandard.ZstdCompressor(level=level)
+    chunk_index: list[bytes] = []
+    for a, b in bounds:
+        start = int(end[a - 1]) if a else 0
+        body = _body(channels, msgs, a, b, unit, buf, scratch)
+        data = prefix + body.tobytes() if a == 0 else memoryview(body)
+        comp = zc.compress(data)
+        t0, t1 = int(log[a:b].min()), int(log[a:b].max())
+        head = struct.pack("<QQQI", t0, t1, len(data), zlib.crc32(data)) + _str("zstd") + _U64.pack(len(comp))
+        chunk_offset = out.pos
+        out.write(_OPLEN.pack(Op.CHUNK, len(head) + len(comp)) + head)
+        out.write(comp)
+        chunk_length = out.pos - chunk_offset
+        # message indexes, channels in order of first appearance in the chunk
+        c, lg, offs = cid[a:b], log[a:b], end[a:b] - msgs.size[a:b] - start
+        present, firsts = np.unique(c, return_index=True)
+        index_offsets: dict[int, int] = {}
+        index_start = out.pos
+        for k in present[np.argsort(firsts)].tolist():
+            sel = c == k
+            index_offsets[k] = out.pos
+            out.write(_message_index(k, lg[sel], offs[sel]))
+        chunk_index.append(_record(
+            Op.CHUNK_INDEX, struct.pack("<QQQQ", t0, t1, chunk_offset, chunk_length),
+            _id_map(index_offsets), _U64.pack(out.pos - index_start), _str("zstd"),
+            _U64.pack(len(comp)), _U64.pack(len(data)),
+        ))
+    out.write(_record(Op.DATA_END, _U32.pack(out.crc)))
+
+    # summary: one group per record kind, then the summary offsets, then the footer
+    summary_start = out.pos
+    present, firsts = np.unique(cid, return_index=True)
+    msg_counts = {k: int(np.count_nonzero(cid == k)) for k in present[np.argsort(firsts)].tolist()}
+    t0, t1 = (int(log.min()), int(log.max())) if len(log) else (0, 0)
+    groups = [
+        (Op.SCHEMA, [_schema_record(*s) for s in schemas]),
+        (Op.CHANNEL, [_channel_record(ch) for ch in channels]),
+        (Op.STATISTICS, [_record(
+            Op.STATISTICS, _U64.pack(len(log)), _U16.pack(len(schemas)),
+            struct.pack("<IIII", len(channels), 0, 1, len(chunk_index)),
+            _U64.pack(t0), _U64.pack(t1), _id_map(msg_counts),
+        )]),
+        (Op.CHUNK_INDEX, chunk_index),
+        (Op.ATTACHMENT_INDEX, []),
+        (Op.METADATA_INDEX, [_record(Op.METADATA_INDEX, _U64.pack(meta_offset), _U64.pack(len(meta)), _str("trial"))]),
+    ]
+    summary, offsets, pos = [], [], summary_start
+    for op, records in groups:
+        group = b"".join(records)
+        offsets.append(_record(Op.SUMMARY_OFFSET, struct.pack("<BQQ", op, pos, len(group))))
+        summary.append(group)
+        pos += len(group)
+    summary_data = b"".join(summary + offsets)
+    footer_head = struct.pack("<BQQQ", Op.FOOTER, 20, summary_start, pos)
+    f.write(summary_data)
+    f.write(footer_head + _U32.pack(zlib.crc32(footer_head, zlib.crc32(summary_data))))
+    f.write(MAGIC)
+
+
+def _write_stock(f: BinaryIO, trial: Trial, chunk_size: int) -> None:
+    """The reference path: the stock ``mcap`` writer, one ``add_message`` per message."""
+    from mcap.writer import CompressionType, Writer
+
+    schemas, channels = _plan(trial)
+    writer = Writer(f, chunk_size=chunk_size, compression=CompressionType.ZSTD, enable_data_crcs=True)
+    writer.start(profile="", library=LIBRARY)
+    writer.add_metadata("trial", trial.info.to_record())
+    names = dict(schemas)
+    registered: set[int] = set()
+    streams = []
+    for ch in channels:
+        if ch.schema_id not in registered:
+            writer.register_schema(names[ch.schema_id], "protobuf", DESCRIPTOR_SET)
+            registered.add(ch.schema_id)
+        writer.register_channel(ch.topic, "protobuf", ch.schema_id, ch.metadata)
+        streams.append(ch.encode(slice(None), None))
     log = np.concatenate([s["log_time"] for s in streams])
     which = np.concatenate([np.full(len(s), i, np.int64) for i, s in enumerate(streams)])
     row = np.concatenate([np.arange(len(s)) for s in streams])
@@ -127,17 +448,40 @@ def _write(stream, trial: Trial, chunk_size: int) -> None:
     cids = np.concatenate([s["channel_id"] for s in streams])[order].tolist()
     blobs = [memoryview(s.tobytes()) for s in streams]
     sizes = [s.dtype.itemsize for s in streams]
-    hdr = RECORD_HEADER
     add = writer.add_message
     for k, (i, r) in enumerate(zip(which[order].tolist(), row[order].tolist(), strict=True)):
-        size = sizes[i]
-        start = r * size
-        add(cids[k], log_sorted[k], bytes(blobs[i][start + hdr : start + size]), pub[k], seq[k])
+        start = r * sizes[i]
+        add(cids[k], log_sorted[k], bytes(blobs[i][start + RECORD_HEADER : start + sizes[i]]), pub[k], seq[k])
     writer.finish()
 
 
+def _atomic(path: str | os.PathLike[str], write: Callable[[BinaryIO], None]) -> None:
+    """Write through a temporary file beside ``path``, then :func:`os.replace` it into place.
+
+    The temporary file is created with mode 0o666 less the umask (like ``open(path, "wb")``,
+    unlike :func:`tempfile.mkstemp`'s 0o600) and removed on any failure.
+    """
+    path = Path(path)
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+    while True:
+        tmp = path.parent / f".{path.name}.{os.urandom(6).hex()}.tmp"
+        try:
+            fd = os.open(tmp, flags, 0o666)
+            break
+        except FileExistsError:
+            continue
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
 def write_trial(
-    path: str | os.PathLike[str], trial: Trial, *, chunk_size: int = CHUNK_SIZE
+    path: str | os.PathLike[str], trial: Trial, *, chunk_size: int = CHUNK_SIZE, level: int = ZSTD_LEVEL
 ) -> None:
     """Write ``trial`` to ``path`` as MCAP, atomically and deterministically.
 
@@ -150,15 +494,17 @@ def write_trial(
         ``/smartwheel/<side>`` channel per wheel, and the ``trial`` metadata record from
         ``trial.info.to_record()``.
     chunk_size
-        Uncompressed bytes per chunk (default :data:`CHUNK_SIZE`); smaller in tests.
+        Uncompressed bytes per chunk (default :data:`CHUNK_SIZE`); smaller in tests. A chunk
+        closes after the message that takes it past this size.
+    level
+        zstd compression level of the chunks (default :data:`ZSTD_LEVEL`).
     """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            _write(f, trial, int(chunk_size))
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    _atomic(path, lambda f: _write(f, trial, int(chunk_size), int(level)))
+
+
+def _write_trial_stock(path: str | os.PathLike[str], trial: Trial, *, chunk_size: int = CHUNK_SIZE) -> None:
+    """:func:`write_trial` through the stock ``mcap`` writer (reference and benchmark baseline).
+
+    Same records, chunking and zstd level 3; byte-identical to ``write_trial(..., level=3)``.
+    """
+    _atomic(path, lambda f: _write_stock(f, trial, int(chunk_size)))
