@@ -68,9 +68,17 @@ def _points(*arrays: np.ndarray, names: tuple[str, ...]) -> list[np.ndarray]:
 
 def _unit(v: np.ndarray) -> np.ndarray:
     """Row-wise unit vectors; NaN where the norm is NaN or below _TINY."""
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    n = _norm(v)[..., None]
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(n > _TINY, v / n, np.nan)
+
+
+def _norm(v: np.ndarray) -> np.ndarray:
+    """Row-wise Euclidean norm of (..., 3) vectors, as ``np.linalg.norm(v, axis=-1)`` (same
+    summation order) but on the component columns, several times faster than a reduction
+    over a length-3 axis."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    return np.sqrt(x * x + y * y + z * z)
 
 
 def _frame(
@@ -189,8 +197,8 @@ def elbow_flexion_deg(
 
 
 def _flexion(y_h: np.ndarray, y_f: np.ndarray) -> np.ndarray:
-    sin = np.linalg.norm(np.cross(y_h, y_f), axis=-1)
-    cos = np.sum(y_h * y_f, axis=-1)
+    sin = _norm(np.cross(y_h, y_f))
+    cos = y_h[:, 0] * y_f[:, 0] + y_h[:, 1] * y_f[:, 1] + y_h[:, 2] * y_f[:, 2]
     return np.degrees(np.arctan2(sin, cos))
 
 

@@ -122,23 +122,37 @@ def run(frames: Frames, landmarks: Landmarks, params: AngleParams = AngleParams(
         "tt": (tt[:, 0], tt[:, 1], tt[:, 2]),
     }
     n = frames.n_frames
-    status = np.array(STATUS, dtype=object)[_used_status(frames, landmarks).astype(np.intp)]
-    blocks: dict[str, list[np.ndarray]] = {k: [] for k in schema().names}
-    for method in METHODS:
-        plane, elevation, rotation = series[method]
+    codes = _used_status(frames, landmarks).astype(np.int32)
+    # repeated strings: a take from a tiny string array (no per-row Python objects)
+    status = pa.array(list(STATUS), pa.string()).take(pa.array(np.tile(codes, 2)))
+    method = pa.array(list(METHODS), pa.string()).take(
+        pa.array(np.repeat(np.arange(len(METHODS), dtype=np.int32), n))
+    )
+    reference = pa.array([frames.reference_frame], pa.string()).take(
+        pa.array(np.zeros(len(METHODS) * n, dtype=np.int32))
+    )
+    blocks: dict[str, list[np.ndarray]] = {
+        k: [] for k in ("plane_of_elevation_deg", "elevation_deg", "internal_rotation_deg",
+                        "gimbal_lock")
+    }
+    for m in METHODS:
+        plane, elevation, rotation = series[m]
         gimbal = np.isnan(plane) & np.isfinite(elevation)
         if params.unwrap:
             plane, rotation = unwrap_deg(plane), unwrap_deg(rotation)
-        blocks["frame"].append(frames.frame)
-        blocks["time_s"].append(frames.time_s)
-        blocks["method"].append(np.full(n, method, dtype=object))
         blocks["plane_of_elevation_deg"].append(plane)
         blocks["elevation_deg"].append(elevation)
         blocks["internal_rotation_deg"].append(rotation)
         blocks["gimbal_lock"].append(gimbal)
-        blocks["humerus_fallback"].append(frames.fallback)
-        blocks["landmarks_status"].append(status)
-        blocks["reference_frame"].append(np.full(n, frames.reference_frame, dtype=object))
     sch = schema()
-    arrays = [pa.array(np.concatenate(blocks[f.name]), f.type) for f in sch]
+    columns = {
+        "frame": pa.array(np.tile(frames.frame, len(METHODS)), pa.int64()),
+        "time_s": pa.array(np.tile(frames.time_s, len(METHODS)), pa.float64()),
+        "method": method,
+        **{k: pa.array(np.concatenate(v)) for k, v in blocks.items()},
+        "humerus_fallback": pa.array(np.tile(frames.fallback, len(METHODS)), pa.bool_()),
+        "landmarks_status": status,
+        "reference_frame": reference,
+    }
+    arrays = [columns[f.name] for f in sch]
     return pa.Table.from_arrays(arrays, schema=sch)

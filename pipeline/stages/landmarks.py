@@ -69,6 +69,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 from scipy.interpolate import CubicSpline
 
 from pipeline.errors import DataQualityError, ShapeError
@@ -262,12 +263,13 @@ class Landmarks:
 
         Columns ``frame, time_s, landmark, x_m, y_m, z_m, status`` (see
         schemas/tables/landmarks.json; the runner prepends participant, session, trial,
-        sprint, side). Scalars (names order, side, mirrored, source, notes) are JSON in the
-        schema metadata under ``ttpipe``.
+        sprint, side). ``landmark`` and ``status`` are dictionary-encoded strings (int8
+        indices; :func:`pipeline.io.tables.conform` casts them to plain strings). Scalars
+        (names order, side, mirrored, source, notes) are JSON in the schema metadata under
+        ``ttpipe``. Built from NumPy arrays directly (no per-row Python objects).
         """
         n, nl = self.n_frames, len(self.names)
         flat = self.positions.reshape(n * nl, 3)
-        status_names = np.array(STATUS, dtype=object)[self.status.reshape(-1).astype(np.intp)]
         meta = {
             "stage": "landmarks",
             "names": list(self.names),
@@ -276,60 +278,71 @@ class Landmarks:
             "source": self.source,
             "notes": list(self.notes),
         }
+        dict_type = pa.dictionary(pa.int8(), pa.string())
         schema = pa.schema(
             [
                 pa.field("frame", pa.int64(), nullable=False),
                 pa.field("time_s", pa.float64(), nullable=False),
-                pa.field("landmark", pa.string(), nullable=False),
+                pa.field("landmark", dict_type, nullable=False),
                 pa.field("x_m", pa.float64()),
                 pa.field("y_m", pa.float64()),
                 pa.field("z_m", pa.float64()),
-                pa.field("status", pa.string(), nullable=False),
+                pa.field("status", dict_type, nullable=False),
             ],
             metadata={_META_KEY: json.dumps(meta).encode()},
         )
-        return pa.table(
+        landmark = pa.DictionaryArray.from_arrays(
+            pa.array(np.tile(np.arange(nl, dtype=np.int8), n), pa.int8()),
+            pa.array(list(self.names), pa.string()),
+        )
+        status = pa.DictionaryArray.from_arrays(
+            pa.array(self.status.reshape(-1), pa.int8()), pa.array(list(STATUS), pa.string())
+        )
+        return pa.Table.from_arrays(
             [
                 pa.array(np.repeat(self.frame, nl), pa.int64()),
                 pa.array(np.repeat(self.time_s, nl), pa.float64()),
-                pa.array(np.tile(np.array(self.names, dtype=object), n), pa.string()),
-                pa.array(flat[:, 0], pa.float64()),
-                pa.array(flat[:, 1], pa.float64()),
-                pa.array(flat[:, 2], pa.float64()),
-                pa.array(status_names, pa.string()),
+                landmark,
+                pa.array(np.ascontiguousarray(flat[:, 0]), pa.float64()),
+                pa.array(np.ascontiguousarray(flat[:, 1]), pa.float64()),
+                pa.array(np.ascontiguousarray(flat[:, 2]), pa.float64()),
+                status,
             ],
             schema=schema,
         )
 
     @classmethod
     def from_table(cls, table: pa.Table) -> Landmarks:
-        """Inverse of :meth:`to_table` (extra columns such as the id columns are ignored)."""
+        """Inverse of :meth:`to_table` (extra columns such as the id columns are ignored).
+
+        ``landmark`` and ``status`` may be dictionary-encoded or plain strings (e.g. after
+        :func:`pipeline.io.tables.conform`); rows may come in any order.
+        """
         meta = _read_meta(table, "landmarks")
         names = tuple(meta["names"])
         nl = len(names)
+        rows = table.num_rows
+        if nl == 0 or rows % nl:
+            raise ShapeError(f"landmarks table has {rows} rows, not a multiple of {nl}")
         lidx = _codes(table.column("landmark"), names, "landmark")
-        frame = table.column("frame").to_numpy().astype(np.int64)
-        if nl == 0 or len(frame) % nl:
-            raise ShapeError(f"landmarks table has {len(frame)} rows, not a multiple of {nl}")
+        frame = _numpy(table.column("frame"), np.int64)
         # rows are written frame-major; restore that order if a reader changed it
-        n = len(frame) // nl
-        if np.array_equal(lidx, np.tile(np.arange(nl), n)):
-            order = np.arange(len(frame))
-        else:
-            order = np.lexsort((lidx, frame))
-        xyz = np.stack(
-            [table.column(c).to_numpy(zero_copy_only=False).astype(np.float64) for c in
-             ("x_m", "y_m", "z_m")],
-            axis=1,
-        )[order]
-        codes = _codes(table.column("status"), STATUS, "status")[order].astype(np.int8)
-        t = table.column("time_s").to_numpy().astype(np.float64)[order]
+        n = rows // nl
+        expected = np.tile(np.arange(nl, dtype=lidx.dtype), n)
+        order = None if np.array_equal(lidx, expected) else np.lexsort((lidx, frame))
+        xyz = np.empty((rows, 3))
+        for k, c in enumerate(("x_m", "y_m", "z_m")):
+            xyz[:, k] = _numpy(table.column(c), np.float64)
+        codes = _codes(table.column("status"), STATUS, "status").astype(np.int8)
+        t = _numpy(table.column("time_s"), np.float64)
+        if order is not None:
+            xyz, codes, frame, t = xyz[order], codes[order], frame[order], t[order]
         return cls(
             names=names,
             positions=xyz.reshape(n, nl, 3),
             status=codes.reshape(n, nl),
-            frame=frame[order].reshape(n, nl)[:, 0] if n else np.zeros(0, np.int64),
-            time_s=t.reshape(n, nl)[:, 0] if n else np.zeros(0),
+            frame=frame[::nl] if n else np.zeros(0, np.int64),
+            time_s=t[::nl] if n else np.zeros(0),
             side=meta["side"],
             mirrored=meta["mirrored"],
             source=meta.get("source", "<memory>"),
@@ -337,15 +350,34 @@ class Landmarks:
         )
 
 
-def _codes(column: pa.ChunkedArray, values: tuple[str, ...], what: str) -> np.ndarray:
-    """Indices of a string column's values in ``values`` (vectorised)."""
-    strings = np.asarray(column.to_numpy(zero_copy_only=False), dtype=str)
-    uniq, inverse = np.unique(strings, return_inverse=True)
+def _numpy(column: pa.ChunkedArray | pa.Array, dtype: type) -> np.ndarray:
+    """A numeric Arrow column as a NumPy array of ``dtype`` (NaN kept bit-exact)."""
+    return np.asarray(column.to_numpy(zero_copy_only=False), dtype=dtype)
+
+
+def _codes(column: pa.ChunkedArray | pa.Array, values: tuple[str, ...], what: str) -> np.ndarray:
+    """Indices (int64) of a string column's values in ``values``.
+
+    Works on dictionary-encoded and plain string columns alike: only the (few) distinct
+    strings are looked up in Python, the rows are mapped with one NumPy take.
+    """
+    if isinstance(column, pa.ChunkedArray):
+        column = column.combine_chunks() if column.num_chunks != 1 else column.chunk(0)
+    if column.null_count:
+        raise ShapeError(f"landmarks table has {column.null_count} null {what} value(s)")
+    if not pa.types.is_dictionary(column.type):
+        column = pc.dictionary_encode(column)
+    dictionary = column.dictionary.cast(pa.string()).to_pylist()
     lookup = {v: i for i, v in enumerate(values)}
-    unknown = [u for u in uniq.tolist() if u not in lookup]
+    unknown = [u for u in dictionary if u not in lookup]
     if unknown:
-        raise ShapeError(f"landmarks table has an unknown {what} {unknown[0]!r}")
-    return np.array([lookup[u] for u in uniq.tolist()], dtype=np.int64)[inverse]
+        indices = column.indices.to_numpy(zero_copy_only=False)
+        used = set(np.unique(indices).tolist())
+        unknown = [u for j, u in enumerate(dictionary) if u not in lookup and j in used]
+        if unknown:
+            raise ShapeError(f"landmarks table has an unknown {what} {unknown[0]!r}")
+    lut = np.array([lookup.get(u, -1) for u in dictionary], dtype=np.int64)
+    return lut[column.indices.to_numpy(zero_copy_only=False).astype(np.intp)]
 
 
 def _read_meta(table: pa.Table, stage: str) -> dict[str, Any]:
@@ -361,12 +393,11 @@ def _read_meta(table: pa.Table, stage: str) -> dict[str, Any]:
 # -- the stage ----------------------------------------------------------------------------
 def _check_markers(trial: Trial, mapping: MarkerMapping) -> None:
     ms, file = trial.markers, trial.source
-    pos = ms.positions
-    finite = np.isfinite(pos)
-    if ms.n_frames == 0 or not finite.any():
+    # marker-major copy (M, 3, N): the reductions below then run over contiguous memory
+    by_marker = np.ascontiguousarray(ms.positions.transpose(1, 2, 0))
+    absmax = _abs_max(by_marker)
+    if ms.n_frames == 0 or absmax is None:
         raise DataQualityError(file, "/markers", "every marker position is NaN (nothing was tracked)")
-    with np.errstate(invalid="ignore"):
-        absmax = np.nanmax(np.where(finite, np.abs(pos), np.nan), axis=(0, 2), initial=0.0)
     bad = np.flatnonzero(absmax > MAX_ABS_COORDINATE_M)
     if bad.size:
         j = int(bad[0])
@@ -376,96 +407,143 @@ def _check_markers(trial: Trial, mapping: MarkerMapping) -> None:
             f"coordinate of {absmax[j]:.4g} m exceeds {MAX_ABS_COORDINATE_M:g} m "
             "(millimetres declared as metres?)",
         )
-
-    def median_distance(a: str, b: str) -> float:
-        d = np.linalg.norm(ms.get(a) - ms.get(b), axis=1)
-        d = d[np.isfinite(d)]
-        return float(np.median(d)) if d.size else float("nan")
-
-    labels = set(ms.labels)
+    col = {lab: k for k, lab in enumerate(ms.labels)}
     pairs = [
         (mapping.label(a), mapping.label(b), f"{a}-{b}")
         for a, b in _SEGMENT_PAIRS
-        if mapping.label(a) in labels and mapping.label(b) in labels
+        if mapping.label(a) in col and mapping.label(b) in col
     ]
     for c in mapping.clusters:
-        present = [m for m in c.markers if m in labels]
+        present = [m for m in c.markers if m in col]
         pairs += [(present[0], m, f"cluster {c.name}") for m in present[1:]]
-    for a, b, what in pairs:
-        d = median_distance(a, b)
-        if d > MAX_SEGMENT_DISTANCE_M:
+    if not pairs:
+        return
+    ia = np.array([col[a] for a, _, _ in pairs], dtype=np.intp)
+    ib = np.array([col[b] for _, b, _ in pairs], dtype=np.intp)
+    d = by_marker[ia] - by_marker[ib]  # (P, 3, N)
+    dist = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])  # (P, N)
+    for k, (a, b, what) in enumerate(pairs):  # a few pairs; the first too long is reported
+        dk = dist[k]
+        dk = dk[np.isfinite(dk)]
+        med = float(np.median(dk)) if dk.size else float("nan")
+        if med > MAX_SEGMENT_DISTANCE_M:
             raise DataQualityError(
                 file,
                 b,
-                f"{what} distance ({a} to {b}) is {d:.4g} m, more than "
+                f"{what} distance ({a} to {b}) is {med:.4g} m, more than "
                 f"{MAX_SEGMENT_DISTANCE_M:g} m (millimetres or centimetres declared as metres?)",
             )
 
 
-def _observed(trial: Trial, labels: tuple[str, ...]) -> np.ndarray:
-    """(N, K, 3) positions of ``labels`` (NaN columns for labels not in the recording)."""
-    ms = trial.markers
-    out = np.full((ms.n_frames, len(labels), 3), np.nan)
-    for k, label in enumerate(labels):
-        if label in ms.labels:
-            out[:, k] = ms.get(label)
-    return out
+def _abs_max(by_marker: np.ndarray) -> np.ndarray | None:
+    """(M,) largest finite |coordinate| of each marker of an (M, 3, N) array (0 if never
+    seen); None if no coordinate at all is finite."""
+    m = by_marker.shape[0]
+    if by_marker.size == 0:
+        return None
+    a = np.abs(by_marker.reshape(m, -1))
+    absmax = np.fmax.reduce(a, axis=1)  # NaN-ignoring
+    if np.isinf(absmax).any():  # rare: infinities must not count (masked, slower path)
+        a[~np.isfinite(a)] = np.nan
+        absmax = np.fmax.reduce(a, axis=1)
+    if np.isnan(absmax).all():
+        return None
+    return np.where(np.isnan(absmax), 0.0, absmax)
+
+
+class _Markers:
+    """Column lookup of a trial's markers, gathering (frames, labels) blocks in one take."""
+
+    def __init__(self, trial: Trial) -> None:
+        self.positions = trial.markers.positions
+        self.n = trial.markers.n_frames
+        self.col = {lab: k for k, lab in enumerate(trial.markers.labels)}
+
+    def observed(self, labels: tuple[str, ...], rows: np.ndarray | None = None) -> np.ndarray:
+        """(R, K, 3) positions of ``labels`` in ``rows`` (all frames if None); NaN columns
+        for labels not in the recording."""
+        present = [k for k, lab in enumerate(labels) if lab in self.col]
+        idx = np.array([self.col[labels[k]] for k in present], dtype=np.intp)
+        src = self.positions if rows is None else self.positions[rows]
+        if len(present) == len(labels):
+            return src[:, idx]
+        out = np.full((src.shape[0], len(labels), 3), np.nan)
+        out[:, present] = src[:, idx]
+        return out
 
 
 def _place(
-    ref: np.ndarray, obs: np.ndarray, local: np.ndarray, need: np.ndarray, params: LandmarkParams
+    ref: np.ndarray, obs: np.ndarray, local: np.ndarray, params: LandmarkParams
 ) -> np.ndarray:
-    """(N, 3) ``local`` (cluster coordinates) placed by per-frame rigid fits of ``ref`` on
-    ``obs`` in the frames ``need``; NaN elsewhere, with too few markers or too large an RMS
-    residual."""
-    out = np.full((obs.shape[0], 3), np.nan)
-    if not need.any():
-        return out
-    rot, trans, rms = fit_rigid(ref, obs[need], min_markers=params.min_cluster_markers)
+    """(R, 3) ``local`` (cluster coordinates) placed by per-frame rigid fits of ``ref`` on
+    ``obs`` (R, K, 3); NaN with too few markers or too large an RMS residual."""
+    rot, trans, rms = fit_rigid(ref, obs, min_markers=params.min_cluster_markers)
     with np.errstate(invalid="ignore"):
         bad = ~(rms <= params.max_cluster_rms_m)
     placed = transform_points(rot, trans, local[None])[:, 0]
     placed[bad] = np.nan
-    out[need] = placed
-    return out
+    return placed
+
+
+def _calibrate(
+    markers: _Markers,
+    labels: tuple[str, ...],
+    params: LandmarkParams,
+    cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]],
+) -> tuple[np.ndarray, np.ndarray]:
+    """(cols (K,) bool: label ever seen, ref (K, 3): in-trial calibration, NaN rows where
+    not seen) of the markers ``labels``, memoised per label tuple for the trial.
+
+    The memo is keyed by the exact (ordered) tuple, so results are bit-identical to a fresh
+    computation. (The same labels in another order, e.g. plate + lateral + medial epicondyle
+    for either epicondyle, could share one calibration, but the summation order then changes
+    the result by ~1e-15 m, ~1e-12 deg in the angles.)
+    """
+    if labels in cache:
+        return cache[labels]
+    obs = markers.observed(labels)
+    cols = np.isfinite(obs).all(axis=2).any(axis=0)
+    ref = np.full(obs.shape[1:], np.nan)
+    if cols[-1] and cols[:-1].sum() >= params.min_cluster_markers:
+        ref[cols] = reference_from_frames(
+            obs[:, cols], min_frames=max(params.calibration_min_frames, 1)
+        )
+    cache[labels] = (cols, ref)
+    return cols, ref
 
 
 def _reconstruct(
-    trial: Trial,
+    markers: _Markers,
     mapping: MarkerMapping,
     cluster: Cluster,
     landmark: str,
     params: LandmarkParams,
-    need: np.ndarray,
+    rows: np.ndarray,
+    cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]],
 ) -> np.ndarray | None:
-    """(N, 3) ``landmark`` rebuilt from ``cluster`` in the frames ``need`` (NaN elsewhere and
-    where no valid fit), or None if the cluster cannot carry it.
+    """(R, 3) ``landmark`` rebuilt from ``cluster`` in the frames ``rows`` (NaN where no
+    valid fit), or None if the cluster cannot carry it.
 
     The other landmarks the cluster carries are rigid with it by definition: their own
     markers, where seen, join the fit (a longer lever arm than a small plate, e.g. the far
     wheel centre rebuilt from a chair plate *and* the near wheel centre).
     """
-    labels = set(trial.markers.labels)
     own = mapping.label(landmark)
     partners = tuple(
         (lm, mapping.label(lm))
         for lm in cluster.landmarks
-        if lm != landmark and mapping.label(lm) in labels
+        if lm != landmark and mapping.label(lm) in markers.col
     )
-    if own in labels:  # calibration from the trial itself
+    if own in markers.col:  # calibration from the trial itself
         attempts = [tuple(lab for _, lab in partners), ()] if partners else [()]
         for extra in attempts:
-            obs = _observed(trial, cluster.markers + extra + (own,))
-            cols = np.isfinite(obs).all(axis=2).any(axis=0)
+            labels = cluster.markers + extra + (own,)
+            cols, ref = _calibrate(markers, labels, params, cache)
             if not cols[-1] or cols[:-1].sum() < params.min_cluster_markers:
                 continue
-            ref = np.full(obs.shape[1:], np.nan)
-            ref[cols] = reference_from_frames(
-                obs[:, cols], min_frames=max(params.calibration_min_frames, 1)
-            )
             if not np.isfinite(ref[cols]).all():
                 continue
-            return _place(ref[:-1], obs[:, :-1], ref[-1], need, params)
+            return _place(ref[:-1], markers.observed(labels[:-1], rows), ref[-1], params)
     if landmark in cluster.calibration and cluster.reference:  # static calibration
         stored = tuple((lm, lab) for lm, lab in partners if lm in cluster.calibration)
         ref = np.array(
@@ -473,32 +551,35 @@ def _reconstruct(
             + [cluster.calibration[lm] for lm, _ in stored],
             dtype=np.float64,
         ).reshape(-1, 3)
-        obs = _observed(trial, cluster.markers + tuple(lab for _, lab in stored))
+        obs = markers.observed(cluster.markers + tuple(lab for _, lab in stored), rows)
         local = np.asarray(cluster.calibration[landmark], dtype=np.float64)
-        return _place(ref, obs, local, need, params)
+        return _place(ref, obs, local, params)
     return None
 
 
 def _interpolate(xyz: np.ndarray, status: np.ndarray, max_gap: int) -> None:
     """Fill interior gaps of at most ``max_gap`` frames in place (cubic spline)."""
-    valid = np.isfinite(xyz).all(axis=1)
-    if max_gap <= 0 or valid.sum() < 2:
+    if max_gap <= 0:
         return
-    gaps = finite_runs(~valid)
+    valid = ~np.isnan(xyz).any(axis=1)  # rows are all finite or all NaN here
     n = len(valid)
-    fill = np.zeros(n, dtype=bool)
-    for start, stop in gaps:
-        if start > 0 and stop < n and stop - start <= max_gap:
-            fill[start:stop] = True
-    if not fill.any():
+    gaps = finite_runs(~valid)
+    if len(gaps) == 0 or n - int(gaps[:, 1].sum() - gaps[:, 0].sum()) < 2:
         return
+    length = gaps[:, 1] - gaps[:, 0]
+    keep = (gaps[:, 0] > 0) & (gaps[:, 1] < n) & (length <= max_gap)
+    if not keep.any():
+        return
+    gaps, length = gaps[keep], length[keep]
+    # frame indices of the gaps to fill, without a Python loop over gaps
+    at_i = np.repeat(gaps[:, 0] - np.cumsum(length) + length, length) + np.arange(length.sum())
     idx = np.flatnonzero(valid).astype(np.float64)
-    at = np.flatnonzero(fill).astype(np.float64)
+    at = at_i.astype(np.float64)
     if idx.size >= 4:
-        xyz[fill] = CubicSpline(idx, xyz[valid], axis=0, bc_type="not-a-knot")(at)
+        xyz[at_i] = CubicSpline(idx, xyz[valid], axis=0, bc_type="not-a-knot")(at)
     else:
-        xyz[fill] = np.stack([np.interp(at, idx, xyz[valid, c]) for c in range(3)], axis=1)
-    status[fill] = INTERPOLATED
+        xyz[at_i] = np.stack([np.interp(at, idx, xyz[valid, c]) for c in range(3)], axis=1)
+    status[at_i] = INTERPOLATED
 
 
 def _median_plane(
@@ -575,6 +656,7 @@ def run(
     """
     _check_markers(trial, mapping)
     ms = trial.markers
+    markers = _Markers(trial)
     n = ms.n_frames
     wanted = set(mapping.landmarks)
     for c in mapping.clusters:
@@ -583,23 +665,27 @@ def run(
     positions = np.full((n, len(names), 3), np.nan)
     status = np.full((n, len(names)), MISSING, dtype=np.int8)
     notes: list[str] = []
+    cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
     for j, name in enumerate(names):
         label = mapping.label(name)
-        own = ms.get(label) if label is not None and label in ms.labels else np.full((n, 3), np.nan)
-        seen = np.isfinite(own).all(axis=1)
-        own_seen = np.where(seen[:, None], own, np.nan)
-        xyz = own_seen.copy()
-        st = np.where(seen, OBSERVED, MISSING).astype(np.int8)
+        xyz = np.full((n, 3), np.nan)
+        st = np.full(n, MISSING, dtype=np.int8)
+        if label is not None and label in markers.col:
+            own = ms.positions[:, markers.col[label]]
+            seen = np.isfinite(own).all(axis=1)
+            xyz[seen] = own[seen]
+            st[seen] = OBSERVED
         for cluster in mapping.clusters_for(name):
-            if (st != MISSING).all():
+            rows = np.flatnonzero(st == MISSING)
+            if rows.size == 0:
                 break
-            rec = _reconstruct(trial, mapping, cluster, name, params, st == MISSING)
+            rec = _reconstruct(markers, mapping, cluster, name, params, rows, cache)
             if rec is None:
                 notes.append(f"{name}: cluster {cluster.name} could not be calibrated")
                 continue
-            fill = (st == MISSING) & np.isfinite(rec).all(axis=1)
-            xyz[fill] = rec[fill]
-            st[fill] = RECONSTRUCTED
+            good = ~np.isnan(rec).any(axis=1)
+            xyz[rows[good]] = rec[good]
+            st[rows[good]] = RECONSTRUCTED
         _interpolate(xyz, st, params.max_gap_frames)
         positions[:, j] = xyz
         status[:, j] = st
