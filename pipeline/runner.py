@@ -101,10 +101,11 @@ class RunSummary:
     failures: list[tuple[str, str]] = field(default_factory=list)
     manifest: str = ""
     outcomes: list[TrialOutcome] = field(default_factory=list)
+    cohort_error: str = ""
 
     @property
     def exit_code(self) -> int:
-        return EXIT_PARTIAL if self.failed else EXIT_OK
+        return EXIT_PARTIAL if (self.failed or self.cohort_error) else EXIT_OK
 
     def format(self) -> str:
         lines = [
@@ -116,6 +117,9 @@ class RunSummary:
         ]
         if self.manifest:
             lines.append(f"manifest: {self.manifest}")
+        for o in self.outcomes:
+            if o.status == "partial" or (o.notes and o.status != "failed"):
+                lines.append(f"{o.status.upper()} {o.source}: {'; '.join(o.notes)}")
         for source, err in self.failures:
             lines.append(f"FAILED {source}: {err}")
         return "\n".join(lines)
@@ -256,13 +260,15 @@ def process_trial(task: TrialTask) -> TrialOutcome:
     except TtpipeError as exc:
         outcome.status = "failed"
         outcome.error = str(exc)
-    except Exception as exc:
+    except Exception as exc:  # one trial never stops the cohort
         outcome.status = "failed"
         tb = traceback.extract_tb(exc.__traceback__)[-1]
         outcome.error = (
             f"internal error {type(exc).__name__}: {exc} (at {Path(tb.filename).name}:{tb.lineno}); "
             "please report it"
         )
+    if outcome.status == "failed" and not any(r.status == "failed" for r in outcome.records):
+        outcome.records.append(StageRecord("(trial)", "failed", 0.0, "", outcome.error))
     return outcome
 
 
@@ -276,13 +282,47 @@ def _remove_outputs(out: Path, outputs: dict[str, str]) -> None:
                 p.parent.rmdir()  # empty partition folder
 
 
+def _remove_stale_temp_files(out: Path) -> None:
+    """Temp files of a killed run (``.name.xxxx.tmp``) under OUT; the cache is left alone
+    (it may be shared with another output and is cleaned by ``ttpipe cache gc``)."""
+    cache = out / ".cache"
+    for tmp in out.rglob(".*.tmp"):
+        if cache not in tmp.parents and tmp.is_file():
+            tmp.unlink(missing_ok=True)
+
+
+def _refuse_duplicate_ids(out: Path, state: RunState, outcomes: dict[str, TrialOutcome]) -> None:
+    """Two inputs claiming the same participant/session/trial: the first (by path) keeps its
+    rows, the others fail naming it, and their rows are removed."""
+    from pipeline.errors import MetadataError
+
+    claims: dict[tuple[str, str, str], list[str]] = {}
+    for src in sorted(state.trials):
+        ids = state.trials[src].get("ids", {})
+        claims.setdefault((ids.get("participant"), ids.get("session"), ids.get("trial")), []).append(src)
+    for (p, ses, tri), sources in claims.items():
+        for src in sources[1:]:
+            err = MetadataError(
+                src, "trial",
+                f"participant {p!r}, session {ses!r}, trial {tri!r} are already those of {sources[0]}; "
+                "give each recording its own ids",
+            )
+            _remove_outputs(out, state.trials.pop(src).get("outputs", {}))
+            o = outcomes.get(src) or TrialOutcome(src, "failed")
+            o.status, o.error = "failed", str(err)
+            o.records.append(StageRecord("(trial)", "failed", 0.0, "", str(err)))
+            outcomes[src] = o
+
+
 def _write_manifest(out: Path, run_id: str, started: str, outcomes: list[TrialOutcome]) -> str:
     rows: dict[str, list[Any]] = {
         k: [] for k in ("run_id", "started_utc", "source", "participant", "session", "trial",
                         "trial_status", "stage", "status", "seconds", "cache_key", "reason")
     }
     for o in outcomes:
-        recs = o.records or [StageRecord("(trial)", o.status, 0.0, "", o.error)]
+        recs = list(o.records) or [StageRecord("(trial)", o.status, 0.0, "", o.error)]
+        if o.notes:
+            recs.append(StageRecord("(notes)", o.status, 0.0, "", "; ".join(o.notes)))
         for r in recs:
             rows["run_id"].append(run_id)
             rows["started_utc"].append(started)
@@ -359,6 +399,7 @@ def run(
     run_id = f"run-{started}-{os.getpid()}"
     summary = RunSummary(trials=len(files))
     with output_lock(out, wait=wait):
+        _remove_stale_temp_files(out)
         state = RunState(out)
         memo = DigestMemo(cache_root / "digests.json", rehash=rehash)
         tasks: list[TrialTask] = []
@@ -398,7 +439,12 @@ def run(
             from tqdm import tqdm
 
             bar = tqdm(total=len(tasks), unit="trial", file=sys.stderr, desc="ttpipe run")
-        ex = make_executor(executor, jobs if tasks else 1, scheduler, dask_workers) if tasks else None
+        if not tasks:
+            ex = None
+        elif len(tasks) == 1 and executor == "local":
+            ex = make_executor("local", 1)  # a pool for one trial only costs start-up
+        else:
+            ex = make_executor(executor, jobs, scheduler, dask_workers)
         try:
             if ex is not None:
                 for i, outcome in ex.map_unordered(process_trial, tasks):
@@ -430,6 +476,8 @@ def run(
             if ex is not None:
                 ex.close()
 
+        _refuse_duplicate_ids(out, state, outcomes)
+        state.save()
         ordered = [outcomes[str(f)] for f in files]
         from pipeline.cohort import reduce_cohort
 
@@ -438,12 +486,27 @@ def run(
             sorted(s["keys"]["outputs"] for s in state.trials.values() if "keys" in s),
         )
         if cohort_key != state.cohort_key or not (out / "cohort_stats" / "cohort_stats.parquet").is_file():
-            reduce_cohort(out, config, state)
-            state.cohort_key = cohort_key
-            state.save()
+            t_c = time.perf_counter()
+            try:
+                reduce_cohort(out, config, state)
+            except Exception as exc:
+                summary.cohort_error = f"cohort statistics failed: {type(exc).__name__}: {exc}"
+                ordered.append(
+                    TrialOutcome(
+                        "(cohort)", "failed", error=summary.cohort_error,
+                        records=[StageRecord("cohort", "failed", time.perf_counter() - t_c, cohort_key,
+                                             summary.cohort_error)],
+                    )
+                )
+            else:
+                state.cohort_key = cohort_key
+                state.save()
         summary.manifest = _write_manifest(out, run_id, started, ordered)
 
     for o in ordered:
+        if o.source == "(cohort)":
+            summary.failures.append((o.source, o.error))
+            continue
         summary.outcomes.append(o)
         summary.frames += o.n_frames
         if o.status == "failed":

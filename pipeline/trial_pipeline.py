@@ -7,6 +7,7 @@ computed, and only then are its inputs materialised (so a warm run never opens t
 
 from __future__ import annotations
 
+import hashlib
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -15,6 +16,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 import pyarrow as pa
 
 from pipeline.cache import Cache
+from pipeline.errors import TtpipeError
 from pipeline.io.tables import ID_COLUMNS, atomic_write_table, conform, safe_component
 from pipeline.mapping import MarkerMapping
 
@@ -22,6 +24,7 @@ if TYPE_CHECKING:
     from pipeline.runner import TrialOutcome, TrialTask
 
 T = TypeVar("T")
+_MISSING = object()
 
 
 def with_ids(table: pa.Table, ids: dict[str, Any]) -> pa.Table:
@@ -66,8 +69,16 @@ class TrialPipeline:
         key = self.keys[stage]
         t0 = time.perf_counter()
         table = self.cache.get(stage, key)
+        value: Any = _MISSING
         if table is not None:
-            value = from_table(table)
+            try:
+                value = from_table(table)
+            except (TtpipeError, ValueError, KeyError, TypeError, IndexError, pa.ArrowException):
+                # an entry whose bytes match its sidecar but whose content is not this
+                # stage's result (e.g. copied over): discard it and recompute
+                self.cache.discard(stage, key)
+                value = _MISSING
+        if value is not _MISSING:
             self.outcome.records.append(StageRecord(stage, "hit", time.perf_counter() - t0, key))
         else:
             try:
@@ -212,7 +223,10 @@ class TrialPipeline:
             "phase_stats": stats.phase_stats_from_trial_stats(tstats),
             "profiles": stats.profiles_from_trial_stats(tstats),
         }
-        stem = f"{ids['session']}_{ids['trial']}"
+        # the source path's digest keeps two recordings claiming the same ids apart on disk,
+        # so the runner can refuse the duplicate without either overwriting the other
+        tag = hashlib.sha256(self.task.source.encode()).hexdigest()[:8]
+        stem = f"{ids['session']}_{ids['trial']}_{tag}"
         params = {s: self.config.params(s) for s in self.config.sections}
         meta = provenance(params, self.keys, self.task.digest, self.task.source)
         for name, table in tables.items():

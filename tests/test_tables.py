@@ -68,7 +68,9 @@ def test_atomic_write_leaves_no_temp_and_keeps_metadata(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "bad", ["", " ", "..", ".hidden", "a/b", "a\\b", "x\x00y", "tab\there", "-rf", "a" * 200, "P01 "]
+    "bad",
+    ["", " ", "..", ".hidden", "a/b", "a\\b", "x\x00y", "tab\there", "-rf", "a" * 200, "P01 ",
+     "CON", "nul.txt", "com1"],
 )
 def test_unsafe_identifiers_are_refused(bad):
     with pytest.raises(UnsafeNameError) as err:

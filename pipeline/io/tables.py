@@ -146,14 +146,15 @@ def conform(table: pa.Table, name: str) -> pa.Table:
 
 
 _UNSAFE = re.compile(r"[\x00-\x1f\x7f/\\:*?\"<>|]")
+_WINDOWS_DEVICES = re.compile(r"(CON|PRN|AUX|NUL|COM[0-9]|LPT[0-9])(\..*)?", re.IGNORECASE)
 
 
 def safe_component(value: str, what: str = "id", file: str = "<metadata>") -> str:
     """Validate an identifier that will become a path component (partition value, file name).
 
     Refuses (with :class:`UnsafeNameError`) empty names, ``.``/``..``, path separators, NUL and
-    control characters, characters Windows forbids, leading dots or dashes, and names over 128
-    characters; the value is NFC-normalised. Identifiers are never silently rewritten, so two
+    control characters, characters and device names (CON, NUL, COM1...) Windows forbids,
+    leading dots or dashes, and names over 128 characters; the value is NFC-normalised. Identifiers are never silently rewritten, so two
     different participants cannot collide on one folder.
 
     >>> safe_component("P01")
@@ -167,6 +168,8 @@ def safe_component(value: str, what: str = "id", file: str = "<metadata>") -> st
         problem = "must not start with '.' or '-'"
     elif _UNSAFE.search(s):
         problem = "contains a path separator, control character or reserved character"
+    elif _WINDOWS_DEVICES.fullmatch(s):
+        problem = "is a reserved device name on Windows"
     elif len(s) > 128:
         problem = "is longer than 128 characters"
     elif s != s.strip():
