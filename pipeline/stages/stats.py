@@ -95,8 +95,15 @@ def _df(table: pa.Table | pd.DataFrame) -> pd.DataFrame:
     return table.to_pandas()
 
 
-def _require(df: pd.DataFrame, cols: Sequence[str], what: str) -> None:
-    missing = [c for c in cols if c not in df.columns]
+def _tbl(table: pa.Table | pd.DataFrame) -> pa.Table:
+    if isinstance(table, pa.Table):
+        return table
+    return pa.Table.from_pandas(table, preserve_index=False)
+
+
+def _require(df: pd.DataFrame | pa.Table, cols: Sequence[str], what: str) -> None:
+    have = df.column_names if isinstance(df, pa.Table) else df.columns
+    missing = [c for c in cols if c not in have]
     if missing:
         raise ShapeError(f"{what}: missing column(s) {', '.join(missing)}")
 
@@ -106,20 +113,87 @@ def _order(df: pd.DataFrame, col: str, levels: Sequence[str]) -> pd.Series:
     return pd.Categorical(df[col], categories=[*levels, *extra], ordered=True)
 
 
-def _long_angles(df: pd.DataFrame) -> pd.DataFrame:
-    """Labelled angles (phase rows only) melted to one row per frame, method and angle."""
-    _require(df, ["time_s", "method", "phase", "cycle", *(f"{a}_deg" for a in ANGLES)], "angles")
-    sel = df[df["phase"].notna() & df["cycle"].notna()]
-    long = sel.melt(
-        id_vars=["time_s", "method", "phase", "cycle"],
-        value_vars=[f"{a}_deg" for a in ANGLES],
-        var_name="angle",
-        value_name="value",
-    )
-    long["angle"] = long["angle"].str.removesuffix("_deg")
-    long["cycle"] = long["cycle"].astype("int64")
-    long["value"] = long["value"].astype("float64")
-    return long
+_LEVELS: dict[str, Sequence[str]] = {
+    "phase": PHASES, "method": METHODS, "angle": ANGLES, "statistic": STATISTICS,
+}
+
+
+def _codes(col: pa.ChunkedArray | pa.Array, levels: Sequence[str] = ()) -> tuple[np.ndarray, list]:
+    """Rank codes (int64, -1 for null) of a column and the labels in rank order.
+
+    Strings rank as ``levels`` first (in that order), then the others sorted; numbers rank
+    by value. The report order of :func:`_sort` without pandas.
+    """
+    if isinstance(col, pa.ChunkedArray):
+        col = col.combine_chunks()
+    if pa.types.is_dictionary(col.type):
+        col = col.cast(col.type.value_type)
+    if not (pa.types.is_string(col.type) or pa.types.is_large_string(col.type)):
+        v = col.to_numpy(zero_copy_only=False)
+        valid = (np.ones(v.shape[0], dtype=bool) if col.null_count == 0
+                 else ~np.asarray(col.is_null().to_numpy(zero_copy_only=False), dtype=bool))
+        if v.dtype.kind == "f":
+            valid &= ~np.isnan(v)
+        codes = np.full(v.shape[0], -1, dtype=np.int64)
+        if v.dtype.kind in "iu" and valid.any():
+            lo, hi = int(v[valid].min()), int(v[valid].max())
+            if hi - lo <= 4 * v.shape[0] + 16:  # small integer range: codes = value - min
+                codes[valid] = v[valid].astype(np.int64) - lo
+                return codes, list(range(lo, hi + 1))
+        uniq, inv = np.unique(v[valid], return_inverse=True)
+        codes[valid] = inv
+        return codes, uniq.tolist()
+    enc = col.dictionary_encode()
+    names = enc.dictionary.to_pylist()
+    order = [x for x in levels if x in set(names)] + sorted(set(names) - set(levels))
+    rank = np.array([order.index(x) for x in names], dtype=np.int64)
+    idx = np.asarray(enc.indices.fill_null(-1).to_numpy(zero_copy_only=False), dtype=np.int64)
+    return (np.where(idx >= 0, rank[np.maximum(idx, 0)], -1) if rank.size else idx), order
+
+
+def _groups(codes: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows sorted by the code tuples (lexicographic, stable) and their segments.
+
+    Returns ``(order, starts, first)``: ``order`` sorts the rows, ``starts`` are the
+    segment starts in sorted order, ``first`` the sorted-order index of each segment's
+    first row (= ``starts``) mapped back to original row numbers (``order[starts]``).
+    """
+    n = codes[0].shape[0] if codes else 0
+    if n == 0:
+        e = np.zeros(0, dtype=np.int64)
+        return e, e, e
+    order = np.lexsort(tuple(reversed([np.asarray(c) for c in codes])))
+    change = np.zeros(n, dtype=bool)
+    change[0] = True
+    for c in codes:
+        cs = c[order]
+        change[1:] |= cs[1:] != cs[:-1]
+    starts = np.flatnonzero(change)
+    return order, starts, order[starts]
+
+
+def _str_take(labels: Sequence[str], idx: np.ndarray) -> pa.Array:
+    """String array ``labels[idx]`` built in Arrow (no Python list per row)."""
+    return pa.array(list(labels), pa.string()).take(pa.array(np.asarray(idx, dtype=np.int64)))
+
+
+def _f64(x: np.ndarray) -> pa.Array:
+    """float64 Arrow array with NaN as null (what ``pa.Table.from_pandas`` wrote before)."""
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    nan = np.isnan(x)
+    return pa.array(x, pa.float64(), mask=nan) if nan.any() else pa.array(x, pa.float64())
+
+
+def _seg_stats(v: np.ndarray, starts: np.ndarray) -> tuple[np.ndarray, ...]:
+    """NaN-aware (min, mean, max, count) of sorted values over segments starting at ``starts``."""
+    ok = ~np.isnan(v)
+    cnt = np.add.reduceat(ok.astype(np.int64), starts)
+    tot = np.add.reduceat(np.where(ok, v, 0.0), starts)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan)
+        lo = np.fmin.reduceat(v, starts)
+        hi = np.fmax.reduceat(v, starts)
+    return lo, mean, hi, cnt
 
 
 _PHASE_STATS_SCHEMA = pa.schema(
@@ -137,6 +211,16 @@ _PHASE_STATS_SCHEMA = pa.schema(
         pa.field("included", pa.bool_(), False),
     ]
 )
+
+
+def _cycle_lookup(cyc: pa.Table) -> dict[tuple[int, str], tuple[float, bool]]:
+    """(cycle, phase) -> (duration_s, included) of a cycles table (the first row wins)."""
+    out: dict[tuple[int, str], tuple[float, bool]] = {}
+    cols = [cyc.column(c).to_pylist() for c in ("cycle", "phase", "duration_s", "included")]
+    for c, p, d, i in zip(*cols, strict=True):
+        if c is not None and p is not None:
+            out.setdefault((int(c), p), (d, i))
+    return out
 
 
 def phase_stats(angles: pa.Table | pd.DataFrame, cycles: pa.Table | pd.DataFrame) -> pa.Table:
@@ -158,6 +242,11 @@ def phase_stats(angles: pa.Table | pd.DataFrame, cycles: pa.Table | pd.DataFrame
         duration_s, included`` (no id columns), one row per phase of ``cycles`` that has
         marker frames, method and angle, sorted by cycle, phase (push first), method, angle.
 
+    Notes
+    -----
+    Pure numpy over the whole trial: the rows are sorted once by (cycle, phase, method) and
+    reduced per contiguous segment (``np.*.reduceat``).
+
     Examples
     --------
     >>> import numpy as np, pyarrow as pa
@@ -170,18 +259,49 @@ def phase_stats(angles: pa.Table | pd.DataFrame, cycles: pa.Table | pd.DataFrame
     >>> s.loc[s.angle == "plane_of_elevation", ["min_deg", "max_deg"]].round(6).values.tolist()
     [[-10.0, 10.0]]
     """
-    long = _long_angles(_df(angles))
-    cyc = _df(cycles)
+    tab = _tbl(angles)
+    _require(tab, ["time_s", "method", "phase", "cycle", *(f"{a}_deg" for a in ANGLES)], "angles")
+    cyc = _tbl(cycles)
     _require(cyc, ["cycle", "phase", "duration_s", "included"], "cycles")
-    g = long.groupby(["cycle", "phase", "method", "angle"], sort=False, observed=True)["value"]
-    out = g.agg(min_deg="min", mean_deg="mean", max_deg="max", n_frames="count").reset_index()
-    out["range_deg"] = out["max_deg"] - out["min_deg"]
-    c = cyc[["cycle", "phase", "duration_s", "included"]].copy()
-    c["cycle"] = c["cycle"].astype("int64")
-    out = out.merge(c, on=["cycle", "phase"], how="inner")
-    out = _sort(out, ["cycle", "phase", "method", "angle"])
-    out = out[[f.name for f in _PHASE_STATS_SCHEMA]]
-    return pa.Table.from_pandas(out, schema=_PHASE_STATS_SCHEMA, preserve_index=False)
+    cyc_code, cyc_lab = _codes(tab.column("cycle"))
+    ph_code, ph_lab = _codes(tab.column("phase"), PHASES)
+    me_code, me_lab = _codes(tab.column("method"), METHODS)
+    rows = np.flatnonzero((cyc_code >= 0) & (ph_code >= 0) & (me_code >= 0))
+    keys = [cyc_code[rows], ph_code[rows], me_code[rows]]
+    order, starts, first = _groups(keys)
+    lookup = _cycle_lookup(cyc)
+    g_cyc = np.array(cyc_lab, dtype=np.int64)[keys[0][first]] if starts.size else np.zeros(0, np.int64)
+    g_ph, g_me = keys[1][first], keys[2][first]
+    meta = [lookup.get((int(c), ph_lab[p])) for c, p in zip(g_cyc.tolist(), g_ph.tolist(), strict=True)]
+    keep = np.array([m is not None for m in meta], dtype=bool)
+    ng = int(keep.sum())
+    na = len(ANGLES)
+    stats = np.empty((4, ng, na))
+    counts = np.empty((ng, na), dtype=np.int64)
+    src = rows[order]
+    for k, angle in enumerate(ANGLES):
+        v = np.asarray(tab.column(f"{angle}_deg").to_numpy(zero_copy_only=False), dtype=np.float64)[src]
+        lo, mean, hi, cnt = _seg_stats(v, starts) if starts.size else (np.zeros(0),) * 4
+        stats[0, :, k], stats[1, :, k], stats[2, :, k] = lo[keep], mean[keep], hi[keep]
+        counts[:, k] = cnt[keep]
+    stats[3] = stats[2] - stats[0]
+    dur = np.array([m[0] for m in meta if m is not None], dtype=np.float64)
+    inc = np.array([bool(m[1]) for m in meta if m is not None], dtype=bool)
+    rep = np.repeat
+    cols = {
+        "cycle": pa.array(rep(g_cyc[keep], na).astype(np.int32), pa.int32()),
+        "phase": _str_take(ph_lab, rep(g_ph[keep], na)),
+        "method": _str_take(me_lab, rep(g_me[keep], na)),
+        "angle": _str_take(ANGLES, np.tile(np.arange(na), ng)),
+        "min_deg": _f64(stats[0].ravel()),
+        "mean_deg": _f64(stats[1].ravel()),
+        "max_deg": _f64(stats[2].ravel()),
+        "range_deg": _f64(stats[3].ravel()),
+        "n_frames": pa.array(counts.ravel().astype(np.int32), pa.int32()),
+        "duration_s": _f64(rep(dur, na)),
+        "included": pa.array(rep(inc, na), pa.bool_()),
+    }
+    return pa.table(cols, schema=_PHASE_STATS_SCHEMA)
 
 
 def _sort(df: pd.DataFrame, keys: Sequence[str]) -> pd.DataFrame:
@@ -226,22 +346,32 @@ def participant_stats(phase_stats_all: pa.Table | pd.DataFrame) -> pa.Table:
         ``participant, phase, method, angle, statistic (min|mean|max|range), value_deg,
         n_cycles`` (the cycles, over all the participant's trials, that contributed).
     """
-    df = _df(phase_stats_all)
-    _require(df, ["participant", "phase", "method", "angle", "included",
-                  *(f"{s}_deg" for s in STATISTICS)], "phase_stats")
-    df = df[df["included"].astype(bool)]
-    long = df.melt(
-        id_vars=["participant", "phase", "method", "angle"],
-        value_vars=[f"{s}_deg" for s in STATISTICS],
-        var_name="statistic",
-        value_name="v",
-    )
-    long["statistic"] = long["statistic"].str.removesuffix("_deg")
-    g = long.groupby(["participant", "phase", "method", "angle", "statistic"], observed=True)["v"]
-    out = g.agg(value_deg="mean", n_cycles="count").reset_index()
-    out = _sort(out, ["participant", "phase", "method", "angle", "statistic"])
-    return pa.Table.from_pandas(out[_PARTICIPANT_SCHEMA.names], schema=_PARTICIPANT_SCHEMA,
-                                preserve_index=False)
+    tab = _tbl(phase_stats_all)
+    _require(tab, ["participant", "phase", "method", "angle", "included",
+                   *(f"{s}_deg" for s in STATISTICS)], "phase_stats")
+    inc = np.asarray(tab.column("included").fill_null(False).to_numpy(zero_copy_only=False), bool)
+    tab = tab.filter(pa.array(inc))
+    names = ("participant", "phase", "method", "angle")
+    coded = [_codes(tab.column(c), _LEVELS.get(c, ())) for c in names]
+    valid = np.all([c >= 0 for c, _ in coded], axis=0) if tab.num_rows else np.zeros(0, bool)
+    rows = np.flatnonzero(valid)
+    keys = [c[rows] for c, _ in coded]
+    order, starts, first = _groups(keys)
+    ng, ns = starts.size, len(STATISTICS)
+    value = np.empty((ng, ns))
+    count = np.empty((ng, ns), dtype=np.int64)
+    for k, st in enumerate(STATISTICS):
+        v = np.asarray(tab.column(f"{st}_deg").to_numpy(zero_copy_only=False), np.float64)
+        if ng:
+            _, value[:, k], _, count[:, k] = _seg_stats(v[rows][order], starts)
+    cols: dict[str, pa.Array] = {
+        n: _str_take(lab, np.repeat(keys[i][first], ns)) for i, (n, (_, lab)) in
+        enumerate(zip(names, coded, strict=True))
+    }
+    cols["statistic"] = _str_take(STATISTICS, np.tile(np.arange(ns), ng))
+    cols["value_deg"] = _f64(value.ravel())
+    cols["n_cycles"] = pa.array(count.ravel().astype(np.int32), pa.int32())
+    return pa.table(cols, schema=_PARTICIPANT_SCHEMA)
 
 
 _COHORT_SCHEMA = pa.schema(
@@ -264,14 +394,35 @@ def cohort_stats(participant_stats_table: pa.Table | pd.DataFrame) -> pa.Table:
     have a value; participants with a NaN value (no included cycle) are left out and
     ``n_participants`` counts the others.
     """
-    df = _df(participant_stats_table)
-    _require(df, ["participant", "phase", "method", "angle", "statistic", "value_deg"],
+    tab = _tbl(participant_stats_table)
+    _require(tab, ["participant", "phase", "method", "angle", "statistic", "value_deg"],
              "participant_stats")
-    g = df.groupby(["phase", "angle", "method", "statistic"], observed=True)["value_deg"]
-    out = g.agg(mean_deg="mean", sd_deg=lambda s: s.std(ddof=1), n_participants="count")
-    out = _sort(out.reset_index(), ["phase", "angle", "method", "statistic"])
-    return pa.Table.from_pandas(out[_COHORT_SCHEMA.names], schema=_COHORT_SCHEMA,
-                                preserve_index=False)
+    names = ("phase", "angle", "method", "statistic")
+    coded = [_codes(tab.column(c), _LEVELS[c]) for c in names]
+    valid = np.all([c >= 0 for c, _ in coded], axis=0) if tab.num_rows else np.zeros(0, bool)
+    rows = np.flatnonzero(valid)
+    keys = [c[rows] for c, _ in coded]
+    order, starts, first = _groups(keys)
+    v = np.asarray(tab.column("value_deg").to_numpy(zero_copy_only=False), np.float64)[rows][order]
+    if starts.size:
+        _, mean, _, cnt = _seg_stats(v, starts)
+        seg = np.repeat(np.arange(starts.size), np.diff(np.append(starts, v.size)))
+        ok = ~np.isnan(v)
+        dev = np.where(ok, v - mean[seg], 0.0)
+        ss = np.add.reduceat(dev * dev, starts)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sd = np.where(cnt > 1, np.sqrt(ss / np.maximum(cnt - 1, 1)), np.nan)
+    else:
+        mean = sd = np.zeros(0)
+        cnt = np.zeros(0, np.int64)
+    cols: dict[str, pa.Array] = {
+        n: _str_take(lab, keys[i][first]) for i, (n, (_, lab)) in
+        enumerate(zip(names, coded, strict=True))
+    }
+    cols["mean_deg"] = _f64(mean)
+    cols["sd_deg"] = _f64(sd)
+    cols["n_participants"] = pa.array(cnt.astype(np.int32), pa.int32())
+    return pa.table(cols, schema=_COHORT_SCHEMA)
 
 
 _PROFILE_SCHEMA = pa.schema(
@@ -318,60 +469,78 @@ def profiles(
     -------
     pyarrow.Table
         ``cycle, phase, method, angle, percent, value_deg, representative`` (False here; see
-        :func:`mark_representative`), no id columns.
+        :func:`mark_representative`), no id columns, sorted by cycle, phase, method, angle,
+        percent.
     """
-    df = _df(angles)
-    _require(df, ["time_s", "method", *(f"{a}_deg" for a in ANGLES)], "angles")
-    cyc = _df(cycles)
+    tab = _tbl(angles)
+    _require(tab, ["time_s", "method", *(f"{a}_deg" for a in ANGLES)], "angles")
+    cyc = _tbl(cycles)
     _require(cyc, ["cycle", "phase", "start_s", "end_s", "included"], "cycles")
     if included_only:
-        cyc = cyc[cyc["included"].astype(bool)]
-    cyc = _sort(cyc, ["cycle", "phase"])
+        cyc = cyc.filter(cyc.column("included").fill_null(False))
+    c_cyc, c_cyc_lab = _codes(cyc.column("cycle"))
+    c_ph, c_ph_lab = _codes(cyc.column("phase"), PHASES)
+    corder = np.lexsort((c_ph, c_cyc))  # stable: by cycle, then phase (push first)
+    cycle_no = np.asarray(cyc.column("cycle").to_numpy(zero_copy_only=False))[corder]
+    phase_code = c_ph[corder]
     pct = np.linspace(0.0, 100.0, int(n_points))
-    start = cyc["start_s"].to_numpy(np.float64)
-    dur = cyc["end_s"].to_numpy(np.float64) - start
+    start = np.asarray(cyc.column("start_s").to_numpy(zero_copy_only=False), np.float64)[corder]
+    dur = np.asarray(cyc.column("end_s").to_numpy(zero_copy_only=False), np.float64)[corder] - start
     targets = (start[:, None] + dur[:, None] * pct[None, :] / 100.0).ravel()
-    parts = []
-    methods = [m for m in [*METHODS, *sorted(set(df["method"]) - set(METHODS))] if m in set(df["method"])]
-    nc = len(cyc)
-    for method in methods:
-        sub = df[df["method"] == method].sort_values("time_s", kind="stable")
-        t = sub["time_s"].to_numpy(np.float64)
-        for angle in ANGLES:
-            v = sub[f"{angle}_deg"].to_numpy(np.float64)
-            vals = _interp_with_gaps(t, v, targets, max_gap_s)
-            parts.append(
-                pd.DataFrame(
-                    {
-                        "cycle": np.repeat(cyc["cycle"].to_numpy(np.int64), pct.size),
-                        "phase": np.repeat(cyc["phase"].to_numpy(object), pct.size),
-                        "method": method,
-                        "angle": angle,
-                        "percent": np.tile(pct, nc),
-                        "value_deg": vals,
-                    }
-                )
-            )
-    if parts:
-        out = pd.concat(parts, ignore_index=True)
-    else:
-        out = pd.DataFrame({c: [] for c in _PROFILE_SCHEMA.names if c != "representative"})
-    out = _sort(out, ["cycle", "phase", "method", "angle", "percent"])
-    out["representative"] = False
-    return pa.Table.from_pandas(out[_PROFILE_SCHEMA.names], schema=_PROFILE_SCHEMA,
-                                preserve_index=False)
+    nc, npt, na = start.size, pct.size, len(ANGLES)
+    me_code, me_lab = _codes(tab.column("method"), METHODS)
+    t_all = np.asarray(tab.column("time_s").to_numpy(zero_copy_only=False), np.float64)
+    vals_all = [np.asarray(tab.column(f"{a}_deg").to_numpy(zero_copy_only=False), np.float64)
+                for a in ANGLES]
+    present = np.flatnonzero(np.bincount(me_code[me_code >= 0], minlength=len(me_lab)))
+    out = np.empty((nc, present.size, na, npt))
+    for mi, m in enumerate(present.tolist()):
+        sel = np.flatnonzero(me_code == m)
+        t = t_all[sel]
+        if t.size > 1 and not np.all(t[1:] >= t[:-1]):
+            o = np.argsort(t, kind="stable")
+            sel, t = sel[o], t[o]
+        near: tuple[np.ndarray, np.ndarray] | None = None  # (valid mask, insertion points)
+        for k in range(na):
+            v = vals_all[k][sel]
+            ok = np.isfinite(t) & np.isfinite(v)
+            if near is None or not np.array_equal(near[0], ok):
+                near = (ok, np.searchsorted(t[ok], targets, side="left"))
+            out[:, mi, k, :] = _interp_with_gaps(t, v, targets, max_gap_s, near).reshape(nc, npt)
+    nm = present.size
+    per = nm * na * npt
+    cols = {
+        "cycle": pa.array(np.repeat(cycle_no, per).astype(np.int32), pa.int32()),
+        "phase": _str_take(c_ph_lab, np.repeat(phase_code, per)),
+        "method": _str_take([me_lab[m] for m in present.tolist()],
+                            np.tile(np.repeat(np.arange(nm), na * npt), nc)),
+        "angle": _str_take(ANGLES, np.tile(np.repeat(np.arange(na), npt), nc * nm)),
+        "percent": _f64(np.tile(pct, nc * nm * na)),
+        "value_deg": _f64(out.ravel()),
+        "representative": pa.array(np.zeros(nc * per, dtype=bool), pa.bool_()),
+    }
+    return pa.table(cols, schema=_PROFILE_SCHEMA)
 
 
-def _interp_with_gaps(t: np.ndarray, v: np.ndarray, x: np.ndarray, max_gap_s: float) -> np.ndarray:
-    ok = np.isfinite(t) & np.isfinite(v)
-    tt, vv = t[ok], v[ok]
+def _interp_with_gaps(
+    t: np.ndarray,
+    v: np.ndarray,
+    x: np.ndarray,
+    max_gap_s: float,
+    near: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """``np.interp`` of the finite samples, NaN across gaps > ``max_gap_s`` and outside;
+    ``near`` = (finite mask, ``searchsorted(t[mask], x)``) when already known."""
+    ok = near[0] if near is not None else np.isfinite(t) & np.isfinite(v)
+    tt, vv = (t, v) if ok.all() else (t[ok], v[ok])
     if tt.size == 0:
         return np.full(x.shape, np.nan)
     out = np.interp(x, tt, vv)
-    j = np.searchsorted(tt, x, side="left")  # tt[j-1] < x <= tt[j]
-    exact = (j < tt.size) & (tt[np.minimum(j, tt.size - 1)] == x)
+    # tt[j-1] < x <= tt[j]
+    j = near[1] if near is not None else np.searchsorted(tt, x, side="left")
+    hi = np.minimum(j, tt.size - 1)
+    exact = (j < tt.size) & (tt[hi] == x)
     lo = np.clip(j - 1, 0, tt.size - 1)
-    hi = np.clip(j, 0, tt.size - 1)
     gap = tt[hi] - tt[lo]
     bad = ((j == 0) | (j >= tt.size) | (gap > max_gap_s)) & ~exact
     out[bad] = np.nan
@@ -451,30 +620,68 @@ def mark_representative(
     """Flag, per participant, the most repeatable cycle in the concatenated profiles.
 
     A cycle (identified by ``keys`` within a participant) is a candidate when it has both a
-    push and a recovery profile; its vector is every value of every phase, method and angle.
-    :func:`most_repeatable` picks one; its rows get ``representative = True``, all others
-    False. Returns the table with the same columns.
+    push and a recovery profile; its vector is every value of every phase, method and angle
+    (columns in sorted phase, method, angle, percent order). :func:`most_repeatable` picks
+    one; its rows get ``representative = True``, all others False. Returns the table with the
+    same columns.
     """
-    df = _df(profiles_all).copy()
-    keys = [k for k in keys if k in df.columns]
-    _require(df, ["participant", "phase", "method", "angle", "percent", "value_deg"], "profiles")
-    df["representative"] = False
-    for _participant, sub in df.groupby("participant", sort=True):
-        phases_per = sub.groupby(keys)["phase"].nunique()
-        complete = phases_per[phases_per >= 2].index
-        if len(complete) == 0:
+    is_df = isinstance(profiles_all, pd.DataFrame)
+    tab = _tbl(profiles_all)
+    keys = [k for k in keys if k in tab.column_names]
+    _require(tab, ["participant", "phase", "method", "angle", "percent", "value_deg"], "profiles")
+    n = tab.num_rows
+    flag = np.zeros(n, dtype=bool)
+    part, _ = _codes(tab.column("participant"))
+    kc = [_codes(tab.column(k))[0] for k in keys]
+    ph, ph_lab = _codes(tab.column("phase"))  # plain sorted order, as a pivot's columns
+    col_parts = [ph] + [_codes(tab.column(c))[0] for c in ("method", "angle", "percent")]
+    sizes = [int(c.max()) + 1 if c.size else 0 for c in col_parts]
+    col = np.zeros(n, dtype=np.int64)
+    for c, size in zip(col_parts, sizes, strict=True):
+        col = col * size + c
+    good = (part >= 0) & np.all([c >= 0 for c in [*kc, *col_parts]], axis=0) if n else flag
+    values = np.asarray(tab.column("value_deg").to_numpy(zero_copy_only=False), np.float64)
+    ncol = int(np.prod(sizes)) if n else 0
+    for p in np.unique(part[good]).tolist():
+        rows = np.flatnonzero(good & (part == p))
+        order, starts, first = _groups([c[rows] for c in kc])
+        seg = np.repeat(np.arange(starts.size), np.diff(np.append(starts, rows.size)))
+        cyc_of = np.empty(rows.size, dtype=np.int64)
+        cyc_of[order] = seg
+        # candidates: cycles with at least two distinct phases
+        nph = max(len(ph_lab), 1)
+        pairs = np.unique(cyc_of * nph + ph[rows]) // nph
+        nphase = np.bincount(pairs, minlength=starts.size)
+        cand = np.flatnonzero(nphase >= 2)
+        if cand.size == 0:
             continue
-        cand = sub.set_index(keys).loc[complete].reset_index()
-        wide = cand.pivot_table(index=keys, columns=["phase", "method", "angle", "percent"],
-                                values="value_deg", aggfunc="first", dropna=False)
-        best = wide.index[most_repeatable(wide.to_numpy(np.float64))]
-        best = best if isinstance(best, tuple) else (best,)
-        hit = np.ones(len(sub), dtype=bool)
-        for k, v in zip(keys, best, strict=True):
-            hit &= (sub[k] == v).to_numpy()
-        df.loc[sub.index[hit], "representative"] = True
-    schema = profiles_all.schema if isinstance(profiles_all, pa.Table) else None
-    return pa.Table.from_pandas(df, schema=schema, preserve_index=False)
+        slot = np.full(starts.size, -1, dtype=np.int64)
+        slot[cand] = np.arange(cand.size)
+        r = slot[cyc_of]
+        use = r >= 0
+        wide = np.full((cand.size, ncol), np.nan)
+        # "first" value of each cell: write in reverse so that the first row wins
+        rr, cc, vv = r[use][::-1], col[rows][use][::-1], values[rows][use][::-1]
+        fin = ~np.isnan(vv)
+        wide[rr[~fin], cc[~fin]] = vv[~fin]
+        wide[rr[fin], cc[fin]] = vv[fin]
+        best = cand[most_repeatable(wide)]
+        flag[rows[cyc_of == best]] = True
+    if is_df:
+        df = profiles_all.copy()
+        df["representative"] = flag
+        return pa.Table.from_pandas(df, preserve_index=False)
+    for i, f in enumerate(tab.schema):  # NaN -> null, as the pandas round trip did before
+        if pa.types.is_floating(f.type):
+            x = tab.column(i).to_numpy(zero_copy_only=False)
+            if np.isnan(x).any():
+                tab = tab.set_column(i, f, _f64(x))
+    field_ = (tab.schema.field("representative") if "representative" in tab.column_names
+              else pa.field("representative", pa.bool_(), False))
+    arr = pa.array(flag, pa.bool_())
+    if "representative" in tab.column_names:
+        return tab.set_column(tab.column_names.index("representative"), field_, arr)
+    return tab.append_column(field_, arr)
 
 
 # --------------------------------------------------------------------------------------------
@@ -517,9 +724,9 @@ def trial_stats_table(
         cols = {}
         for f in _TRIAL_STATS_SCHEMA:
             if f.name == "kind":
-                cols[f.name] = pa.array([kind] * t.num_rows, pa.string())
+                cols[f.name] = pa.repeat(pa.scalar(kind, pa.string()), t.num_rows)
             elif f.name in t.column_names:
-                cols[f.name] = t.column(f.name).cast(f.type)
+                cols[f.name] = t.column(f.name)
             else:
                 cols[f.name] = pa.nulls(t.num_rows, f.type)
         parts.append(pa.table(cols, schema=_TRIAL_STATS_SCHEMA))

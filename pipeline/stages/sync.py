@@ -219,16 +219,20 @@ class SyncResult:
         ``angle_rad``. Per-wheel scalars are JSON in the schema metadata key ``ttpipe.sync``.
         """
         n = int(self.marker_time_s.shape[0])
-        kinds: list[np.ndarray] = [np.full(n, "marker", dtype=object)]
-        sides: list[np.ndarray] = [np.full(n, "", dtype=object)]
+
+        def rep(value: str, count: int) -> pa.Array:
+            return pa.repeat(pa.scalar(value, pa.string()), count)
+
+        kinds: list[pa.Array] = [rep("marker", n)]
+        sides: list[pa.Array] = [rep("", n)]
         times: list[np.ndarray] = [np.asarray(self.marker_time_s, dtype=np.float64)]
         values: list[np.ndarray] = [np.full((n, 7), np.nan)]
         header: dict[str, Any] = {"version": 1, "wheels": {}}
         for side in sorted(self.wheels):
             w = self.wheels[side]
             s = w.n_samples
-            kinds += [np.full(s, "native", dtype=object), np.full(n, "frame", dtype=object)]
-            sides += [np.full(s, side, dtype=object), np.full(n, side, dtype=object)]
+            kinds += [rep("native", s), rep("frame", n)]
+            sides += [rep(side, s), rep(side, n)]
             times += [w.time_s, np.asarray(self.marker_time_s, dtype=np.float64)]
             values.append(np.column_stack([w.forces, w.moments, w.angle_rad]))
             values.append(np.column_stack([w.frame_forces, w.frame_moments, w.frame_angle_rad]))
@@ -242,8 +246,8 @@ class SyncResult:
             }
         vals = np.concatenate(values, axis=0)
         cols: dict[str, pa.Array] = {
-            "kind": pa.array(np.concatenate(kinds).tolist(), pa.string()),
-            "side": pa.array(np.concatenate(sides).tolist(), pa.string()),
+            "kind": pa.concat_arrays(kinds),
+            "side": pa.concat_arrays(sides),
             "time_s": pa.array(np.concatenate(times), pa.float64()),
         }
         for i, name in enumerate(_SERIES):
@@ -261,8 +265,8 @@ class SyncResult:
             raise CacheError("sync table lacks its 'ttpipe.sync' schema metadata")
         try:
             header = json.loads(meta[_META_KEY])
-            kind = np.asarray(table.column("kind").to_pylist(), dtype=object)
-            side = np.asarray(table.column("side").to_pylist(), dtype=object)
+            kind = _labels(table.column("kind"))
+            side = _labels(table.column("side"))
             time = table.column("time_s").to_numpy().astype(np.float64)
             vals = (
                 np.column_stack([table.column(c).to_numpy().astype(np.float64) for c in _SERIES])
@@ -322,6 +326,14 @@ class SyncResult:
 # ---------------------------------------------------------------------------------------------
 # run
 # ---------------------------------------------------------------------------------------------
+
+
+def _labels(col: pa.ChunkedArray) -> np.ndarray:
+    """(n,) object array of a string column, built through its dictionary (few values)."""
+    enc = col.combine_chunks().dictionary_encode()
+    names = np.array(enc.dictionary.to_pylist() + [None], dtype=object)
+    idx = np.asarray(enc.indices.fill_null(-1).to_numpy(zero_copy_only=False), dtype=np.int64)
+    return names[idx]
 
 
 class _Impossible(Exception):
@@ -868,8 +880,10 @@ def _by_wheel_angle(
     if both.sum() >= 16:
         a, b = sign * wm[both], ww_at[both]
         a, b = a - a.mean(), b - b.mean()
-        den = math.sqrt(float(a @ a) * float(b @ b))
-        quality = float(np.clip(float(a @ b) / den, 0.0, 1.0)) if den > 0 else 0.0
+        # einsum, not BLAS: a threaded BLAS dot stalls for ms on a busy machine
+        den = math.sqrt(float(np.einsum("i,i->", a, a)) * float(np.einsum("i,i->", b, b)))
+        ab = float(np.einsum("i,i->", a, b))
+        quality = float(np.clip(ab / den, 0.0, 1.0)) if den > 0 else 0.0
     if quality < params.min_quality:
         raise _Impossible(
             f"poor match (velocity correlation {quality:.3g} < {params.min_quality:g})"
@@ -904,7 +918,7 @@ def _refine(
             res, jac, used = _residual(y, tm, keep, run_id, tw, aw, c, d, fit_drift)
             if used.sum() < 16:
                 raise _Impossible("too few matched frames after alignment")
-            delta, *_ = np.linalg.lstsq(jac, -res, rcond=None)
+            delta = _lstsq_small(jac, -res)
             c += float(delta[0])
             if fit_drift:
                 d += float(delta[1]) * 1e-6
@@ -925,13 +939,24 @@ def _refine(
     if fit_drift:
         n_runs = np.unique(run_id[used]).size
         dof = max(int(used.sum()) - n_runs - jac.shape[1], 1)
-        sigma2 = float(res @ res) / dof
+        sigma2 = float(np.einsum("i,i->", res, res)) / dof
         try:
-            cov = np.linalg.inv(jac.T @ jac) * sigma2
+            cov = np.linalg.inv(np.einsum("ni,nj->ij", jac, jac)) * sigma2
             sd_d = math.sqrt(max(float(cov[1, 1]), 0.0)) * 1e-6
         except np.linalg.LinAlgError:
             sd_d = math.inf
     return c, d, sd_d, rejected
+
+
+def _lstsq_small(jac: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Least-squares solution of ``jac @ x = rhs`` for a tall (n, k<=2) ``jac``.
+
+    Through the k x k normal equations (einsum sums, no threaded BLAS call on the n rows),
+    solved by ``lstsq`` so a rank-deficient system still gets the minimum-norm answer.
+    """
+    ata = np.einsum("ni,nj->ij", jac, jac)
+    atb = np.einsum("ni,n->i", jac, rhs)
+    return np.linalg.lstsq(ata, atb, rcond=None)[0]
 
 
 def _moving_span(t: np.ndarray, moving: np.ndarray) -> float:
@@ -969,8 +994,11 @@ def _residual(
     if fit_drift:
         cols.append(omega * tq / (1.0 + d) * 1e-6)
     jac = np.column_stack(cols)
-    groups = run_id[idx]
-    _, inv, counts = np.unique(groups, return_inverse=True, return_counts=True)
+    groups = run_id[idx]  # nondecreasing: idx is sorted and run ids grow along the frames
+    inv = np.zeros(groups.shape[0], dtype=np.int64)
+    if groups.shape[0] > 1:
+        np.cumsum(groups[1:] != groups[:-1], out=inv[1:])
+    counts = np.bincount(inv)
 
     def demean(v: np.ndarray) -> np.ndarray:
         sums = np.bincount(inv, weights=v)
