@@ -8,15 +8,17 @@ computed, and only then are its inputs materialised (so a warm run never opens t
 from __future__ import annotations
 
 import hashlib
+import json
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import pyarrow as pa
 
 from pipeline.cache import Cache
-from pipeline.errors import TtpipeError
+from pipeline.errors import DataQualityError, TimestampError, TtpipeError
 from pipeline.io.tables import ID_COLUMNS, atomic_write_table, conform, safe_component
 from pipeline.mapping import MarkerMapping
 
@@ -121,15 +123,41 @@ class TrialPipeline:
         m.check(trial.markers.labels, trial.source)
         return m
 
-    def sync(self):
+    def sync(self) -> Any:
+        """The sync stage; a SmartWheel stream that cannot be used (implausible rate, clock
+        jumping back) is dropped with a note instead of failing the trial: the angles stay,
+        that wheel's phases are unavailable and the trial is marked partial."""
         from pipeline.stages import sync
 
-        return self._cached(
-            "sync",
-            lambda: sync.run(self.trial(), self.mapping(), self.config.params("sync")),
-            lambda v: v.to_table(),
-            sync.SyncResult.from_table,
-        )
+        def compute() -> tuple[Any, list[str]]:
+            trial, mapping = self.trial(), self.mapping()
+            dropped: list[str] = []
+            while True:
+                try:
+                    return sync.run(trial, mapping, self.config.params("sync")), dropped
+                except (DataQualityError, TimestampError) as exc:
+                    side = (exc.channel or "").removeprefix("/smartwheel/")
+                    if side not in trial.wheels:
+                        raise
+                    dropped.append(f"SmartWheel {side} dropped: {exc}")
+                    trial = replace(trial, wheels={s: w for s, w in trial.wheels.items() if s != side})
+
+        def to_table(v: tuple[Any, list[str]]) -> pa.Table:
+            result, dropped = v
+            t = result.to_table()
+            meta = dict(t.schema.metadata or {})
+            meta[b"ttpipe.dropped_wheels"] = json.dumps(dropped).encode()
+            return t.replace_schema_metadata(meta)
+
+        def from_table(t: pa.Table) -> tuple[Any, list[str]]:
+            raw = (t.schema.metadata or {}).get(b"ttpipe.dropped_wheels", b"[]")
+            return sync.SyncResult.from_table(t), list(json.loads(raw))
+
+        result, dropped = self._cached("sync", compute, to_table, from_table)
+        for note in dropped:
+            if note not in self.outcome.notes:
+                self.outcome.notes.append(note)
+        return result
 
     def landmarks(self):
         from pipeline.stages import landmarks
@@ -212,6 +240,8 @@ class TrialPipeline:
         labelled = phases.label_angles(angles_table, ph)
         tstats = self.trial_stats()
         self.outcome.n_frames = int(lm.positions.shape[0])
+        if any(n.startswith("SmartWheel ") for n in self.outcome.notes):
+            self.outcome.status = "partial"
         if getattr(ph, "unavailable_reason", ""):
             self.outcome.notes.append(f"phases unavailable: {ph.unavailable_reason}")
 

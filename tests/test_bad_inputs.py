@@ -223,7 +223,7 @@ CASES = (
     Case("empty_participant", _empty_participant, "failed", ("channel participant", "is empty")),
     Case("mapping_no_acromion", _mapping_lacks_acromion, "failed", ("channel mapping", "acromion")),
     Case("wheel_saturated", _saturated, "ok"),
-    Case("wheel_24hz", _wheel_24hz, "failed", ("channel /smartwheel/right", "implausible sample rate", "24 Hz")),
+    Case("wheel_24hz", _wheel_24hz, "partial", ("channel /smartwheel/right", "implausible sample rate", "24 Hz")),
     Case("wheel_backwards", _wheel_backwards, "failed", ("channel /smartwheel/right",)),
 )
 
@@ -294,7 +294,7 @@ def test_truncated_file_is_partial_with_tables(catalogue):
     _, out, summary, manifest, paths = catalogue
     rows = _rows(manifest, paths["truncated"])
     assert set(rows.trial_status) == {"partial"}
-    assert summary.partial == 1
+    assert summary.partial == 2  # this one and the dropped 24 Hz SmartWheel
     o = _outcome(summary, paths["truncated"])
     assert any("truncated" in n for n in o.notes)
     angles = pq.read_table(out / o.outputs["angles"])
@@ -418,3 +418,20 @@ def test_cli_strict_flag_and_exit_code(catalogue, tmp_path, capsys):
     assert rc == runner.EXIT_PARTIAL
     err = capsys.readouterr().err
     assert "FAILED" in err and "truncated" in err
+
+
+def test_unusable_smartwheel_is_dropped_and_the_angles_kept(catalogue):
+    """A SmartWheel at an implausible rate is dropped with a note naming file, channel and
+    problem; the trial is partial: angles in the tables, no cycles from that wheel."""
+    _, out, summary, manifest, paths = catalogue
+    path = paths["wheel_24hz"]
+    o = _outcome(summary, path)
+    assert o.status == "partial"
+    note = next(n for n in o.notes if n.startswith("SmartWheel right dropped"))
+    for fragment in (str(path), "channel /smartwheel/right", "implausible sample rate", "24 Hz"):
+        assert fragment in note, (fragment, note)
+    assert pq.read_table(out / o.outputs["angles"]).num_rows == 2 * base_trial().markers.n_frames
+    assert pq.read_table(out / o.outputs["cycles"]).num_rows == 0
+    rows = _rows(manifest, path)
+    assert set(rows.trial_status) == {"partial"}
+    assert rows.reason.str.contains("implausible sample rate").any()
