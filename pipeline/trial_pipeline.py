@@ -244,6 +244,11 @@ class TrialPipeline:
             self.outcome.status = "partial"
         if getattr(ph, "unavailable_reason", ""):
             self.outcome.notes.append(f"phases unavailable: {ph.unavailable_reason}")
+        saturated = sorted(
+            {part.strip() for r in ph.excluded_reason if r for part in r.split(";") if "saturated" in part}
+        )
+        for r in saturated:
+            self.outcome.notes.append(f"SmartWheel {ph.side}: {r}; phases overlapping it excluded")
 
         tables = {
             "angles": labelled,

@@ -339,22 +339,6 @@ def test_manifest_says_phases_unavailable(catalogue):
     assert rows.reason.str.contains("phases unavailable").any()
 
 
-def test_saturated_wheel_is_not_detected(catalogue):
-    """Documented behaviour: a SmartWheel stuck at a constant (saturated) for 2 s is not
-    flagged; the pushes inside the stretch merge into one long 'push' phase, which the
-    default exclusion of the first pushes happens to drop here. Angles are unaffected."""
-    _, out, summary, manifest, paths = catalogue
-    o = _outcome(summary, paths["wheel_saturated"])
-    assert o.status == "ok" and not o.notes
-    cycles = pq.read_table(out / o.outputs["cycles"]).to_pandas()
-    w = base_trial().wheels["right"]
-    t_sat = (w.device_time_ns[SAT_START + SAT_SAMPLES] - w.device_time_ns[SAT_START]) / 1e9
-    pushes = cycles[cycles.phase == "push"]
-    assert pushes.duration_s.max() > t_sat  # one push spans the whole saturated stretch
-
-
-@pytest.mark.xfail(strict=True, reason="no saturation check: constant SmartWheel forces are "
-                   "taken at face value (proposed: flag runs of identical samples >= 0.1 s)")
 def test_saturated_wheel_is_flagged(catalogue):
     _, out, summary, _, paths = catalogue
     o = _outcome(summary, paths["wheel_saturated"])

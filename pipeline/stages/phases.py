@@ -55,6 +55,7 @@ import pyarrow as pa
 
 from pipeline.errors import ConfigError, ShapeError
 from pipeline.offsets import OffsetModel, fit_offsets
+from pipeline.signal import runs
 
 __all__ = [
     "PARAMETER_DOCS",
@@ -97,6 +98,9 @@ PARAMETER_DOCS: dict[str, str] = {
     "recording); default 'none'",
     "offset_iterations": "detect / fit-on-recoveries / re-detect rounds for offset_removal "
     "'recovery' (count); default 3",
+    "max_constant_s": "a stretch longer than this (s) where Fx, Fy, Fz and Mz all repeat the "
+    "same value while |F| >= start_threshold_n is taken as SmartWheel saturation: phases "
+    "overlapping it are excluded ('wheel saturated'); default 0.1",
 }
 
 
@@ -117,6 +121,7 @@ class PhaseParams:
     max_missing_fraction: float = 0.2
     offset_removal: Literal["none", "recovery", "baseline"] = "none"
     offset_iterations: int = 3
+    max_constant_s: float = 0.1
 
     def __post_init__(self) -> None:
         def bad(name: str, problem: str) -> ConfigError:
@@ -136,7 +141,7 @@ class PhaseParams:
             a, b = getattr(self, lo), getattr(self, hi)
             if not (math.isfinite(a) and math.isfinite(b) and 0 <= a <= b):
                 raise bad(lo, f"must satisfy 0 <= {lo} ({a}) <= {hi} ({b})")
-        for name in ("min_peak_force_n", "min_peak_moment_nm", "min_phase_s"):
+        for name in ("min_peak_force_n", "min_peak_moment_nm", "min_phase_s", "max_constant_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise bad(name, f"must be a finite number >= 0, got {v!r}")
@@ -186,6 +191,9 @@ class Pushes:
         The offset model removed before detection, if any.
     forces, moments
         (S, 3) the signals detection used (offsets removed), N and N m.
+    saturated
+        (K, 2) [start_s, end_s] of stretches where the raw Fx, Fy, Fz and Mz stay exactly
+        constant for more than ``max_constant_s`` at a force above the start threshold.
     """
 
     start_s: np.ndarray
@@ -198,6 +206,7 @@ class Pushes:
     offsets: OffsetModel | None = None
     forces: np.ndarray | None = field(default=None, repr=False)
     moments: np.ndarray | None = field(default=None, repr=False)
+    saturated: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
 
     def __len__(self) -> int:
         return int(self.start_s.shape[0])
@@ -386,7 +395,29 @@ def detect_pushes(
     _, mean_mz = _interval_reduce(mc[:, 2], si, ei)
     with np.errstate(invalid="ignore"):
         braking = mean_mz < 0
-    return Pushes(ts, te, si, ei, peak, mean_mz, braking, model, fc, mc)
+    return Pushes(ts, te, si, ei, peak, mean_mz, braking, model, fc, mc,
+                  _saturated_stretches(t, raw, params))
+
+
+def _saturated_stretches(t: np.ndarray, raw: np.ndarray, params: PhaseParams) -> np.ndarray:
+    """(K, 2) [start_s, end_s] where Fx, Fy, Fz and Mz repeat exactly (a clipped, saturated
+    SmartWheel) for more than ``max_constant_s`` while |F| >= ``start_threshold_n``."""
+    if t.shape[0] < 2:
+        return np.zeros((0, 2))
+    sig = raw[:, [0, 1, 2, 5]]
+    same = np.all(sig[1:] == sig[:-1], axis=1)
+    with np.errstate(invalid="ignore"):
+        loud = np.sqrt(np.sum(raw[1:, :3] ** 2, axis=1)) >= params.start_threshold_n
+    label = runs(same & loud)
+    if label.max(initial=-1) < 0:
+        return np.zeros((0, 2))
+    idx = np.flatnonzero(label >= 0)
+    lab = label[idx]
+    first = np.flatnonzero(np.r_[True, lab[1:] != lab[:-1]])
+    lo = idx[first]  # sample i where sig[i+1] == sig[i]: the stretch spans samples lo..hi+1
+    hi = idx[np.r_[first[1:] - 1, idx.shape[0] - 1]] + 1
+    out = np.stack([t[lo], t[hi]], axis=1)
+    return out[(out[:, 1] - out[:, 0]) > params.max_constant_s]
 
 
 # --------------------------------------------------------------------------------------------
@@ -684,6 +715,13 @@ def build_phases(
             why.append(f"transitional: among the first {k} pushes (exclude_first_pushes)")
         if params.exclude_braking and cycle_braking[i]:
             why.append("braking: push with mean Mz < 0" if is_push[i] else "braking cycle: push with mean Mz < 0")
+        sat = pushes.saturated
+        if sat.shape[0] and np.any((sat[:, 0] < end[i]) & (sat[:, 1] > start[i])):
+            j = int(np.flatnonzero((sat[:, 0] < end[i]) & (sat[:, 1] > start[i]))[0])
+            why.append(
+                f"wheel saturated: forces constant from {sat[j, 0]:.3f} s to {sat[j, 1]:.3f} s "
+                f"(> max_constant_s {params.max_constant_s} s)"
+            )
         if start[i] < t_lo or end[i] > t_hi:
             why.append("not entirely inside the marker recording")
         elif nfr[i] == 0:
