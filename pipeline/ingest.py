@@ -40,7 +40,6 @@ import csv
 import math
 import os
 import re
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -54,10 +53,10 @@ from pipeline.errors import (
     MappingError,
     MetadataError,
     TtpipeError,
-    UnsafeNameError,
 )
 from pipeline.io.c3d import read_c3d_recording
 from pipeline.io.smartwheel import SmartWheelCalibration, detect_format, read_smartwheel
+from pipeline.io.tables import safe_component
 from pipeline.io.trial import (
     DEFAULT_INTER_ACROMIAL_DISTANCE_M,
     SIDES,
@@ -67,7 +66,7 @@ from pipeline.io.trial import (
     WheelStream,
 )
 from pipeline.kinematics.rigid import reference_from_frames
-from pipeline.mapping import MarkerMapping
+from pipeline.mapping import MarkerMapping, read_toml
 
 __all__ = [
     "MANIFEST_COLUMNS",
@@ -132,29 +131,19 @@ class IngestResult:
 def validate_id(value: str, key: str, source: str | os.PathLike[str]) -> str:
     """Return ``value`` stripped if it can be a file-name component; raise UnsafeNameError.
 
+    The same rule as the runner's (:func:`pipeline.io.tables.safe_component`), applied at
+    ingest so that a bad id is refused before a file is written.
+
     >>> validate_id("P01", "participant", "x.c3d")
     'P01'
     """
-    text = str(value).strip()
-    if not text:
-        raise UnsafeNameError(source, key, "empty identifier")
-    if text in (".", "..") or ".." in text or _UNSAFE.search(text):
-        raise UnsafeNameError(
-            source, key, f"{text!r} cannot be a file-name component "
-            "(path separator, '..', ':' or control character)"
-        )
-    return text
+    return safe_component(str(value).strip(), key, str(source))
 
 
 def load_mapping(path: str | os.PathLike[str]) -> MappingFile:
     """Read a mapping TOML (see the module docstring); never executes anything from it."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MetadataError(path, "mapping", f"cannot read ({exc})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise MetadataError(path, "mapping", f"invalid TOML ({exc})") from None
+    data = read_toml(path)
     side = data.get("side")
     if side is not None and side not in SIDES:
         raise MetadataError(path, "side", f"must be 'left' or 'right', got {side!r}")

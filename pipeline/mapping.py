@@ -51,6 +51,7 @@ __all__ = [
     "TRUNK_DEFINITIONS",
     "Cluster",
     "MarkerMapping",
+    "read_toml",
 ]
 
 LANDMARKS = (
@@ -75,6 +76,18 @@ TRUNK_DEFINITIONS: dict[str, tuple[str, ...]] = {
 
 #: Landmarks the ISB humerus frame (with the forearm) needs.
 HUMERUS_LANDMARKS = ("acromion", "lateral_epicondyle", "medial_epicondyle", "ulnar_styloid")
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A mapping TOML file as a dict (never executes anything); :class:`MetadataError` naming
+    the file if it cannot be read or parsed."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MetadataError(path, "mapping", f"cannot read ({exc})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise MetadataError(path, "mapping", f"invalid TOML ({exc})") from None
 
 
 @dataclass(frozen=True)
@@ -195,14 +208,7 @@ class MarkerMapping:
     @classmethod
     def from_toml(cls, path: str | Path) -> MarkerMapping:
         """Read a TOML mapping file (never executes anything from it)."""
-        path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError) as exc:
-            raise MetadataError(path, "mapping", f"cannot read ({exc})") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise MetadataError(path, "mapping", f"invalid TOML ({exc})") from None
-        return cls.from_dict(data, str(path))
+        return cls.from_dict(read_toml(path), str(path))
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-compatible form (inverse of :meth:`from_dict`)."""
