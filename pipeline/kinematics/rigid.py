@@ -191,7 +191,9 @@ def transform_points(rot: np.ndarray, trans: np.ndarray, local: np.ndarray) -> n
     return np.einsum("nij,lj->nli", rot, local) + trans[:, None, :]
 
 
-def reference_from_frames(observed: np.ndarray, min_frames: int = 1) -> np.ndarray:
+def reference_from_frames(
+    observed: np.ndarray, min_frames: int = 1, max_frames: int | None = None
+) -> np.ndarray:
     """A reference configuration from the frames where every marker is seen.
 
     The first fully visible frame is the initial reference; every fully visible frame is then
@@ -203,6 +205,9 @@ def reference_from_frames(observed: np.ndarray, min_frames: int = 1) -> np.ndarr
         (N, K, 3) marker positions (m), NaN where occluded.
     min_frames
         Minimum number of fully visible frames.
+    max_frames
+        Use at most this many fully visible frames, evenly spread over the trial (the
+        average of a few hundred frames already has negligible noise); None: all.
 
     Returns
     -------
@@ -212,7 +217,10 @@ def reference_from_frames(observed: np.ndarray, min_frames: int = 1) -> np.ndarr
     full = np.all(np.isfinite(obs), axis=(1, 2))
     if full.sum() < max(min_frames, 1):
         return np.full(obs.shape[1:], np.nan)
-    frames = obs[full]
+    idx = np.flatnonzero(full)
+    if max_frames is not None and idx.size > max_frames:
+        idx = idx[np.unique(np.linspace(0, idx.size - 1, max(int(max_frames), 1)).round().astype(int))]
+    frames = obs[idx]
     first = frames[0] - frames[0].mean(axis=0)
     rot, trans, _ = fit_rigid(first, frames)
     good = np.all(np.isfinite(rot), axis=(1, 2))

@@ -140,6 +140,10 @@ class LandmarkParams:
     calibration_min_frames
         Minimum number of frames where a landmark and its cluster are both seen to calibrate
         the landmark in the cluster frame from the trial itself (default 10).
+    calibration_max_frames
+        At most this many frames, evenly spread over the trial, are averaged for that
+        calibration (default 600: the mean of 600 frames has ~0.04 mm of 1 mm marker noise,
+        and a long trial does not pay a rigid fit per frame for it).
     """
 
     max_gap_frames: int = 10
@@ -148,6 +152,7 @@ class LandmarkParams:
     min_cluster_markers: int = 3
     max_cluster_rms_m: float = 0.01
     calibration_min_frames: int = 10
+    calibration_max_frames: int = 600
 
 
 #: One-line documentation of every :class:`LandmarkParams` field, with its unit.
@@ -159,6 +164,8 @@ PARAMETER_DOCS: dict[str, str] = {
     "max_cluster_rms_m": "reject cluster fits whose RMS marker residual exceeds this (m)",
     "calibration_min_frames": "minimum frames with landmark and cluster both seen to calibrate "
     "the landmark in the cluster frame (frames)",
+    "calibration_max_frames": "at most this many frames, evenly spread, are averaged for that "
+    "calibration (frames)",
 }
 assert set(PARAMETER_DOCS) == {f.name for f in fields(LandmarkParams)}
 
@@ -506,7 +513,9 @@ def _calibrate(
     ref = np.full(obs.shape[1:], np.nan)
     if cols[-1] and cols[:-1].sum() >= params.min_cluster_markers:
         ref[cols] = reference_from_frames(
-            obs[:, cols], min_frames=max(params.calibration_min_frames, 1)
+            obs[:, cols],
+            min_frames=max(params.calibration_min_frames, 1),
+            max_frames=params.calibration_max_frames,
         )
     cache[labels] = (cols, ref)
     return cols, ref
