@@ -1,0 +1,236 @@
+"""Executors give identical tables; ``ttpipe cache stats|gc`` after a parameter change.
+
+The same four simulated trials (``fixtures/sim``) are run inline (``jobs=1``), on the local
+process pool with 2 workers and on a Dask ``LocalCluster`` of 2 worker processes started here.
+Every output table is decoded, its rows sorted, and compared bit for bit (NaN included) with
+the inline run's; the run manifests differ by design (run id, start time, seconds) and only
+their cache keys and statuses are compared.
+
+The cache test derives what ``gc`` must keep and remove from the two runs' manifests (the keys
+each run used), not from the cache code.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+import pytest
+
+from pipeline import runner
+from pipeline.cli import main
+from pipeline.config import Config
+
+#: Stages whose results the runner stores in the cache (``load`` is read, never cached).
+CACHED_STAGES = {"sync", "landmarks", "frames", "angles", "phases", "trial_stats"}
+
+
+# ------------------------------------------------------------------------------ helpers
+def _copy_cohort(fixtures: Path, dst: Path) -> Path:
+    shutil.copytree(fixtures / "sim", dst, ignore=shutil.ignore_patterns("*.truth.parquet"))
+    return dst
+
+
+def _output_files(out: Path) -> dict[str, Path]:
+    """Every output table file by relative path (cache, run state and manifests excluded)."""
+    files = {}
+    for p in sorted(out.rglob("*.parquet")):
+        rel = p.relative_to(out).as_posix()
+        if rel.startswith((".cache/", ".ttpipe/", "runs/")):
+            continue
+        files[rel] = p
+    return files
+
+
+def _sorted_rows(table: pa.Table) -> pa.Table:
+    """Rows ordered by every column (NaN and nulls last), so row order cannot matter."""
+    if table.num_rows == 0:
+        return table
+    order = pc.sort_indices(table, sort_keys=[(c, "ascending") for c in table.column_names])
+    return table.take(order)
+
+
+def _assert_same_column(name: str, a: pa.ChunkedArray, b: pa.ChunkedArray, where: str) -> None:
+    assert a.type == b.type, f"{where}: column {name} type {a.type} != {b.type}"
+    assert a.null_count == b.null_count, f"{where}: column {name} nulls differ"
+    if pa.types.is_floating(a.type):
+        x = a.to_numpy(zero_copy_only=False).astype(np.float64)
+        y = b.to_numpy(zero_copy_only=False).astype(np.float64)
+        # bit-exact, NaN equal to NaN (same payload), -0.0 distinct from 0.0
+        assert np.array_equal(x.view(np.uint64), y.view(np.uint64)), (
+            f"{where}: column {name} differs (max |diff| "
+            f"{np.nanmax(np.abs(x - y)) if np.isfinite(x - y).any() else 'n/a'})"
+        )
+    else:
+        assert a.to_pylist() == b.to_pylist(), f"{where}: column {name} differs"
+
+
+def assert_same_outputs(reference: Path, other: Path) -> int:
+    """Same output files, schemas (with provenance metadata) and sorted rows; returns #files."""
+    ref_files, other_files = _output_files(reference), _output_files(other)
+    assert sorted(other_files) == sorted(ref_files)
+    assert ref_files, "the reference run wrote no tables"
+    for rel, path in ref_files.items():
+        a, b = pq.read_table(path), pq.read_table(other_files[rel])
+        assert a.schema.equals(b.schema, check_metadata=True), f"{rel}: schema or metadata differ"
+        assert a.num_rows == b.num_rows, f"{rel}: {a.num_rows} != {b.num_rows} rows"
+        a, b = _sorted_rows(a), _sorted_rows(b)
+        for name in a.column_names:
+            _assert_same_column(name, a.column(name), b.column(name), rel)
+    return len(ref_files)
+
+
+def _manifest_keys(summary: runner.RunSummary) -> set[tuple[str, str, str, str]]:
+    """(input name, stage, status, cache key) of every manifest row."""
+    m = pq.read_table(summary.manifest).to_pydict()
+    return {
+        (Path(src).name, stage, status, key)
+        for src, stage, status, key in zip(m["source"], m["stage"], m["status"], m["cache_key"], strict=True)
+    }
+
+
+def _stage_keys(manifest: str | Path) -> set[tuple[str, str]]:
+    """(stage, cache key) of the cached stages a run used (computed or read from the cache)."""
+    m = pq.read_table(manifest).to_pydict()
+    return {
+        (stage, key)
+        for stage, key in zip(m["stage"], m["cache_key"], strict=True)
+        if stage in CACHED_STAGES
+    }
+
+
+def _cache_on_disk(cache: Path) -> set[tuple[str, str]]:
+    """(stage, key) of every cache entry present on disk (data file and sidecar)."""
+    found = set()
+    for data in cache.glob("*/*/*.parquet"):
+        if data.with_suffix(".json").is_file():
+            found.add((data.parent.parent.name, data.stem))
+    return found
+
+
+# ------------------------------------------------------------------------------ fixtures
+@pytest.fixture(scope="module")
+def cohort(fixtures_dir, tmp_path_factory) -> Path:
+    return _copy_cohort(fixtures_dir, tmp_path_factory.mktemp("executors") / "in")
+
+
+@pytest.fixture(scope="module")
+def inline_run(cohort, tmp_path_factory) -> tuple[Path, runner.RunSummary]:
+    out = tmp_path_factory.mktemp("inline") / "out"
+    summary = runner.run([cohort], out, jobs=1)
+    assert summary.exit_code == 0, summary.format()
+    assert summary.ok == summary.trials == 4
+    return out, summary
+
+
+# ------------------------------------------------------------------------------ executors
+def test_local_pool_of_two_workers_matches_inline(cohort, inline_run, tmp_path):
+    ref_out, ref = inline_run
+    out = tmp_path / "out"
+    summary = runner.run([cohort], out, jobs=2, executor="local")
+    assert summary.exit_code == 0, summary.format()
+    assert (summary.trials, summary.ok, summary.misses) == (ref.trials, ref.ok, ref.misses)
+    assert summary.frames == ref.frames > 0
+    assert _manifest_keys(summary) == _manifest_keys(ref)
+    n = assert_same_outputs(ref_out, out)
+    assert n >= 4 * len(runner.PER_TRIAL_TABLES)
+
+
+@pytest.mark.slow
+def test_dask_local_cluster_of_two_workers_matches_inline(cohort, inline_run, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    ref_out, ref = inline_run
+    out = tmp_path / "out"
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster, distributed.Client(cluster) as client:
+        assert len(client.scheduler_info()["workers"]) == 2
+        summary = runner.run(
+            [cohort], out, executor="dask", scheduler=cluster.scheduler_address
+        )
+        # the trials really ran in the worker processes, not in this one
+        worker_pids = set(client.run(lambda: __import__("os").getpid()).values())
+    assert len(worker_pids) == 2
+    assert summary.exit_code == 0, summary.format()
+    assert (summary.trials, summary.ok, summary.misses) == (ref.trials, ref.ok, ref.misses)
+    assert summary.frames == ref.frames > 0
+    assert _manifest_keys(summary) == _manifest_keys(ref)
+    assert_same_outputs(ref_out, out)
+
+
+# ------------------------------------------------------------------------------ cache
+def _cache_stats(out: Path, capsys) -> dict[str, int]:
+    capsys.readouterr()
+    assert main(["cache", "stats", str(out)]) == 0
+    text = capsys.readouterr().out
+    entries = {}
+    for line in text.splitlines():
+        m = re.match(r"^(\S+)\s+(\d+) entries\s+([\d.]+) MB$", line)
+        assert m, f"unexpected line in `ttpipe cache stats`: {line!r}"
+        entries[m.group(1)] = int(m.group(2))
+    return entries
+
+
+def _per_stage(keys: set[tuple[str, str]]) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for stage, _ in keys:
+        counts[stage] = counts.get(stage, 0) + 1
+    return counts
+
+
+def test_cache_stats_and_gc_after_a_parameter_change(cohort, inline_run, tmp_path, capsys):
+    ref_out, ref = inline_run
+    out = tmp_path / "out"
+    shutil.copytree(ref_out, out)  # state refers to the same (absolute) input paths
+    cache = out / ".cache"
+
+    first = _stage_keys(ref.manifest)
+    assert _per_stage(first) == dict.fromkeys(CACHED_STAGES, 4)
+    stats = _cache_stats(out, capsys)
+    assert stats.pop("total") == len(first) == len(_cache_on_disk(cache))
+    assert stats == _per_stage(first)
+
+    # change one landmarks parameter: landmarks and everything downstream of it are new
+    cfg = tmp_path / "ttpipe.toml"
+    cfg.write_text("[landmarks]\nmax_gap_frames = 5\n", encoding="utf-8")
+    run_args = ["run", str(cohort), "--out", str(out), "-j", "1", "-q", "--config", str(cfg)]
+    assert main(run_args) == 0
+    manifests = sorted((out / "runs").glob("run-*.parquet"))
+    assert len(manifests) == 2
+    second = _stage_keys(manifests[-1])
+    assert {k for k in first if k[0] == "sync"} == {k for k in second if k[0] == "sync"}
+    stale = first - second
+    assert _per_stage(stale) == dict.fromkeys(CACHED_STAGES - {"sync"}, 4)
+    assert _cache_on_disk(cache) == first | second
+    stats = _cache_stats(out, capsys)
+    assert stats.pop("total") == len(first | second)
+
+    # default --keep-days 7: every entry was used just now, nothing goes
+    capsys.readouterr()
+    assert main(["cache", "gc", str(out)]) == 0
+    assert capsys.readouterr().out.startswith("removed 0 cache entries")
+    assert _cache_on_disk(cache) == first | second
+
+    # --keep-days 0: the entries no current output depends on go, the live ones stay
+    assert main(["cache", "gc", str(out), "--keep-days", "0"]) == 0
+    assert capsys.readouterr().out.startswith(f"removed {len(stale)} cache entries")
+    assert _cache_on_disk(cache) == second
+    stats = _cache_stats(out, capsys)
+    assert stats.pop("total") == len(second)
+    assert stats == _per_stage(second)
+
+    # a re-run is still all hits: unchanged here, and from the cache alone into a fresh OUT
+    again = runner.run([cohort], out, Config.load(cfg), jobs=1)
+    assert again.exit_code == 0 and again.unchanged == 4 and again.misses == 0
+    fresh = runner.run(
+        [cohort], tmp_path / "fresh", Config.load(cfg), cache_dir=cache, jobs=1
+    )
+    assert fresh.exit_code == 0 and fresh.ok == 4, fresh.format()
+    cached = [r for o in fresh.outcomes for r in o.records if r.stage in CACHED_STAGES]
+    assert {r.status for r in cached} == {"hit"}
+    assert {(r.stage, r.key) for r in cached} <= second
