@@ -49,6 +49,9 @@ from pipeline.io.tables import atomic_write_bytes, atomic_write_table, conform
 
 __all__ = ["RunSummary", "StageRecord", "TrialOutcome", "discover", "run"]
 
+#: Seconds between saves of OUT/.ttpipe/state.json during a run.
+STATE_SAVE_INTERVAL_S = 5.0
+
 #: Exit codes of ``ttpipe run``.
 EXIT_OK, EXIT_PARTIAL, EXIT_USAGE, EXIT_LOCKED = 0, 1, 2, 3
 
@@ -221,6 +224,7 @@ def trial_keys(digest: str, config: Config, mapping: dict[str, Any] | None) -> d
     run = config.params("run")
     k: dict[str, str] = {}
     k["load"] = stage_key("load", V["load"], {"strict": run.strict, "mapping": mapping}, [digest])
+    k["info"] = k["load"]  # the trial record, cached so that all-hit runs never open the MCAP
     k["sync"] = stage_key("sync", V["sync"], config.params("sync"), [k["load"]])
     k["landmarks"] = stage_key("landmarks", V["landmarks"], config.params("landmarks"), [k["load"]])
     k["frames"] = stage_key("frames", V["frames"], config.params("frames"), [k["landmarks"]])
@@ -289,6 +293,22 @@ def _remove_stale_temp_files(out: Path) -> None:
     for tmp in out.rglob(".*.tmp"):
         if cache not in tmp.parents and tmp.is_file():
             tmp.unlink(missing_ok=True)
+
+
+def _sweep_unreferenced(out: Path, state: RunState) -> None:
+    """Remove per-trial table files the state does not list (left by a run killed between two
+    state saves whose input then disappeared): OUT holds exactly the state's trials."""
+    referenced = {rel for t in state.trials.values() for rel in t.get("outputs", {}).values()}
+    for table in PER_TRIAL_TABLES:
+        root = out / table
+        if not root.is_dir():
+            continue
+        for f in root.glob("participant=*/*.parquet"):
+            if f.relative_to(out).as_posix() not in referenced:
+                f.unlink(missing_ok=True)
+        for d in root.glob("participant=*"):
+            with contextlib.suppress(OSError):
+                d.rmdir()
 
 
 def _refuse_duplicate_ids(out: Path, state: RunState, outcomes: dict[str, TrialOutcome]) -> None:
@@ -434,6 +454,7 @@ def run(
             del state.trials[src]
             summary.removed += 1
 
+        last_save = time.monotonic()
         bar = None
         if progress and tasks:
             from tqdm import tqdm
@@ -444,6 +465,8 @@ def run(
         elif len(tasks) == 1 and executor == "local":
             ex = make_executor("local", 1)  # a pool for one trial only costs start-up
         else:
+            if executor == "local":  # no more workers than trials: each costs a start-up
+                jobs = min(jobs or os.cpu_count() or 1, len(tasks))
             ex = make_executor(executor, jobs, scheduler, dask_workers)
         try:
             if ex is not None:
@@ -467,7 +490,12 @@ def run(
                         old = state.trials.pop(src, None)
                         if old:
                             _remove_outputs(out, old.get("outputs", {}))
-                    state.save()
+                    # the state is saved every few seconds, not per trial (its JSON grows
+                    # with the cohort); files written since the last save are swept below
+                    # or overwritten by the re-run after a crash
+                    if time.monotonic() - last_save > STATE_SAVE_INTERVAL_S:
+                        state.save()
+                        last_save = time.monotonic()
                     if bar is not None:
                         bar.update(1)
         finally:
@@ -478,6 +506,7 @@ def run(
 
         _refuse_duplicate_ids(out, state, outcomes)
         state.save()
+        _sweep_unreferenced(out, state)
         ordered = [outcomes[str(f)] for f in files]
         from pipeline.cohort import reduce_cohort
 
@@ -554,7 +583,7 @@ def explain(
         elif prev.get("digest") != memo._data.get(str(f.resolve()), {}).get("sha256"):
             lines.append("  input file changed since the last run")
         for stage, key in keys.items():
-            if stage in ("load", "outputs"):
+            if stage in ("load", "info", "outputs"):
                 continue
             if cache.has(stage, key):
                 status, why = "hit", "cached"

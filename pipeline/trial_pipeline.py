@@ -20,6 +20,7 @@ import pyarrow as pa
 from pipeline.cache import Cache
 from pipeline.errors import DataQualityError, TimestampError, TtpipeError
 from pipeline.io.tables import ID_COLUMNS, atomic_write_table, conform, safe_component
+from pipeline.io.trial import TrialInfo
 from pipeline.mapping import MarkerMapping
 
 if TYPE_CHECKING:
@@ -117,6 +118,38 @@ class TrialPipeline:
             self.outcome.notes.extend(trial.notes)
         return self._memo["load"]
 
+    def info(self) -> tuple[TrialInfo, bool, list[str]]:
+        """The trial record, whether the read was partial, and the reader's notes: cached
+        under the load key, so a run whose stages all hit never opens the MCAP."""
+
+        def compute() -> tuple[TrialInfo, bool, list[str]]:
+            t = self.trial()
+            return t.info, bool(t.partial), list(t.notes)
+
+        def to_table(v: tuple[TrialInfo, bool, list[str]]) -> pa.Table:
+            info, partial, notes = v
+            return pa.table(
+                {
+                    "record": [json.dumps(info.to_record(), sort_keys=True)],
+                    "partial": [partial],
+                    "notes": [json.dumps(notes)],
+                }
+            )
+
+        def from_table(t: pa.Table) -> tuple[TrialInfo, bool, list[str]]:
+            row = t.to_pylist()[0]
+            info = TrialInfo.from_record(json.loads(row["record"]), self.task.source)
+            return info, bool(row["partial"]), list(json.loads(row["notes"]))
+
+        value = self._cached("info", compute, to_table, from_table)
+        _info, partial, notes = value
+        if partial:
+            self.outcome.status = "partial"
+        for n in notes:
+            if n not in self.outcome.notes:
+                self.outcome.notes.append(n)
+        return value
+
     def mapping(self) -> MarkerMapping:
         trial = self.trial()
         m = MarkerMapping.from_dict(trial.info.mapping, trial.source)
@@ -173,11 +206,12 @@ class TrialPipeline:
         from pipeline.stages import frames
 
         def compute():
-            trial = self.trial()
+            info = self.info()[0]
+            trunk = MarkerMapping.from_dict(info.mapping, self.task.source).trunk
             return frames.run(
                 self.landmarks(),
-                self.mapping().trunk,
-                trial.info.inter_acromial_distance_m,
+                trunk,
+                info.inter_acromial_distance_m,
                 self.config.params("frames"),
             )
 
@@ -197,7 +231,7 @@ class TrialPipeline:
         from pipeline.stages import phases
 
         def compute():
-            info = self.trial().info
+            info = self.info()[0]
             return phases.run_from_angles(
                 self.sync(), info.side, self.angles(), self.config.params("phases")
             )
@@ -215,8 +249,7 @@ class TrialPipeline:
 
     # -- outputs -------------------------------------------------------------------------
     def ids(self) -> dict[str, Any]:
-        info = self.trial().info
-        src = self.trial().source
+        info, src = self.info()[0], self.task.source
         return {
             "participant": safe_component(info.participant, "participant", src),
             "session": safe_component(info.session, "session", src),
@@ -232,7 +265,7 @@ class TrialPipeline:
         out = Path(self.task.out_dir)
         ids = self.ids()
         self.outcome.ids = ids
-        self.outcome.status = "partial" if self.trial().partial else "ok"
+        self.outcome.status = "partial" if self.info()[1] else "ok"
         lm = self.landmarks()
         sync_result = self.sync()
         angles_table = self.angles()

@@ -27,7 +27,7 @@ from pipeline.cli import main
 from pipeline.config import Config
 
 #: Stages whose results the runner stores in the cache (``load`` is read, never cached).
-CACHED_STAGES = {"sync", "landmarks", "frames", "angles", "phases", "trial_stats"}
+CACHED_STAGES = {"info", "sync", "landmarks", "frames", "angles", "phases", "trial_stats"}
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -205,7 +205,7 @@ def test_cache_stats_and_gc_after_a_parameter_change(cohort, inline_run, tmp_pat
     second = _stage_keys(manifests[-1])
     assert {k for k in first if k[0] == "sync"} == {k for k in second if k[0] == "sync"}
     stale = first - second
-    assert _per_stage(stale) == dict.fromkeys(CACHED_STAGES - {"sync"}, 4)
+    assert _per_stage(stale) == dict.fromkeys(CACHED_STAGES - {"sync", "info"}, 4)
     assert _cache_on_disk(cache) == first | second
     stats = _cache_stats(out, capsys)
     assert stats.pop("total") == len(first | second)

@@ -205,3 +205,16 @@ def test_cli_run_exit_code_and_summary(cold, tmp_path, capsys):
     assert main(["run", str(inputs), "--out", str(out), "-q"]) == 0
     err = capsys.readouterr().err
     assert "trials: 4" in err and "4 unchanged" in err
+
+
+def test_all_hit_run_into_a_new_output_never_opens_the_recordings(cold, tmp_path):
+    inputs, out, _ = cold
+    summary = runner.run([inputs], tmp_path / "out2", jobs=1, cache_dir=out / ".cache")
+    assert summary.exit_code == 0 and summary.misses == 0
+    stages = {r.stage for o in summary.outcomes for r in o.records}
+    assert "load" not in stages and {"info", "angles", "trial_stats"} <= stages
+    keys = {"angles": ["participant", "trial", "method", "frame"], "cycles": ["participant", "trial", "cycle", "phase"]}
+    for table, by in keys.items():
+        a = pd.read_parquet(out / table).sort_values(by).reset_index(drop=True)
+        b = pd.read_parquet(tmp_path / "out2" / table).sort_values(by).reset_index(drop=True)
+        pd.testing.assert_frame_equal(a, b)

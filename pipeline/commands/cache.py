@@ -31,8 +31,12 @@ def run(args: argparse.Namespace) -> int:
             print(f"{stage:<12} {stats.entries[stage]:>7} entries {stats.bytes.get(stage, 0) / 1e6:>10.2f} MB")
         print(f"{'total':<12} {stats.total_entries:>7} entries {stats.total_bytes / 1e6:>10.2f} MB")
         return 0
-    state = RunState(out)
-    live = {k for t in state.trials.values() for k in t.get("keys", {}).values()}
-    removed = cache.gc(live, keep_days=args.keep_days)
+    from pipeline.runner import output_lock
+
+    # under the run lock: a run in progress may hold entries not yet in its state
+    with output_lock(out, wait=True):
+        state = RunState(out)
+        live = {k for t in state.trials.values() for k in t.get("keys", {}).values()}
+        removed = cache.gc(live, keep_days=args.keep_days)
     print(f"removed {removed} cache entries ({len(live)} live keys kept)")
     return 0
