@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import shutil
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -87,8 +88,24 @@ def reduce_participant(
                 atomic_write_table(out / rel, table.replace_schema_metadata(keep_meta))
 
 
-def reduce_cohort(out: Path, config: Config, state: RunState) -> None:
-    """Recompute what the changed participants and the cohort need; drop departed ones."""
+def _participant_task(args: tuple[str, str, list[dict[str, Any]], Config]) -> str:
+    """Executor task: one participant's reduction (top level, so it pickles)."""
+    out, p, trials, config = args
+    reduce_participant(Path(out), p, trials, config)
+    return p
+
+
+def reduce_cohort(
+    out: Path,
+    config: Config,
+    state: RunState,
+    map_unordered: Callable[[Callable[[Any], Any], list[Any]], Iterator[tuple[int, Any]]] | None = None,
+) -> None:
+    """Recompute what the changed participants and the cohort need; drop departed ones.
+
+    ``map_unordered`` (an executor's) runs the independent participant reductions in
+    parallel; without it they run here, one after the other.
+    """
     from pipeline.stages import STAGE_VERSIONS, stats
 
     by_p: dict[str, list[dict[str, Any]]] = {}
@@ -96,6 +113,7 @@ def reduce_cohort(out: Path, config: Config, state: RunState) -> None:
         p = t.get("ids", {}).get("participant")
         if p is not None and t.get("outputs"):
             by_p.setdefault(p, []).append(t)
+    todo: list[tuple[str, list[dict[str, Any]], str]] = []
     for p, trials in sorted(by_p.items()):
         trials.sort(key=lambda t: (t["ids"]["session"], t["ids"]["trial"]))
         key = stage_key(
@@ -105,7 +123,15 @@ def reduce_cohort(out: Path, config: Config, state: RunState) -> None:
         target = out / "participant_stats" / f"participant={p}" / "participant_stats.parquet"
         if state.participants.get(p) == key and target.is_file():
             continue
-        reduce_participant(out, p, trials, config)
+        todo.append((p, trials, key))
+    tasks = [(str(out), p, trials, config) for p, trials, _ in todo]
+    if map_unordered is not None and len(tasks) > 1:
+        for _ in map_unordered(_participant_task, tasks):
+            pass
+    else:
+        for task in tasks:
+            _participant_task(task)
+    for p, _, key in todo:
         state.participants[p] = key
     for p in sorted(set(state.participants) - set(by_p)):
         with contextlib.suppress(FileNotFoundError):

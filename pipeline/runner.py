@@ -498,11 +498,13 @@ def run(
                         last_save = time.monotonic()
                     if bar is not None:
                         bar.update(1)
+        except BaseException:
+            if ex is not None:
+                ex.close()
+            raise
         finally:
             if bar is not None:
                 bar.close()
-            if ex is not None:
-                ex.close()
 
         _refuse_duplicate_ids(out, state, outcomes)
         state.save()
@@ -517,7 +519,7 @@ def run(
         if cohort_key != state.cohort_key or not (out / "cohort_stats" / "cohort_stats.parquet").is_file():
             t_c = time.perf_counter()
             try:
-                reduce_cohort(out, config, state)
+                reduce_cohort(out, config, state, ex.map_unordered if ex is not None else None)
             except Exception as exc:
                 summary.cohort_error = f"cohort statistics failed: {type(exc).__name__}: {exc}"
                 ordered.append(
@@ -530,6 +532,8 @@ def run(
             else:
                 state.cohort_key = cohort_key
                 state.save()
+        if ex is not None:
+            ex.close()
         summary.manifest = _write_manifest(out, run_id, started, ordered)
 
     for o in ordered:
