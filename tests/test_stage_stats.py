@@ -316,3 +316,18 @@ def test_most_repeatable_with_cycles_that_share_no_value():
     x[3, 4:] = [0.1, 0.0]
     assert most_repeatable(x) in (2, 3)
     assert most_repeatable(np.full((3, 4), np.nan)) in (0, 1, 2)
+
+
+def test_most_repeatable_gram_path_equals_the_general_path():
+    """Without NaN the pick uses a Gram-matrix shortcut; an all-NaN column (ignored by the
+    RMS) forces the general step-by-step path, which must pick the same cycle."""
+    from pipeline.stages.stats import most_repeatable
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        k, d = int(rng.integers(3, 40)), int(rng.integers(1, 60))
+        x = 40 + rng.normal(size=(k, d)) * rng.uniform(0.1, 3, (k, 1))
+        if rng.random() < 0.3:
+            x[2] = x[1]  # exact ties
+        with_nan = np.hstack([x, np.full((k, 1), np.nan)])
+        assert most_repeatable(x) == most_repeatable(with_nan)

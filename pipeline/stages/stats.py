@@ -566,14 +566,17 @@ def most_repeatable(profiles_matrix: np.ndarray) -> int:
         raise ShapeError(f"profiles_matrix must be (K, D) with K >= 1, got {x.shape}")
     k = x.shape[0]
     finite = np.isfinite(x)
+    if finite.all() and k > 2:
+        return _most_repeatable_gram(x)
     x0 = np.where(finite, x, 0.0)
     alive = np.ones(k, dtype=bool)
     wider = alive.copy()  # the last set of more than two cycles, for tie-breaks
     while alive.sum() > 1:
         s = (x0 * alive[:, None]).sum(axis=0)
         c = (finite * alive[:, None]).sum(axis=0)
-        d = _rms_to(x, finite, s, c, subtract_self=True)
-        d = np.where(alive, d, -np.inf)
+        live = np.flatnonzero(alive)  # distances of the cycles still in play only
+        d = np.full(k, -np.inf)
+        d[live] = _rms_to(x[live], finite[live], s, c, subtract_self=True)
         worst = _ties_of_max(d)
         if worst.size > 1:
             sw = (x0 * wider[:, None]).sum(axis=0)
@@ -583,6 +586,46 @@ def most_repeatable(profiles_matrix: np.ndarray) -> int:
         if alive.sum() > 2:
             wider = alive.copy()
         alive[worst[-1]] = False
+    return int(np.flatnonzero(alive)[0])
+
+
+def _most_repeatable_gram(x: np.ndarray) -> int:
+    """:func:`most_repeatable` for a matrix without NaN, in O(K^2 D) once instead of per step.
+
+    With n cycles alive, s their sum and G = X X^T, the distance of cycle i to the mean of
+    the others is |n x_i - s| / (n - 1), and |n x_i - s|^2 = n^2 G_ii - 2 n r_i + T with
+    r_i = sum_j G_ij and T = sum_i r_i over the alive cycles: each drop updates r in O(K).
+    The columns are centred first (distances do not change), which keeps the cancellation
+    small. Same rule and tie-breaks as the general path.
+    """
+    k, dim = x.shape
+    xc = x - x.mean(axis=0)
+    g = xc @ xc.T
+    diag = np.diag(g).copy()
+    alive = np.ones(k, dtype=bool)
+    wider = alive.copy()
+    r = g.sum(axis=1)  # row sums over the alive cycles
+    rw = r.copy()  # ... over the ``wider`` set
+    while True:
+        n = int(alive.sum())
+        if n <= 1:
+            break
+        t = r[alive].sum()
+        sq = (n * n * diag - 2.0 * n * r + t) / ((n - 1) ** 2 * dim)
+        d = np.where(alive, np.sqrt(np.maximum(sq, 0.0)), -np.inf)
+        worst = _ties_of_max(d)
+        if worst.size > 1:
+            m = int(wider.sum())
+            tw = rw[wider].sum()
+            sqw = (diag - 2.0 * rw / m + tw / (m * m)) / dim
+            dw = np.sqrt(np.maximum(sqw, 0.0))[worst]
+            worst = worst[_ties_of_max(dw)]
+        if n > 2:
+            wider = alive.copy()
+            rw = r.copy()
+        drop = int(worst[-1])
+        alive[drop] = False
+        r = r - g[:, drop]
     return int(np.flatnonzero(alive)[0])
 
 
