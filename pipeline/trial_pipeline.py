@@ -238,12 +238,21 @@ class TrialPipeline:
 
         return self._cached("phases", compute, lambda v: v.to_table(), phases.Phases.from_table)
 
+    def labelled_angles(self) -> pa.Table:
+        """The angles table with phase, cycle and included (cheap; computed once per run)."""
+        if "labelled" not in self._memo:
+            from pipeline.stages import phases
+
+            self._memo["labelled"] = phases.label_angles(self.angles(), self.phases())
+        return self._memo["labelled"]
+
     def trial_stats(self) -> pa.Table:
-        from pipeline.stages import phases, stats
+        from pipeline.stages import stats
 
         def compute() -> pa.Table:
-            labelled = phases.label_angles(self.angles(), self.phases())
-            return stats.trial_stats_table(labelled, self.phases(), self.config.params("stats"))
+            return stats.trial_stats_table(
+                self.labelled_angles(), self.phases(), self.config.params("stats")
+            )
 
         return self._cached("trial_stats", compute, lambda v: v, lambda t: t)
 
@@ -260,7 +269,7 @@ class TrialPipeline:
 
     def execute(self) -> None:
         from pipeline.runner import provenance
-        from pipeline.stages import phases, stats
+        from pipeline.stages import stats
 
         out = Path(self.task.out_dir)
         ids = self.ids()
@@ -268,9 +277,8 @@ class TrialPipeline:
         self.outcome.status = "partial" if self.info()[1] else "ok"
         lm = self.landmarks()
         sync_result = self.sync()
-        angles_table = self.angles()
         ph = self.phases()
-        labelled = phases.label_angles(angles_table, ph)
+        labelled = self.labelled_angles()
         tstats = self.trial_stats()
         self.outcome.n_frames = int(lm.positions.shape[0])
         if any(n.startswith("SmartWheel ") for n in self.outcome.notes):
