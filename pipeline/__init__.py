@@ -9,6 +9,20 @@ The package is layered; imports only point down:
 - ``pipeline.runner`` and ``pipeline.cli``: scheduling, caching and the ``ttpipe`` command.
 """
 
+from typing import Any
+
 __version__ = "0.1.0"
 
-__all__ = ["__version__"]
+__all__ = ["__version__", "run"]
+
+
+def run(inputs: Any, out: Any, config: Any = None, **options: Any) -> Any:
+    """Process MCAP recordings into the output tables: :func:`pipeline.runner.run`.
+
+    >>> summary = run(["fixtures/"], "out")            # doctest: +SKIP
+    >>> summary.exit_code, summary.trials               # doctest: +SKIP
+    (0, 4)
+    """
+    from pipeline.runner import run as _run
+
+    return _run(inputs, out, config, **options)
