@@ -108,10 +108,19 @@ class DaskExecutor:
         if scheduler:
             self._client = Client(scheduler)
         else:
+            import dask
+
             n = max(1, int(workers or os.cpu_count() or 1))
-            self._cluster = LocalCluster(
-                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
-            )
+            # distributed sets MALLOC_TRIM_THRESHOLD_=64 KiB in its workers so that glibc
+            # hands freed memory back at once; the stages allocate and free trial-sized arrays
+            # all the time, and re-faulting them made every stage ~1.4x slower than in the
+            # local pool (measured). 128 MiB keeps the trim for what is really idle.
+            with dask.config.set(
+                {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": 128 * 1024 * 1024}
+            ):
+                self._cluster = LocalCluster(
+                    n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
+                )
             self._client = Client(self._cluster)
         info = self._client.scheduler_info()
         self.workers = max(1, len(info.get("workers", {})))
