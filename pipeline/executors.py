@@ -111,12 +111,17 @@ class DaskExecutor:
             import dask
 
             n = max(1, int(workers or os.cpu_count() or 1))
-            # distributed sets MALLOC_TRIM_THRESHOLD_=64 KiB in its workers so that glibc
-            # hands freed memory back at once; the stages allocate and free trial-sized arrays
-            # all the time, and re-faulting them made every stage ~1.4x slower than in the
-            # local pool (measured). 128 MiB keeps the trim for what is really idle.
+            # Tasks run in a worker thread, whose glibc arena serves big arrays with fresh
+            # mmaps (no dynamic threshold as in the main thread), and distributed sets
+            # MALLOC_TRIM_THRESHOLD_=64 KiB: the stages allocate and free trial-sized arrays
+            # all the time, and re-faulting them made numpy ~1.35x slower than in the local
+            # pool (measured). Fixed thresholds keep such arrays on the heap.
+            env = "distributed.nanny.pre-spawn-environ."
             with dask.config.set(
-                {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": 128 * 1024 * 1024}
+                {
+                    env + "MALLOC_TRIM_THRESHOLD_": 128 * 1024 * 1024,
+                    env + "MALLOC_MMAP_THRESHOLD_": 32 * 1024 * 1024,
+                }
             ):
                 self._cluster = LocalCluster(
                     n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
