@@ -257,3 +257,28 @@ def test_huge_length_field_does_not_allocate(tmp_path):
     p.write_bytes(MAGIC + b"\x01" + (2**62).to_bytes(8, "little") + b"xx")
     with pytest.raises((TruncatedFileError, MetadataError, CorruptFileError, MissingChannelError)):
         read_trial(p)
+
+
+def test_a_view_alive_at_unmap_time_is_not_an_error(tmp_path, monkeypatch):
+    """Seen in a Dask worker: a reference cycle still held a view of the map when the reader
+    closed it, and mmap.close raised BufferError out of read_trial."""
+    import mmap as mmap_module
+
+    from pipeline.io import mcap_read
+
+    path = tmp_path / "t.mcap"
+    write_trial(path, make_trial())
+    real = mmap_module.mmap
+
+    class StickyMap(real):  # the first close fails as if a view were still exported
+        failed = False
+
+        def close(self):
+            if not StickyMap.failed:
+                StickyMap.failed = True
+                raise BufferError("cannot close exported pointers exist")
+            return super().close()
+
+    monkeypatch.setattr(mcap_read.mmap, "mmap", StickyMap)
+    trial = read_trial(path)
+    assert StickyMap.failed and trial.markers.n_frames == make_trial().markers.n_frames

@@ -25,6 +25,7 @@ counter with two device times, or two counters with one device time, is a
 
 from __future__ import annotations
 
+import gc
 import json
 import mmap
 import os
@@ -610,7 +611,21 @@ def read_trial(path: str | os.PathLike[str], *, strict: bool = False) -> Trial:
         except Exception as exc:  # last line of defence: nothing but TtpipeError escapes
             raise CorruptFileError(file, None, f"unreadable ({type(exc).__name__}: {exc})") from None
         finally:
+            _close_map(mm)
+
+
+def _close_map(mm: mmap.mmap) -> None:
+    """Unmap the file. A view of the map kept alive by a reference cycle (collected later,
+    e.g. in a Dask worker thread) makes ``close`` raise BufferError: collect the cycles and
+    retry; if a view is still alive the map is released with it, which is not an error."""
+    try:
+        mm.close()
+    except BufferError:
+        gc.collect()
+        try:
             mm.close()
+        except BufferError:
+            pass
 
 
 def _read(buf, file: str, strict: bool) -> Trial:
