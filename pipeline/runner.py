@@ -123,8 +123,8 @@ class RunSummary:
         for o in self.outcomes:
             if o.status == "partial" or (o.notes and o.status != "failed"):
                 lines.append(f"{o.status.upper()} {o.source}: {'; '.join(o.notes)}")
-        for source, err in self.failures:
-            lines.append(f"FAILED {source}: {err}")
+        for source, err in self.failures:  # messages name their file already
+            lines.append(f"FAILED {err}" if err.startswith(source) else f"FAILED {source}: {err}")
         return "\n".join(lines)
 
 

@@ -87,9 +87,12 @@ class TrialPipeline:
             try:
                 value = compute()
             except Exception as exc:
-                self.outcome.records.append(
-                    StageRecord(stage, "failed", time.perf_counter() - t0, key, str(exc))
-                )
+                # the failure belongs to the innermost stage that failed (an upstream stage
+                # computed on demand records its own); the callers above it only propagate
+                if not any(r.status == "failed" for r in self.outcome.records):
+                    self.outcome.records.append(
+                        StageRecord(stage, "failed", time.perf_counter() - t0, key, str(exc))
+                    )
                 raise
             t1 = time.perf_counter()
             self.cache.put(stage, key, to_table(value))
@@ -106,9 +109,15 @@ class TrialPipeline:
             from pipeline.stages import load
 
             t0 = time.perf_counter()
-            trial = load.run(
-                self.task.source, strict=self.config.params("run").strict, mapping=self.task.mapping
-            )
+            try:
+                trial = load.run(
+                    self.task.source, strict=self.config.params("run").strict, mapping=self.task.mapping
+                )
+            except Exception as exc:
+                self.outcome.records.append(
+                    StageRecord("load", "failed", time.perf_counter() - t0, self.keys["load"], str(exc))
+                )
+                raise
             self.outcome.records.append(
                 StageRecord("load", "miss", time.perf_counter() - t0, self.keys["load"], "read")
             )
