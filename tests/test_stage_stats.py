@@ -318,16 +318,17 @@ def test_most_repeatable_with_cycles_that_share_no_value():
     assert most_repeatable(np.full((3, 4), np.nan)) in (0, 1, 2)
 
 
-def test_most_repeatable_gram_path_equals_the_general_path():
-    """Without NaN the pick uses a Gram-matrix shortcut; an all-NaN column (ignored by the
-    RMS) forces the general step-by-step path, which must pick the same cycle."""
-    from pipeline.stages.stats import most_repeatable
+def test_most_repeatable_fast_path_equals_the_step_by_step_rule():
+    """The Gram-matrix path (columns without NaN) and the NaN-aware terms of the other columns
+    pick the same cycle as the rule applied step by step over the whole matrix."""
+    from pipeline.stages.stats import _most_repeatable_general, most_repeatable
 
     rng = np.random.default_rng(3)
-    for _ in range(200):
-        k, d = int(rng.integers(3, 40)), int(rng.integers(1, 60))
+    for _ in range(300):
+        k, d = int(rng.integers(3, 40)), int(rng.integers(2, 60))
         x = 40 + rng.normal(size=(k, d)) * rng.uniform(0.1, 3, (k, 1))
+        if rng.random() < 0.6:
+            x[rng.random((k, d)) < rng.choice([0.005, 0.05, 0.2])] = np.nan
         if rng.random() < 0.3:
             x[2] = x[1]  # exact ties
-        with_nan = np.hstack([x, np.full((k, 1), np.nan)])
-        assert most_repeatable(x) == most_repeatable(with_nan)
+        assert most_repeatable(x) == _most_repeatable_general(x)

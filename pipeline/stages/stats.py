@@ -564,10 +564,16 @@ def most_repeatable(profiles_matrix: np.ndarray) -> int:
     x = np.asarray(profiles_matrix, dtype=np.float64)
     if x.ndim != 2 or x.shape[0] == 0:
         raise ShapeError(f"profiles_matrix must be (K, D) with K >= 1, got {x.shape}")
+    if x.shape[0] > 2 and np.isfinite(x).all(axis=0).any():
+        return _most_repeatable_split(x)
+    return _most_repeatable_general(x)
+
+
+def _most_repeatable_general(x: np.ndarray) -> int:
+    """The rule of :func:`most_repeatable`, step by step over the whole (K, D) matrix (the
+    reference implementation; O(K D) per dropped cycle)."""
     k = x.shape[0]
     finite = np.isfinite(x)
-    if finite.all() and k > 2:
-        return _most_repeatable_gram(x)
     x0 = np.where(finite, x, 0.0)
     alive = np.ones(k, dtype=bool)
     wider = alive.copy()  # the last set of more than two cycles, for tie-breaks
@@ -589,19 +595,36 @@ def most_repeatable(profiles_matrix: np.ndarray) -> int:
     return int(np.flatnonzero(alive)[0])
 
 
-def _most_repeatable_gram(x: np.ndarray) -> int:
-    """:func:`most_repeatable` for a matrix without NaN, in O(K^2 D) once instead of per step.
+def _most_repeatable_split(x: np.ndarray) -> int:
+    """:func:`most_repeatable` with the columns that have no NaN handled through a Gram matrix.
 
-    With n cycles alive, s their sum and G = X X^T, the distance of cycle i to the mean of
-    the others is |n x_i - s| / (n - 1), and |n x_i - s|^2 = n^2 G_ii - 2 n r_i + T with
-    r_i = sum_j G_ij and T = sum_i r_i over the alive cycles: each drop updates r in O(K).
-    The columns are centred first (distances do not change), which keeps the cancellation
-    small. Same rule and tie-breaks as the general path.
+    For a column finite in every cycle, the distance of cycle i to the mean of the n - 1
+    others is (n x_i - s) / (n - 1); summed over those columns |n x_i - s|^2 = n^2 G_ii -
+    2 n r_i + T, with G = X X^T, r_i = sum_j G_ij and T = sum_i r_i over the alive cycles, so
+    each drop updates r in O(K). The few columns with NaN (gaps at a phase's edge) keep the
+    NaN-aware step-by-step terms. Columns are centred first (distances do not change),
+    which keeps the cancellation small. Same rule and tie-breaks as the general path.
     """
-    k, dim = x.shape
-    xc = x - x.mean(axis=0)
+    k = x.shape[0]
+    finite = np.isfinite(x)
+    full = finite.all(axis=0)
+    nf = int(full.sum())
+    xc = x[:, full] - x[:, full].mean(axis=0)
     g = xc @ xc.T
     diag = np.diag(g).copy()
+    fn = finite[:, ~full]
+    xn = np.where(fn, x[:, ~full], 0.0)
+
+    def partial_terms(rows: np.ndarray, s: np.ndarray, c: np.ndarray, self_: bool):
+        """Squared-deviation sums and counts of the NaN columns for ``rows``."""
+        num = s[None, :] - xn[rows] if self_ else np.broadcast_to(s, (rows.size, s.size))
+        den = c[None, :] - fn[rows] if self_ else np.broadcast_to(c, (rows.size, c.size))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ok = fn[rows] & (den > 0)
+            ref = np.where(ok, num / np.where(den > 0, den, 1), 0.0)
+        sq = np.where(ok, (xn[rows] - ref) ** 2, 0.0).sum(axis=1)
+        return sq, ok.sum(axis=1)
+
     alive = np.ones(k, dtype=bool)
     wider = alive.copy()
     r = g.sum(axis=1)  # row sums over the alive cycles
@@ -610,15 +633,21 @@ def _most_repeatable_gram(x: np.ndarray) -> int:
         n = int(alive.sum())
         if n <= 1:
             break
+        live = np.flatnonzero(alive)
         t = r[alive].sum()
-        sq = (n * n * diag - 2.0 * n * r + t) / ((n - 1) ** 2 * dim)
-        d = np.where(alive, np.sqrt(np.maximum(sq, 0.0)), -np.inf)
+        sq_full = np.maximum(n * n * diag[live] - 2.0 * n * r[live] + t, 0.0) / (n - 1) ** 2
+        sq_nan, cnt_nan = partial_terms(live, xn[alive].sum(axis=0), fn[alive].sum(axis=0), True)
+        d = np.full(k, -np.inf)
+        d[live] = np.sqrt((sq_full + sq_nan) / (nf + cnt_nan))
         worst = _ties_of_max(d)
         if worst.size > 1:
             m = int(wider.sum())
             tw = rw[wider].sum()
-            sqw = (diag - 2.0 * rw / m + tw / (m * m)) / dim
-            dw = np.sqrt(np.maximum(sqw, 0.0))[worst]
+            sqw_full = np.maximum(diag[worst] - 2.0 * rw[worst] / m + tw / (m * m), 0.0)
+            sqw_nan, cw_nan = partial_terms(
+                worst, xn[wider].sum(axis=0), fn[wider].sum(axis=0), False
+            )
+            dw = np.sqrt((sqw_full + sqw_nan) / (nf + cw_nan))
             worst = worst[_ties_of_max(dw)]
         if n > 2:
             wider = alive.copy()
