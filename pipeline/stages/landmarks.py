@@ -465,6 +465,14 @@ class _Markers:
         self.positions = trial.markers.positions
         self.n = trial.markers.n_frames
         self.col = {lab: k for k, lab in enumerate(trial.markers.labels)}
+        self._seen: np.ndarray | None = None
+
+    @property
+    def seen(self) -> np.ndarray:
+        """(N, M) bool: marker seen (all three coordinates finite), computed once."""
+        if self._seen is None:
+            self._seen = np.isfinite(self.positions).all(axis=2)
+        return self._seen
 
     def observed(self, labels: tuple[str, ...], rows: np.ndarray | None = None) -> np.ndarray:
         """(R, K, 3) positions of ``labels`` in ``rows`` (all frames if None); NaN columns
@@ -496,29 +504,95 @@ def _calibrate(
     markers: _Markers,
     labels: tuple[str, ...],
     params: LandmarkParams,
-    cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]],
-) -> tuple[np.ndarray, np.ndarray]:
+    cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray | None]],
+    own: int = -1,
+) -> tuple[np.ndarray, np.ndarray | None]:
     """(cols (K,) bool: label ever seen, ref (K, 3): in-trial calibration, NaN rows where
-    not seen) of the markers ``labels``, memoised per label tuple for the trial.
+    not seen; None if label ``own`` is never seen or fewer than ``min_cluster_markers`` of
+    the others are) of the markers ``labels``, memoised per label tuple for the trial.
 
-    The memo is keyed by the exact (ordered) tuple, so results are bit-identical to a fresh
-    computation. (The same labels in another order, e.g. plate + lateral + medial epicondyle
-    for either epicondyle, could share one calibration, but the summation order then changes
-    the result by ~1e-15 m, ~1e-12 deg in the angles.)
+    The calibration does not depend on which label is the landmark (only whether one is
+    computed at all does), so every landmark a cluster carries shares the one calibration
+    of the cluster markers + all carried landmarks' markers. Only the frames that
+    :func:`~pipeline.kinematics.rigid.reference_from_frames` would use are gathered.
     """
     if labels in cache:
-        return cache[labels]
-    obs = markers.observed(labels)
-    cols = np.isfinite(obs).all(axis=2).any(axis=0)
-    ref = np.full(obs.shape[1:], np.nan)
-    if cols[-1] and cols[:-1].sum() >= params.min_cluster_markers:
+        cols, ref = cache[labels]
+    else:
+        present = [k for k, lab in enumerate(labels) if lab in markers.col]
+        cols = np.zeros(len(labels), dtype=bool)
+        cols[present] = markers.seen[:, [markers.col[labels[k]] for k in present]].any(axis=0)
+        ref = None
+    if ref is None and cols[own] and cols.sum() - 1 >= params.min_cluster_markers:
+        use = [markers.col[labels[k]] for k in np.flatnonzero(cols)]
+        idx = np.flatnonzero(markers.seen[:, use].all(axis=1))
+        min_frames = max(params.calibration_min_frames, 1)
+        max_frames = params.calibration_max_frames
+        if max_frames is not None and idx.size > max_frames and max_frames >= min_frames:
+            # the same evenly spread frames reference_from_frames picks (it then uses all)
+            pick = np.linspace(0, idx.size - 1, max(int(max_frames), 1)).round().astype(int)
+            idx = idx[np.unique(pick)]
+        ref = np.full((len(labels), 3), np.nan)
         ref[cols] = reference_from_frames(
-            obs[:, cols],
-            min_frames=max(params.calibration_min_frames, 1),
-            max_frames=params.calibration_max_frames,
+            markers.positions[idx][:, use], min_frames=min_frames, max_frames=max_frames
         )
     cache[labels] = (cols, ref)
     return cols, ref
+
+
+def _usable(cols: np.ndarray, ref: np.ndarray | None, own: int, params: LandmarkParams) -> bool:
+    """Whether an in-trial calibration can place the landmark at index ``own``."""
+    if ref is None or not cols[own] or cols.sum() - 1 < params.min_cluster_markers:
+        return False
+    return bool(np.isfinite(ref[cols]).all())
+
+
+_Fit = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def _shared_fit(
+    markers: _Markers,
+    labels: tuple[str, ...],
+    carried: tuple[str, ...],
+    ref: np.ndarray,
+    params: LandmarkParams,
+    fits: dict[tuple[str, ...], _Fit],
+) -> _Fit:
+    """(rows, R, t, rms) of one rigid fit of ``ref`` (all of ``labels``) over every frame
+    where some label of ``carried`` is not seen, memoised per label tuple.
+
+    In a frame where the landmark is missing its own marker is not seen, so it drops out of
+    the fit: the fit of that frame is the one of the cluster + partner markers, and a
+    single fit serves every landmark of the cluster.
+    """
+    if labels not in fits:
+        cols = [markers.col[lab] for lab in carried]
+        rows = np.flatnonzero(~markers.seen[:, cols].all(axis=1))
+        rot, trans, rms = fit_rigid(
+            ref, markers.observed(labels, rows), min_markers=params.min_cluster_markers
+        )
+        fits[labels] = (rows, rot, trans, rms)
+    return fits[labels]
+
+
+def _place(
+    ref: np.ndarray, obs: np.ndarray, local: np.ndarray, params: LandmarkParams
+) -> np.ndarray:
+    """(R, 3) ``local`` (cluster coordinates) placed by per-frame rigid fits of ``ref`` on
+    ``obs`` (R, K, 3); NaN with too few markers or too large an RMS residual."""
+    rot, trans, rms = fit_rigid(ref, obs, min_markers=params.min_cluster_markers)
+    return _placed(rot, trans, rms, local, params)
+
+
+def _placed(
+    rot: np.ndarray, trans: np.ndarray, rms: np.ndarray, local: np.ndarray, params: LandmarkParams
+) -> np.ndarray:
+    """(R, 3) ``local`` placed by fitted (R, t); NaN where the RMS residual is too large."""
+    with np.errstate(invalid="ignore"):
+        bad = ~(rms <= params.max_cluster_rms_m)
+    placed = transform_points(rot, trans, local[None])[:, 0]
+    placed[bad] = np.nan
+    return placed
 
 
 def _reconstruct(
@@ -528,7 +602,8 @@ def _reconstruct(
     landmark: str,
     params: LandmarkParams,
     rows: np.ndarray,
-    cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]],
+    cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray | None]],
+    fits: dict[tuple[str, ...], _Fit] | None = None,
 ) -> np.ndarray | None:
     """(R, 3) ``landmark`` rebuilt from ``cluster`` in the frames ``rows`` (NaN where no
     valid fit), or None if the cluster cannot carry it.
@@ -544,14 +619,38 @@ def _reconstruct(
         if lm != landmark and mapping.label(lm) in markers.col
     )
     if own in markers.col:  # calibration from the trial itself
-        attempts = [tuple(lab for _, lab in partners), ()] if partners else [()]
-        for extra in attempts:
-            labels = cluster.markers + extra + (own,)
-            cols, ref = _calibrate(markers, labels, params, cache)
-            if not cols[-1] or cols[:-1].sum() < params.min_cluster_markers:
-                continue
-            if not np.isfinite(ref[cols]).all():
-                continue
+        if partners:
+            # cluster markers + every carried landmark's marker, in the cluster's order
+            carried = tuple(
+                lab for lm in cluster.landmarks if (lab := mapping.label(lm)) in markers.col
+            )
+            labels = cluster.markers + carried
+            j = len(cluster.markers) + carried.index(own)
+            if len(set(labels)) == len(labels):
+                cols, ref = _calibrate(markers, labels, params, cache, own=j)
+                if _usable(cols, ref, j, params):
+                    assert ref is not None
+                    if fits is None:
+                        fits = {}
+                    at, rot, trans, rms = _shared_fit(markers, labels, carried, ref, params, fits)
+                    pos = np.searchsorted(at, rows)
+                    if np.all(pos < at.size) and np.array_equal(at[np.minimum(pos, at.size - 1)], rows):
+                        return _placed(rot[pos], trans[pos], rms[pos], ref[j], params)
+                    # (rows outside the shared fit cannot happen; fit them directly)
+                    keep = np.arange(len(labels)) != j
+                    others = tuple(lab for k, lab in enumerate(labels) if k != j)
+                    return _place(ref[keep], markers.observed(others, rows), ref[j], params)
+            else:  # a label used twice: the partners' own fit, as listed
+                labels = cluster.markers + tuple(lab for _, lab in partners) + (own,)
+                cols, ref = _calibrate(markers, labels, params, cache)
+                if _usable(cols, ref, -1, params):
+                    assert ref is not None
+                    obs = markers.observed(labels[:-1], rows)
+                    return _place(ref[:-1], obs, ref[-1], params)
+        labels = cluster.markers + (own,)
+        cols, ref = _calibrate(markers, labels, params, cache)
+        if _usable(cols, ref, -1, params):
+            assert ref is not None
             return _place(ref[:-1], markers.observed(labels[:-1], rows), ref[-1], params)
     if landmark in cluster.calibration and cluster.reference:  # static calibration
         stored = tuple((lm, lab) for lm, lab in partners if lm in cluster.calibration)
@@ -674,7 +773,8 @@ def run(
     positions = np.full((n, len(names), 3), np.nan)
     status = np.full((n, len(names)), MISSING, dtype=np.int8)
     notes: list[str] = []
-    cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
+    cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray | None]] = {}
+    fits: dict[tuple[str, ...], _Fit] = {}
     for j, name in enumerate(names):
         label = mapping.label(name)
         xyz = np.full((n, 3), np.nan)
@@ -688,7 +788,7 @@ def run(
             rows = np.flatnonzero(st == MISSING)
             if rows.size == 0:
                 break
-            rec = _reconstruct(markers, mapping, cluster, name, params, rows, cache)
+            rec = _reconstruct(markers, mapping, cluster, name, params, rows, cache, fits)
             if rec is None:
                 notes.append(f"{name}: cluster {cluster.name} could not be calibrated")
                 continue

@@ -734,7 +734,12 @@ def mocap_wheel_angle(
     lab = markers.positions[:, [markers.index(x) for x in labels], :]
     if chair is not None:
         r_chair, hint = chair
-        q = np.einsum("nji,nkj->nki", r_chair, lab)  # rotation only: R^T p
+        # rotation only: R^T p, component by component (cheaper than einsum here)
+        q = (
+            r_chair[:, None, 0, :] * lab[..., 0:1]
+            + r_chair[:, None, 1, :] * lab[..., 1:2]
+            + r_chair[:, None, 2, :] * lab[..., 2:3]
+        )
     else:
         q, hint = lab, _lab_axis(markers, mapping)
         notes.append("no wheelchair cluster: wheel angle taken relative to the laboratory")
@@ -768,16 +773,25 @@ def mocap_wheel_angle(
     w = seen.astype(np.float64)
     count = w.sum(axis=1)
     safe = np.maximum(count, 1.0)
+    # explicit x, y, z components: (N, K) arrays, no einsum/cross overhead
+    ax, ay, az = (float(v) for v in axle)
     refp = ref - np.outer(ref @ axle, axle)
     obs = np.where(seen[..., None], q, 0.0)
-    obs = obs - (obs @ axle)[..., None] * axle
+    ox, oy, oz = obs[..., 0], obs[..., 1], obs[..., 2]
+    along = ox * ax + oy * ay + oz * az
+    ox, oy, oz = ox - along * ax, oy - along * ay, oz - along * az
     c_ref = (w @ refp) / safe[:, None]
-    c_obs = np.einsum("nk,nkj->nj", w, obs) / safe[:, None]
-    a = (refp[None] - c_ref[:, None, :]) * w[..., None]
-    o = (obs - c_obs[:, None, :]) * w[..., None]
-    dot = np.einsum("nkj,nkj->n", a, o)
-    crs = np.einsum("nkj,j->n", np.cross(a, o), axle)
-    lever = np.einsum("nkj,nkj->n", a, a)
+    ox = (ox - ((w * ox).sum(axis=1) / safe)[:, None]) * w
+    oy = (oy - ((w * oy).sum(axis=1) / safe)[:, None]) * w
+    oz = (oz - ((w * oz).sum(axis=1) / safe)[:, None]) * w
+    rx = (refp[None, :, 0] - c_ref[:, None, 0]) * w
+    ry = (refp[None, :, 1] - c_ref[:, None, 1]) * w
+    rz = (refp[None, :, 2] - c_ref[:, None, 2]) * w
+    dot = (rx * ox + ry * oy + rz * oz).sum(axis=1)
+    crs = ((ry * oz - rz * oy) * ax + (rz * ox - rx * oz) * ay + (rx * oy - ry * ox) * az).sum(
+        axis=1
+    )
+    lever = (rx * rx + ry * ry + rz * rz).sum(axis=1)
     theta = np.arctan2(crs, dot)
     theta[(count < 2) | (lever < 0.02**2)] = np.nan
     return theta, tuple(notes)
