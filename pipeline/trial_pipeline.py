@@ -56,6 +56,7 @@ class TrialPipeline:
         self.keys = trial_keys(task.digest, task.config, task.mapping)
         outcome.keys = dict(self.keys)
         self._memo: dict[str, Any] = {}
+        self._accounted = 0.0  # seconds of the stages timed so far (for exclusive timings)
 
     # -- cache plumbing ----------------------------------------------------------------
     def _cached(
@@ -70,6 +71,9 @@ class TrialPipeline:
         from pipeline.runner import StageRecord
 
         key = self.keys[stage]
+        # stage seconds are exclusive: time spent computing an upstream stage on demand is
+        # that stage's, not counted twice (self._accounted sums the stages already timed)
+        before = self._accounted
         t0 = time.perf_counter()
         table = self.cache.get(stage, key)
         value: Any = _MISSING
@@ -83,6 +87,7 @@ class TrialPipeline:
                 value = _MISSING
         if value is not _MISSING:
             self.outcome.records.append(StageRecord(stage, "hit", time.perf_counter() - t0, key))
+            self._accounted = before + (time.perf_counter() - t0)
         else:
             try:
                 value = compute()
@@ -95,9 +100,11 @@ class TrialPipeline:
                     )
                 raise
             t1 = time.perf_counter()
+            own = (t1 - t0) - (self._accounted - before)
             self.cache.put(stage, key, to_table(value))
+            self._accounted = before + (time.perf_counter() - t0)
             self.outcome.records.append(
-                StageRecord(stage, "miss", t1 - t0, key, "computed")
+                StageRecord(stage, "miss", own, key, "computed")
             )
         self._memo[stage] = value
         return value
@@ -118,9 +125,9 @@ class TrialPipeline:
                     StageRecord("load", "failed", time.perf_counter() - t0, self.keys["load"], str(exc))
                 )
                 raise
-            self.outcome.records.append(
-                StageRecord("load", "miss", time.perf_counter() - t0, self.keys["load"], "read")
-            )
+            dt = time.perf_counter() - t0
+            self._accounted += dt
+            self.outcome.records.append(StageRecord("load", "miss", dt, self.keys["load"], "read"))
             self._memo["load"] = trial
             if trial.partial:
                 self.outcome.status = "partial"
