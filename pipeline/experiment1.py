@@ -22,15 +22,14 @@ from __future__ import annotations
 
 import json
 import os
-import uuid
 import warnings
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from pipeline.errors import ConfigError
+from pipeline.io.tables import atomic_file
 from pipeline.kinematics.angles import tt_angles, wrap_deg, yxy_angles
 
 __all__ = [
@@ -178,17 +177,6 @@ def _table(panels: list[Panel]):
     return table.replace_schema_metadata({"ttpipe": json.dumps(meta)})
 
 
-def _atomic(path: Path, write: Callable[[str], object]) -> None:
-    """Write through ``write(tmp_path)`` into a hidden sibling, then ``os.replace`` it."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp")
-    try:
-        write(str(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def _plot(panel: Panel, path: Path) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -215,7 +203,8 @@ def _plot(panel: Panel, path: Path) -> None:
             ax.text(100, -185, "plane of elevation undefined (NaN)", ha="center", fontsize=8)
     fig.suptitle(panel.title)
     fig.tight_layout()
-    _atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
+    with atomic_file(path) as fh:
+        fig.savefig(fh, format="png", dpi=100)
 
 
 def write_outputs(out_dir: str | os.PathLike[str], panels: list[Panel]) -> dict[str, Path]:
@@ -238,5 +227,6 @@ def write_outputs(out_dir: str | os.PathLike[str], panels: list[Panel]) -> dict[
         _plot(p, paths[p.key])
     paths["table"] = out / "experiment1.parquet"
     table = _table(panels)
-    _atomic(paths["table"], lambda tmp: pq.write_table(table, tmp))
+    with atomic_file(paths["table"]) as fh:
+        pq.write_table(table, fh)
     return paths

@@ -37,7 +37,6 @@ Examples
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
@@ -45,7 +44,6 @@ import struct
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
@@ -62,6 +60,7 @@ from pipeline.io.proto import (
     marker_layout,
     wheel_layout,
 )
+from pipeline.io.tables import atomic_file
 from pipeline.io.trial import SIDES, MarkerStream, Trial, WheelStream
 
 __all__ = ["CHUNK_SIZE", "LIBRARY", "MARKER_TOPIC", "WHEEL_TOPICS", "ZSTD_LEVEL", "encode_markers",
@@ -455,31 +454,6 @@ def _write_stock(f: BinaryIO, trial: Trial, chunk_size: int) -> None:
     writer.finish()
 
 
-def _atomic(path: str | os.PathLike[str], write: Callable[[BinaryIO], None]) -> None:
-    """Write through a temporary file beside ``path``, then :func:`os.replace` it into place.
-
-    The temporary file is created with mode 0o666 less the umask (like ``open(path, "wb")``,
-    unlike :func:`tempfile.mkstemp`'s 0o600) and removed on any failure.
-    """
-    path = Path(path)
-    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
-    while True:
-        tmp = path.parent / f".{path.name}.{os.urandom(6).hex()}.tmp"
-        try:
-            fd = os.open(tmp, flags, 0o666)
-            break
-        except FileExistsError:
-            continue
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
 def write_trial(
     path: str | os.PathLike[str], trial: Trial, *, chunk_size: int = CHUNK_SIZE, level: int = ZSTD_LEVEL
 ) -> None:
@@ -499,7 +473,8 @@ def write_trial(
     level
         zstd compression level of the chunks (default :data:`ZSTD_LEVEL`).
     """
-    _atomic(path, lambda f: _write(f, trial, int(chunk_size), int(level)))
+    with atomic_file(path, durable=False) as f:
+        _write(f, trial, int(chunk_size), int(level))
 
 
 def _write_trial_stock(path: str | os.PathLike[str], trial: Trial, *, chunk_size: int = CHUNK_SIZE) -> None:
@@ -507,4 +482,5 @@ def _write_trial_stock(path: str | os.PathLike[str], trial: Trial, *, chunk_size
 
     Same records, chunking and zstd level 3; byte-identical to ``write_trial(..., level=3)``.
     """
-    _atomic(path, lambda f: _write_stock(f, trial, int(chunk_size)))
+    with atomic_file(path, durable=False) as f:
+        _write_stock(f, trial, int(chunk_size))

@@ -18,15 +18,16 @@ True
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
 import tempfile
 import unicodedata
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -36,6 +37,7 @@ from pipeline.errors import CacheError, TtpipeError, UnsafeNameError
 __all__ = [
     "ID_COLUMNS",
     "TableSchemaError",
+    "atomic_file",
     "atomic_write_bytes",
     "atomic_write_table",
     "parquet_options",
@@ -186,19 +188,28 @@ def _umask_mode() -> int:
     return 0o666 & ~mask
 
 
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, durable: bool = True) -> None:
-    """Write ``data`` to ``path`` atomically (temp file in the same folder, rename).
+@contextlib.contextmanager
+def atomic_file(path: str | os.PathLike[str], durable: bool = True) -> Iterator[BinaryIO]:
+    """A binary file handle whose content appears at ``path`` only when the block succeeds.
 
+    Writes go to a hidden temporary file in the same folder (mode as ``open`` would give,
+    not mkstemp's 0600), which is renamed over ``path`` at the end and removed on any error.
     With ``durable`` the data are fsynced before the rename, so a power cut leaves either the
-    old or the new file, never a torn one. Cache entries skip it: they are verified against
-    their digest on every read.
+    old or the new file, never a torn one.
+
+    >>> import tempfile, pathlib
+    >>> p = pathlib.Path(tempfile.mkdtemp()) / "x.bin"
+    >>> with atomic_file(p) as fh:
+    ...     _ = fh.write(b"abc")
+    >>> p.read_bytes()
+    b'abc'
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
+            yield fh
             fh.flush()
             if durable:
                 os.fsync(fh.fileno())
@@ -207,6 +218,13 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, durable: bool 
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, durable: bool = True) -> None:
+    """Write ``data`` to ``path`` atomically (see :func:`atomic_file`). Cache entries pass
+    ``durable=False``: they are verified against their digest on every read."""
+    with atomic_file(path, durable) as fh:
+        fh.write(data)
 
 
 def parquet_options(table: pa.Table, compression: str = "zstd") -> dict[str, Any]:

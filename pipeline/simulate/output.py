@@ -8,9 +8,7 @@ same arguments give byte-identical files.
 
 from __future__ import annotations
 
-import contextlib
 import os
-import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -18,6 +16,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from pipeline.errors import ConfigError, UnsafeNameError
+from pipeline.io.tables import atomic_file
 from pipeline.simulate.core import SimulatedTrial, simulate_trial
 
 __all__ = [
@@ -48,18 +47,8 @@ def trial_paths(out_dir: str | os.PathLike[str], participant: str, sprint: int) 
 
 def write_truth(path: str | os.PathLike[str], table: pa.Table) -> None:
     """Write a truth table as Parquet (zstd), atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        pq.write_table(table, tmp, compression="zstd")
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600 files
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    with atomic_file(path, durable=False) as fh:
+        pq.write_table(table, fh, compression="zstd")
 
 
 def read_truth(path: str | os.PathLike[str]) -> pa.Table:
