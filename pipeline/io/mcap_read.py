@@ -134,12 +134,8 @@ def _summary(buf, lay: McapLayout) -> bool:
     while c.pos < c.end:
         op, start, end = c.record()
         body = Cursor(buf, start, end)
-        if op == Op.SCHEMA:
-            s = SchemaRec.parse(body)
-            lay.schemas[s.id] = s
-        elif op == Op.CHANNEL:
-            ch = ChannelRec.parse(body)
-            lay.channels[ch.id] = ch
+        if op in (Op.SCHEMA, Op.CHANNEL):
+            _add_definition(lay, op, body)
         elif op == Op.CHUNK_INDEX:
             chunk_index.append(ChunkIndexRec.parse(body))
         elif op == Op.STATISTICS:
@@ -163,10 +159,25 @@ def _summary(buf, lay: McapLayout) -> bool:
         op, start, end = c.record()
         if op != Op.METADATA:
             raise BadRecord(f"metadata index points at opcode {op:#x}")
-        body = Cursor(buf, start, end)
+        _add_definition(lay, op, Cursor(buf, start, end))
+    lay.from_summary = True
+    return True
+
+
+def _add_definition(lay: McapLayout, op: int, body: Cursor) -> bool:
+    """Record a Schema, Channel or Metadata record into ``lay`` (summary and scan alike);
+    False for any other opcode."""
+    if op == Op.SCHEMA:
+        s = SchemaRec.parse(body)
+        lay.schemas[s.id] = s
+    elif op == Op.CHANNEL:
+        ch = ChannelRec.parse(body)
+        lay.channels[ch.id] = ch
+    elif op == Op.METADATA:
         name = body.string()
         lay.metadata[name] = body.string_map()
-    lay.from_summary = True
+    else:
+        return False
     return True
 
 
@@ -190,15 +201,8 @@ def _scan(buf, lay: McapLayout) -> None:
             elif op == Op.MESSAGE_INDEX and last is not None:
                 cid = body.u16()
                 last.message_index[cid] = pos
-            elif op == Op.SCHEMA:
-                s = SchemaRec.parse(body)
-                lay.schemas[s.id] = s
-            elif op == Op.CHANNEL:
-                ch = ChannelRec.parse(body)
-                lay.channels[ch.id] = ch
-            elif op == Op.METADATA:
-                name = body.string()
-                lay.metadata[name] = body.string_map()
+            elif _add_definition(lay, op, body):
+                pass
             elif op == Op.MESSAGE:
                 lay.loose.setdefault(body.u16(), []).append(pos)
             elif op in (Op.DATA_END, Op.FOOTER):

@@ -101,9 +101,13 @@ class Cursor:
         except UnicodeDecodeError:
             raise BadRecord("string is not valid UTF-8") from None
 
-    def string_map(self) -> dict[str, str]:
+    def block(self) -> Cursor:
+        """A cursor over the next u32-length-prefixed block (a map's body); skips it here."""
         size = self.u32()
-        sub = Cursor(self.buf, self.pos, self._need(size) + size)
+        return Cursor(self.buf, self.pos, self._need(size) + size)
+
+    def string_map(self) -> dict[str, str]:
+        sub = self.block()
         out = {}
         while sub.pos < sub.end:
             key = sub.string()
@@ -181,8 +185,7 @@ class ChunkIndexRec:
         c.u64()
         c.u64()
         off, length = c.u64(), c.u64()
-        size = c.u32()
-        sub = Cursor(c.buf, c.pos, c._need(size) + size)
+        sub = c.block()
         mi = {}
         while sub.pos < sub.end:
             cid = sub.u16()
@@ -210,8 +213,7 @@ def parse_statistics_counts(c: Cursor) -> dict[int, int]:
         c.u32()
     c.u64()
     c.u64()
-    size = c.u32()
-    sub = Cursor(c.buf, c.pos, c._need(size) + size)
+    sub = c.block()
     out = {}
     while sub.pos < sub.end:
         cid = sub.u16()
