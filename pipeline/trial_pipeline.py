@@ -299,7 +299,7 @@ class TrialPipeline:
         self.outcome.n_frames = int(lm.positions.shape[0])
         if any(n.startswith("SmartWheel ") for n in self.outcome.notes):
             self.outcome.status = "partial"
-        if getattr(ph, "unavailable_reason", ""):
+        if ph.unavailable_reason:
             self.outcome.notes.append(f"phases unavailable: {ph.unavailable_reason}")
         saturated = sorted(
             {part.strip() for r in ph.excluded_reason if r for part in r.split(";") if "saturated" in part}
@@ -309,7 +309,7 @@ class TrialPipeline:
 
         tables = {
             "angles": labelled,
-            "landmarks": lm.to_output_table() if hasattr(lm, "to_output_table") else lm.to_table(),
+            "landmarks": lm.to_table(),
             "sync": sync_result.summary_table(),
             "cycles": ph.cycles_table(),
             "phase_stats": stats.phase_stats_from_trial_stats(tstats),
