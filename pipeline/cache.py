@@ -1,4 +1,4 @@
-"""Content-addressed cache of stage results (Arrow tables stored as Parquet, never pickle).
+"""Content-addressed cache of stage results (Arrow IPC files, LZ4-compressed; never pickle).
 
 A stage's key is the SHA-256 of its name, its version, its canonical parameters and the keys of
 its inputs (for ``load``: the MCAP file's content digest). Same inputs and parameters, same
@@ -8,8 +8,15 @@ or tampered with) is discarded and recomputed.
 
 Layout::
 
-    CACHE/<stage>/<key[:2]>/<key>.parquet
-    CACHE/<stage>/<key[:2]>/<key>.json      {"size": ..., "sha256": ..., "stage": ...}
+    CACHE/<stage>/<key[:2]>/<key>.arrow
+    CACHE/<stage>/<key[:2]>/<key>.json      {"size": ..., "sha256": ..., "stage": ..., "format": ...}
+
+Entries are Arrow IPC files (the Feather V2 format: ``pyarrow.ipc.open_file``,
+``pyarrow.feather.read_table``, DuckDB's arrow extension read them) with LZ4-compressed buffers:
+writing one is little more than a copy and reading it back is zero-copy apart from the LZ4,
+several times cheaper than Parquet for these intermediate, read-once tables (measured in
+``benchmarks/README.md``). Entries of earlier versions (``<key>.parquet``) are never read; ``gc``
+removes them.
     CACHE/digests.json                      input-file digests by (path, size, mtime, inode)
 
 Examples
@@ -33,14 +40,19 @@ from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
-import pyarrow.parquet as pq
+import pyarrow.ipc as ipc
 
 from pipeline.errors import CacheError
-from pipeline.io.tables import atomic_write_bytes, parquet_options
+from pipeline.io.tables import atomic_write_bytes
 
 __all__ = ["Cache", "CacheStats", "DigestMemo", "canonical", "file_digest", "stage_key"]
 
 _CHUNK = 1 << 20
+#: Data file suffix and format of an entry; the format is recorded in its sidecar.
+ENTRY_SUFFIX = ".arrow"
+ENTRY_FORMAT = "arrow-ipc-lz4"
+_LEGACY_SUFFIXES = (".parquet",)
+_IPC_OPTIONS = ipc.IpcWriteOptions(compression="lz4")
 
 
 def canonical(value: Any) -> Any:
@@ -132,7 +144,7 @@ class CacheStats:
 
 
 class Cache:
-    """A folder of verified Parquet entries addressed by stage and key."""
+    """A folder of verified Arrow IPC entries addressed by stage and key."""
 
     def __init__(self, root: str | os.PathLike[str]) -> None:
         self.root = Path(root)
@@ -141,7 +153,7 @@ class Cache:
         if not key.isalnum() or not stage.replace("_", "").isalnum():
             raise CacheError(f"invalid cache address {stage}/{key}")
         d = self.root / stage / key[:2]
-        return d / f"{key}.parquet", d / f"{key}.json"
+        return d / f"{key}{ENTRY_SUFFIX}", d / f"{key}.json"
 
     def has(self, stage: str, key: str) -> bool:
         data, side = self._paths(stage, key)
@@ -157,13 +169,14 @@ class Cache:
             return None
         if (
             not isinstance(meta, dict)
+            or meta.get("format") != ENTRY_FORMAT
             or meta.get("size") != len(blob)
             or meta.get("sha256") != hashlib.sha256(blob).hexdigest()
         ):
             self.discard(stage, key)
             return None
         try:
-            table = pq.read_table(pa.BufferReader(blob))
+            table = ipc.open_file(pa.py_buffer(blob)).read_all()
         except (OSError, pa.ArrowException):
             self.discard(stage, key)
             return None
@@ -174,18 +187,25 @@ class Cache:
         return table
 
     def put(self, stage: str, key: str, table: pa.Table) -> None:
-        """Store ``table`` under (stage, key): Parquet first, then its sidecar."""
+        """Store ``table`` under (stage, key): the data file first, then its sidecar."""
         data, side = self._paths(stage, key)
         sink = pa.BufferOutputStream()
-        pq.write_table(table, sink, **parquet_options(table, "lz4"))
-        blob = sink.getvalue().to_pybytes()
+        with ipc.new_file(sink, table.schema, options=_IPC_OPTIONS) as writer:
+            writer.write_table(table)
+        blob = sink.getvalue()
         # no fsync: a torn entry fails its digest check and is recomputed
         atomic_write_bytes(data, blob, durable=False)
-        meta = {"size": len(blob), "sha256": hashlib.sha256(blob).hexdigest(), "stage": stage}
+        meta = {
+            "size": blob.size,
+            "sha256": hashlib.sha256(blob).hexdigest(),
+            "stage": stage,
+            "format": ENTRY_FORMAT,
+        }
         atomic_write_bytes(side, json.dumps(meta, sort_keys=True).encode(), durable=False)
 
     def discard(self, stage: str, key: str) -> None:
-        for p in self._paths(stage, key):
+        data, side = self._paths(stage, key)
+        for p in (data, side, *(data.with_suffix(s) for s in _LEGACY_SUFFIXES)):
             p.unlink(missing_ok=True)
 
     def entries(self) -> Iterable[tuple[str, str, Path]]:
@@ -200,7 +220,9 @@ class Cache:
         entries: dict[str, int] = {}
         sizes: dict[str, int] = {}
         for stage, _key, side in self.entries():
-            data = side.with_suffix(".parquet")
+            data = side.with_suffix(ENTRY_SUFFIX)
+            if not data.is_file():
+                data = next((d for s in _LEGACY_SUFFIXES if (d := side.with_suffix(s)).is_file()), data)
             entries[stage] = entries.get(stage, 0) + 1
             try:
                 sizes[stage] = sizes.get(stage, 0) + data.stat().st_size + side.stat().st_size

@@ -38,7 +38,7 @@ def test_tampered_entry_is_detected_and_removed(tmp_path):
     cache = Cache(tmp_path)
     key = "c" * 64
     cache.put("angles", key, _table())
-    data = next(tmp_path.glob("angles/*/*.parquet"))
+    data = next(tmp_path.glob("angles/*/*.arrow"))
     blob = bytearray(data.read_bytes())
     blob[len(blob) // 2] ^= 0xFF
     data.write_bytes(bytes(blob))
@@ -50,7 +50,7 @@ def test_truncated_entry_is_detected(tmp_path):
     cache = Cache(tmp_path)
     key = "d" * 64
     cache.put("angles", key, _table())
-    data = next(tmp_path.glob("angles/*/*.parquet"))
+    data = next(tmp_path.glob("angles/*/*.arrow"))
     data.write_bytes(data.read_bytes()[:-10])
     assert cache.get("angles", key) is None
 
@@ -80,3 +80,27 @@ def test_digest_memo_trusts_stat_and_notices_changes(tmp_path):
     f.write_bytes(b"hello world")
     again = DigestMemo(tmp_path / "digests.json")
     assert again.digest(f) == file_digest(f) != d1
+
+
+def test_entries_are_arrow_ipc_readable_by_pyarrow(tmp_path):
+    # an entry is a plain Arrow IPC (Feather V2) file: any Arrow reader opens it
+    import pyarrow.feather as feather
+
+    cache = Cache(tmp_path)
+    cache.put("sync", "e" * 64, _table())
+    data = next(tmp_path.glob("sync/*/*.arrow"))
+    assert feather.read_table(data).equals(_table())
+
+
+def test_legacy_parquet_entry_is_a_miss_and_gc_removes_it(tmp_path):
+    import pyarrow.parquet as pq
+
+    cache = Cache(tmp_path)
+    key = "f" * 64
+    folder = tmp_path / "frames" / key[:2]
+    folder.mkdir(parents=True)
+    pq.write_table(_table(), folder / f"{key}.parquet")
+    (folder / f"{key}.json").write_text('{"size": 1, "sha256": "x", "stage": "frames"}')
+    assert cache.get("frames", key) is None  # an older format is never read
+    assert cache.gc(set(), keep_days=0) == 1
+    assert not any(folder.iterdir())

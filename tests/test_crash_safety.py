@@ -32,6 +32,7 @@ import warnings
 from pathlib import Path
 
 import pandas as pd
+import pyarrow.feather as feather
 import pyarrow.parquet as pq
 import pytest
 
@@ -190,8 +191,8 @@ def crash_points(trace: list[Path]) -> list[tuple[str, str, int]]:
         return lambda p: name in p.parts and ".cache" not in p.parts
 
     points = [
-        ("first-cache-entry", "kill-before", _first(trace, lambda p: ".cache" in p.parts and p.suffix == ".parquet")),
-        ("cache-entry-without-sidecar", "kill-after", _first(trace, lambda p: ".cache" in p.parts and p.suffix == ".parquet")),
+        ("first-cache-entry", "kill-before", _first(trace, lambda p: ".cache" in p.parts and p.suffix == ".arrow")),
+        ("cache-entry-without-sidecar", "kill-after", _first(trace, lambda p: ".cache" in p.parts and p.suffix == ".arrow")),
         ("first-output-table", "kill-before", _first(trace, under("angles"))),
         ("mid-trial-outputs", "kill-after", _first(trace, under("cycles"))),
         ("first-state-save", "kill-before", _first(trace, lambda p: p.name == "state.json")),
@@ -315,7 +316,7 @@ def test_damaged_cache_entries_are_recomputed(cohort, tmp_path):
     for (name, stage), how in damage.items():
         data, _side = _entry(cache, stage, keys[name][stage])
         blob = data.read_bytes()
-        originals[(name, stage)] = pq.read_table(data)
+        originals[(name, stage)] = feather.read_table(data)  # an Arrow IPC file
         if how == "flip":
             b = bytearray(blob)
             b[len(b) // 2] ^= 0xFF

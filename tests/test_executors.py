@@ -107,7 +107,7 @@ def _stage_keys(manifest: str | Path) -> set[tuple[str, str]]:
 def _cache_on_disk(cache: Path) -> set[tuple[str, str]]:
     """(stage, key) of every cache entry present on disk (data file and sidecar)."""
     found = set()
-    for data in cache.glob("*/*/*.parquet"):
+    for data in cache.glob("*/*/*.arrow"):
         if data.with_suffix(".json").is_file():
             found.add((data.parent.parent.name, data.stem))
     return found
