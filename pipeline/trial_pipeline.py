@@ -19,7 +19,13 @@ import pyarrow as pa
 
 from pipeline.cache import Cache
 from pipeline.errors import DataQualityError, TimestampError, TtpipeError
-from pipeline.io.tables import ID_COLUMNS, atomic_write_table, conform, safe_component
+from pipeline.io.tables import (
+    ID_COLUMNS,
+    atomic_write_table,
+    conform,
+    dictionary_column,
+    safe_component,
+)
 from pipeline.io.trial import TrialInfo
 from pipeline.mapping import MarkerMapping
 
@@ -31,13 +37,18 @@ _MISSING = object()
 
 
 def with_ids(table: pa.Table, ids: dict[str, Any]) -> pa.Table:
-    """Prepend the trial id columns to a stage table (replacing any already there)."""
+    """Prepend the trial id columns to a stage table (replacing any already there).
+
+    The string ids are dictionary arrays of one entry: no per-row strings are built, and the
+    Parquet writer stores them as one dictionary page (see ``atomic_write_table``)."""
     n = table.num_rows
     for name in ID_COLUMNS:
         if name in table.column_names:
             table = table.drop(name)
-    types = {"sprint": pa.int32()}
-    cols = {c: pa.repeat(pa.scalar(ids[c], types.get(c, pa.string())), n) for c in ID_COLUMNS}
+    cols = {
+        c: pa.repeat(pa.scalar(ids[c], pa.int32()), n) if c == "sprint" else dictionary_column(str(ids[c]), n)
+        for c in ID_COLUMNS
+    }
     for i, name in enumerate(ID_COLUMNS):
         table = table.add_column(i, name, cols[name])
     return table

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
@@ -81,3 +83,26 @@ def test_unsafe_identifiers_are_refused(bad):
 @pytest.mark.parametrize("good", ["P01", "sujet-3", "Zoé_2", "sprint 1"])
 def test_safe_identifiers_pass_unchanged(good):
     assert safe_component(good) == good
+
+
+def test_dictionary_strings_are_written_as_plain_strings(tmp_path):
+    # ids given as one-entry dictionary arrays are written without hashing each row; readers
+    # must see exactly the file pyarrow writes from plain string columns (the reference)
+    from pipeline.io.tables import dictionary_column
+
+    n = 5
+    plain = pa.table(
+        {"s": pa.array(["P01"] * n), "v": pa.array(np.arange(n, dtype=np.float64))},
+        schema=pa.schema([pa.field("s", pa.string(), False, {"unit": "-"}), pa.field("v", pa.float64())]),
+    )
+    dict_field = plain.schema.field("s").with_type(pa.dictionary(pa.int32(), pa.string()))
+    encoded = pa.table([dictionary_column("P01", n), plain.column("v")], schema=plain.schema.set(0, dict_field))
+    atomic_write_table(tmp_path / "ours.parquet", encoded, {"prov": "x"})
+    pq.write_table(plain.replace_schema_metadata({"prov": "x"}), tmp_path / "ref.parquet")
+    ours, ref = pq.read_table(tmp_path / "ours.parquet"), pq.read_table(tmp_path / "ref.parquet")
+    assert ours.schema.equals(ref.schema, check_metadata=True)
+    assert ours.equals(ref)
+    meta = pq.read_metadata(tmp_path / "ours.parquet").metadata
+    assert meta[b"ARROW:schema"] == pq.read_metadata(tmp_path / "ref.parquet").metadata[b"ARROW:schema"]
+    assert meta[b"prov"] == b"x"
+    assert pd.read_parquet(tmp_path / "ours.parquet")["s"].tolist() == ["P01"] * n

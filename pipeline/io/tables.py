@@ -18,6 +18,7 @@ True
 
 from __future__ import annotations
 
+import base64
 import contextlib
 import json
 import os
@@ -29,6 +30,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -40,6 +42,7 @@ __all__ = [
     "atomic_file",
     "atomic_write_bytes",
     "atomic_write_table",
+    "dictionary_column",
     "parquet_options",
     "conform",
     "load_schema",
@@ -119,7 +122,8 @@ def load_schema(name: str) -> pa.Schema:
 def conform(table: pa.Table, name: str) -> pa.Table:
     """Validate ``table`` against schema ``name`` and cast it to exactly that schema.
 
-    Columns are reordered to the schema's order. Raises :class:`TableSchemaError` for a
+    Columns are reordered to the schema's order. A ``string`` column given dictionary-encoded
+    stays so (:func:`atomic_write_table` writes it as a plain string column). Raises :class:`TableSchemaError` for a
     missing or unexpected column, an impossible cast, or nulls in a non-nullable column.
     Schema-level metadata of ``table`` is kept.
     """
@@ -131,9 +135,18 @@ def conform(table: pa.Table, name: str) -> pa.Table:
     if extra:
         raise TableSchemaError(name, f"unexpected column(s) {', '.join(extra)}")
     cols = []
+    fields = []
     for f in schema:
         col = table.column(f.name)
-        if not col.type.equals(f.type):
+        kept_dictionary = (
+            pa.types.is_string(f.type)
+            and pa.types.is_dictionary(col.type)
+            and pa.types.is_string(col.type.value_type)
+        )
+        if kept_dictionary:
+            # dictionary-encoded strings stay so (written as strings; see atomic_write_table)
+            f = f.with_type(col.type)
+        elif not col.type.equals(f.type):
             try:
                 col = col.cast(f.type, safe=True)
             except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
@@ -141,7 +154,8 @@ def conform(table: pa.Table, name: str) -> pa.Table:
         if not f.nullable and col.null_count:
             raise TableSchemaError(name, f"column {f.name}: {col.null_count} null(s) in a non-nullable column")
         cols.append(col)
-    out = pa.Table.from_arrays(cols, schema=schema)
+        fields.append(f)
+    out = pa.Table.from_arrays(cols, schema=pa.schema(fields, metadata=schema.metadata))
     if table.schema.metadata:
         out = out.replace_schema_metadata(table.schema.metadata)
     return out
@@ -220,7 +234,9 @@ def atomic_file(path: str | os.PathLike[str], durable: bool = True) -> Iterator[
         raise
 
 
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, durable: bool = True) -> None:
+def atomic_write_bytes(
+    path: str | os.PathLike[str], data: bytes | memoryview | pa.Buffer, durable: bool = True
+) -> None:
     """Write ``data`` to ``path`` atomically (see :func:`atomic_file`). Cache entries pass
     ``durable=False``: they are verified against their digest on every read."""
     with atomic_file(path, durable) as fh:
@@ -249,16 +265,47 @@ def atomic_write_table(
     """Write ``table`` as Parquet atomically (fsynced, then renamed); returns its size in bytes.
 
     ``metadata`` entries are added to the file's key-value metadata (e.g. provenance JSON).
+    String columns may be given dictionary-encoded (``dictionary<string>``, e.g. a trial id
+    repeated on every row): they are written as Parquet dictionary pages directly, without
+    hashing every value, and declared as plain ``string`` in the file's Arrow schema, so every
+    reader sees exactly the file a plain string column would give.
     """
+    merged = dict(table.schema.metadata or {})
     if metadata:
-        merged = dict(table.schema.metadata or {})
         merged.update({k.encode(): v.encode() for k, v in metadata.items()})
-        table = table.replace_schema_metadata(merged)
+    declared = pa.schema(
+        [
+            f.with_type(pa.string())
+            if pa.types.is_dictionary(f.type) and pa.types.is_string(f.type.value_type)
+            else f
+            for f in table.schema
+        ],
+        metadata=merged or None,
+    )
     sink = pa.BufferOutputStream()
-    pq.write_table(table, sink, **parquet_options(table, compression))
-    blob = sink.getvalue().to_pybytes()
+    if declared.equals(table.schema, check_metadata=False):
+        pq.write_table(table.replace_schema_metadata(merged or None), sink, **parquet_options(table, compression))
+    else:
+        # the Arrow schema readers restore types from is the declared one (as pyarrow would
+        # store it for plain string columns); the pages are the dictionary columns' own
+        opts = parquet_options(table, compression)
+        with pq.ParquetWriter(sink, table.schema, store_schema=False, **opts) as writer:
+            writer.write_table(table)
+            kv = {k.decode(): v.decode() for k, v in merged.items()}
+            kv["ARROW:schema"] = base64.b64encode(declared.serialize().to_pybytes()).decode()
+            writer.add_key_value_metadata(kv)
+    blob = sink.getvalue()
     atomic_write_bytes(path, blob)
-    return len(blob)
+    return blob.size
+
+
+def dictionary_column(value: str, n: int) -> pa.DictionaryArray:
+    """``value`` repeated ``n`` times as a dictionary array (one dictionary entry, no copies).
+
+    >>> dictionary_column("P01", 3).to_pylist()
+    ['P01', 'P01', 'P01']
+    """
+    return pa.DictionaryArray.from_arrays(pa.array(np.zeros(n, dtype=np.int32)), pa.array([value], pa.string()))
 
 
 def read_table(path: str | os.PathLike[str]) -> pa.Table:
