@@ -45,7 +45,7 @@ from pipeline.cache import Cache, DigestMemo, canonical, stage_key
 from pipeline.config import Config
 from pipeline.errors import ConfigError, LockError, TtpipeError
 from pipeline.executors import make_executor
-from pipeline.io.tables import atomic_write_bytes, atomic_write_table, conform
+from pipeline.io.tables import atomic_write_bytes, atomic_write_table, conform, sync_filesystem
 
 __all__ = ["RunSummary", "StageRecord", "TrialOutcome", "discover", "run"]
 
@@ -191,6 +191,11 @@ class RunState:
                 self.trials, self.participants, self.cohort_key = {}, {}, ""
 
     def save(self) -> None:
+        """Write the state (fsynced), after a durability barrier for the files it lists:
+        trial tables are written without a per-file fsync, so a power cut can only lose
+        files the saved state does not name yet (they are swept or rewritten next run)."""
+        if self.path.parent.parent.is_dir():
+            sync_filesystem(self.path.parent.parent)
         blob = json.dumps(
             {
                 "version": 1,

@@ -335,5 +335,7 @@ class TrialPipeline:
         for name, table in tables.items():
             table = conform(with_ids(table, ids), name)
             rel = f"{name}/participant={ids['participant']}/{stem}.parquet"
-            atomic_write_table(out / rel, table.drop(["participant"]), meta)
+            # not fsynced one by one: the runner's durability barrier (one syncfs) precedes
+            # the state save that lists these files
+            atomic_write_table(out / rel, table.drop(["participant"]), meta, durable=False)
             self.outcome.outputs[name] = rel

@@ -106,3 +106,24 @@ def test_dictionary_strings_are_written_as_plain_strings(tmp_path):
     assert meta[b"ARROW:schema"] == pq.read_metadata(tmp_path / "ref.parquet").metadata[b"ARROW:schema"]
     assert meta[b"prov"] == b"x"
     assert pd.read_parquet(tmp_path / "ours.parquet")["s"].tolist() == ["P01"] * n
+
+
+def test_trial_tables_skip_fsync_and_the_state_save_is_a_barrier(tmp_path, monkeypatch):
+    # the durability protocol: per-trial tables are written without fsync; RunState.save
+    # flushes the filesystem (syncfs) before it writes the state that lists them
+    import os
+
+    from pipeline import runner
+    from pipeline.io import tables
+
+    events: list[str] = []
+    real_fsync = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (events.append("fsync"), real_fsync(fd))[1])
+    monkeypatch.setattr(runner, "sync_filesystem", lambda p: events.append(f"syncfs {p}"))
+    t = pa.table({"x": [1.0, 2.0]})
+    tables.atomic_write_table(tmp_path / "a" / "t.parquet", t, durable=False)
+    assert events == [] and pq.read_table(tmp_path / "a" / "t.parquet").equals(t)
+    state = runner.RunState(tmp_path)
+    state.save()
+    assert events == [f"syncfs {tmp_path}", "fsync"]  # barrier first, then the durable state
+    tables.sync_filesystem(tmp_path)  # the real barrier runs here (syncfs or os.sync)

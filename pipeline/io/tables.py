@@ -5,8 +5,11 @@ place where columns, types, units and meanings are defined). :func:`conform` che
 against it (missing or extra columns, types, nulls) and casts it to the exact schema, so that
 every partition of a dataset has the same schema and DuckDB/pandas read them as one.
 
-Files are written atomically: to a temporary file in the same folder, flushed and fsynced, then
-renamed over the target, so a reader (or a crash) never sees half a file.
+Files are written atomically: to a temporary file in the same folder, then renamed over the
+target, so a reader (or a killed process) never sees half a file. Against power loss, single
+files are fsynced before the rename (``durable=True``); the per-trial tables of a run are not,
+one at a time: the runner calls :func:`sync_filesystem` (one ``syncfs``) before it saves the
+run state that lists them, so the state never names a file that is not on disk.
 
 Examples
 --------
@@ -43,6 +46,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_table",
     "dictionary_column",
+    "sync_filesystem",
     "parquet_options",
     "conform",
     "load_schema",
@@ -234,6 +238,34 @@ def atomic_file(path: str | os.PathLike[str], durable: bool = True) -> Iterator[
         raise
 
 
+def sync_filesystem(path: str | os.PathLike[str]) -> None:
+    """Flush every written file of the filesystem holding ``path`` to disk (a durability barrier).
+
+    ``syncfs(2)`` on Linux (that filesystem only); ``os.sync()`` elsewhere. One barrier costs
+    about what one ``fsync`` does, instead of one per file.
+    """
+    global _SYNCFS
+    if _SYNCFS is None:
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            _SYNCFS = libc.syncfs if hasattr(libc, "syncfs") else False
+        except (OSError, AttributeError):
+            _SYNCFS = False
+    if _SYNCFS:
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            if _SYNCFS(fd) == 0:
+                return
+        finally:
+            os.close(fd)
+    os.sync()
+
+
+_SYNCFS: Any = None
+
+
 def atomic_write_bytes(
     path: str | os.PathLike[str], data: bytes | memoryview | pa.Buffer, durable: bool = True
 ) -> None:
@@ -261,8 +293,10 @@ def atomic_write_table(
     table: pa.Table,
     metadata: Mapping[str, str] | None = None,
     compression: str = "zstd",
+    durable: bool = True,
 ) -> int:
-    """Write ``table`` as Parquet atomically (fsynced, then renamed); returns its size in bytes.
+    """Write ``table`` as Parquet atomically (renamed into place; fsynced first if ``durable``);
+    returns its size in bytes.
 
     ``metadata`` entries are added to the file's key-value metadata (e.g. provenance JSON).
     String columns may be given dictionary-encoded (``dictionary<string>``, e.g. a trial id
@@ -295,7 +329,7 @@ def atomic_write_table(
             kv["ARROW:schema"] = base64.b64encode(declared.serialize().to_pybytes()).decode()
             writer.add_key_value_metadata(kv)
     blob = sink.getvalue()
-    atomic_write_bytes(path, blob)
+    atomic_write_bytes(path, blob, durable)
     return blob.size
 
 
