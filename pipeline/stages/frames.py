@@ -65,6 +65,9 @@ __all__ = ["PARAMETER_DOCS", "REFERENCE_FRAMES", "FrameParams", "Frames", "run"]
 REFERENCE_FRAMES = {"paper": "trunk", "wheelchair": "wheelchair"}
 _META_KEY = b"ttpipe"
 _MATRICES = ("trunk_rotation", "humerus_rotation", "relative")
+#: Matrices stored in the cache table; ``relative`` is recomputed from them on reading (it is
+#: ``relative_rotation(trunk, humerus)`` by construction, the same operation on the same bits).
+_STORED = ("trunk_rotation", "humerus_rotation")
 _VECTORS = ("trunk_origin", "humerus_origin")
 
 
@@ -169,15 +172,16 @@ class Frames:
 
     def to_table(self) -> pa.Table:
         """Wide table, one row per frame: ``frame, time_s, fallback`` and one float64 column
-        per matrix entry (``relative_r01`` is row 0, column 1) and origin coordinate
-        (``trunk_origin_x``); scalars in the schema metadata (``ttpipe``). Cache-only (no
+        per trunk and humerus matrix entry (``trunk_rotation_r01`` is row 0, column 1) and
+        origin coordinate (``trunk_origin_x``); scalars in the schema metadata (``ttpipe``).
+        ``relative`` is not stored (:meth:`from_table` recomputes it). Cache-only (no
         schemas/tables file)."""
         cols: dict[str, Any] = {
             "frame": pa.array(self.frame, pa.int64()),
             "time_s": pa.array(self.time_s, pa.float64()),
             "fallback": pa.array(self.fallback, pa.bool_()),
         }
-        for name in _MATRICES:
+        for name in _STORED:
             m = getattr(self, name)
             for i in range(3):
                 for j in range(3):
@@ -204,7 +208,7 @@ class Frames:
 
         n = table.num_rows
         arrays: dict[str, np.ndarray] = {}
-        for name in _MATRICES:
+        for name in _STORED:
             m = np.empty((n, 3, 3))
             for i in range(3):
                 for j in range(3):
@@ -212,6 +216,7 @@ class Frames:
             arrays[name] = m
         for name in _VECTORS:
             arrays[name] = np.stack([col(f"{name}_{a}") for a in "xyz"], axis=1)
+        arrays["relative"] = relative_rotation(arrays["trunk_rotation"], arrays["humerus_rotation"])
         return cls(
             **arrays,
             fallback=col("fallback").astype(bool),
@@ -298,6 +303,9 @@ def run(
         needed = ("acromion",) + HUMERUS_LANDMARKS[1:3] + TRUNK_DEFINITIONS[trunk]
         raise _unbuildable(landmarks, needed, "humerus frame")
     fallback &= np.isfinite(r_hum).all(axis=(1, 2))
+    # contiguous, as Frames stores them: from_table recomputes `relative` from the stored
+    # matrices with the same operation on the same memory layout (bit-identical)
+    r_trunk, r_hum = np.ascontiguousarray(r_trunk), np.ascontiguousarray(r_hum)
     return Frames(
         trunk_rotation=r_trunk,
         trunk_origin=o_trunk,
