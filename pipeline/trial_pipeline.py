@@ -67,6 +67,7 @@ class TrialPipeline:
         self.keys = trial_keys(task.digest, task.config, task.mapping)
         outcome.keys = dict(self.keys)
         self._memo: dict[str, Any] = {}
+        self._tables: dict[str, pa.Table] = {}  # each stage's table as cached (read or written)
         self._accounted = 0.0  # seconds of the stages timed so far (for exclusive timings)
 
     # -- cache plumbing ----------------------------------------------------------------
@@ -97,6 +98,7 @@ class TrialPipeline:
                 self.cache.discard(stage, key)
                 value = _MISSING
         if value is not _MISSING:
+            self._tables[stage] = table
             self.outcome.records.append(StageRecord(stage, "hit", time.perf_counter() - t0, key))
             self._accounted = before + (time.perf_counter() - t0)
         else:
@@ -112,7 +114,8 @@ class TrialPipeline:
                 raise
             t1 = time.perf_counter()
             own = (t1 - t0) - (self._accounted - before)
-            self.cache.put(stage, key, to_table(value))
+            self._tables[stage] = to_table(value)
+            self.cache.put(stage, key, self._tables[stage])
             self._accounted = before + (time.perf_counter() - t0)
             self.outcome.records.append(
                 StageRecord(stage, "miss", own, key, "computed")
@@ -320,7 +323,7 @@ class TrialPipeline:
 
         tables = {
             "angles": labelled,
-            "landmarks": lm.to_table(),
+            "landmarks": self._tables["landmarks"],  # = lm.to_table(), built once
             "sync": sync_result.summary_table(),
             "cycles": ph.cycles_table(),
             "phase_stats": stats.phase_stats_from_trial_stats(tstats),
