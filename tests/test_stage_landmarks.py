@@ -325,3 +325,80 @@ def test_other_landmarks_of_a_cluster_join_the_fit():
     lm = stage.run(_trial(labels + ("EL",), pos), mapping, LandmarkParams(max_gap_frames=0))
     assert (lm.status_of("medial_epicondyle")[50:120] == RECONSTRUCTED).all()
     np.testing.assert_allclose(lm.get("medial_epicondyle"), truth, atol=1e-9, rtol=0)
+
+
+def test_gap_spline_equals_scipy_cubic_spline():
+    """The stage's spline (slopes for all knots, pieces only where needed) against SciPy's
+    CubicSpline (not-a-knot) on uneven knots."""
+    from scipy.interpolate import CubicSpline
+
+    rng = np.random.default_rng(3)
+    for n in (4, 5, 17, 600):
+        x = np.sort(rng.choice(np.arange(3 * n), n, replace=False)).astype(float)
+        y = np.cumsum(rng.normal(size=(3, n)), axis=1)
+        inside = np.flatnonzero(np.diff(x) > 1)
+        if inside.size == 0:
+            continue
+        at = x[inside] + rng.uniform(0.1, 0.9, inside.size) * np.diff(x)[inside]
+        expected = CubicSpline(x, y.T, bc_type="not-a-knot")(at).T
+        np.testing.assert_allclose(stage._spline_at(x, y, at), expected, rtol=1e-13, atol=1e-13)
+
+
+def test_mirror_landmarks_equals_the_kinematics_mirror():
+    from pipeline.kinematics.frames import median_plane, mirror
+
+    labels, pos, mapping = _chair_trial(n=80)
+    names = ("c7", "t12", "acromion", "lateral_epicondyle", "medial_epicondyle",
+             "ulnar_styloid", "wheel_centre_left", "wheel_centre_right")
+    pos = pos[:, [labels.index(mapping.label(nm)) for nm in names]]
+    pos[5:9, 1] = np.nan
+    pos[20:30, 6] = np.nan  # median plane from the trial medians there
+    point, normal = median_plane(pos[:, 6], pos[:, 7])
+    ok = np.isfinite(normal).all(axis=1)
+    med = np.median(normal[ok], axis=0)
+    normal[~ok] = med / np.linalg.norm(med)
+    point[~ok] = np.median(point[ok], axis=0)
+    expected = mirror(pos, point, normal)
+    status = np.zeros(pos.shape[:2], dtype=np.int8)
+    status[:, 6] = 3
+    got, st, out = stage.mirror_landmarks(pos, status, names)
+    assert out == names  # the mirrored left centre is the new right one
+    np.testing.assert_allclose(got[:, :6], expected[:, :6], atol=1e-15, rtol=0)
+    np.testing.assert_allclose(got[:, 6:], expected[:, [7, 6]], atol=1e-15, rtol=0)
+    assert (st[:, 7] == 3).all() and (st[:, 6] == 0).all()
+
+
+def test_shared_cluster_fit_with_many_visibility_patterns():
+    """A chair plate carrying both wheel centres, the far one hidden in most frames and
+    the plate markers randomly occluded: every frame with >= 3 visible markers (plate +
+    near centre) is rebuilt exactly; the others stay missing."""
+    n = 600
+    rng = np.random.default_rng(9)
+    rot = Rotation.from_rotvec(
+        np.cumsum(rng.normal(0, 0.02, (n, 3)), axis=0) * [0.2, 0.2, 1.0]
+    ).as_matrix()
+    trans = np.stack([np.linspace(0, 6, n), np.sin(np.linspace(0, 4, n)), np.full(n, 0.3)], 1)
+    local = np.array([[0.1, 0.2, 0.25], [0.25, 0.22, 0.3], [0.12, -0.2, 0.27],
+                      [0.3, -0.18, 0.33], [0.0, 0.3, 0.0], [0.0, -0.3, 0.0]])
+    pos = np.einsum("nij,kj->nki", rot, local) + trans[:, None] + [1.0, 2.0, 0.0]
+    truth = pos.copy()
+    pos[rng.random(n) > 0.1, 4] = np.nan  # far wheel centre seen in 10 % of the frames
+    plate = pos[:, :4]
+    plate[rng.random((n, 4)) < 0.3] = np.nan
+    pos[rng.random(n) < 0.1, 5] = np.nan
+    labels = ("C1", "C2", "C3", "C4", "WL", "WR")
+    mapping = MarkerMapping.from_dict(
+        {"landmarks": {"wheel_centre_left": "WL", "wheel_centre_right": "WR"},
+         "clusters": {"chair": {"markers": ["C1", "C2", "C3", "C4"],
+                                "landmarks": ["wheel_centre_left", "wheel_centre_right"]}}}
+    )
+    lm = stage.run(_trial(labels, pos), mapping, LandmarkParams(max_gap_frames=0))
+    visible = np.isfinite(pos).all(axis=2)
+    for j, name in ((4, "wheel_centre_left"), (5, "wheel_centre_right")):
+        st = lm.status_of(name)
+        others = np.delete(visible, j, axis=1).sum(axis=1)
+        expected = np.where(visible[:, j], OBSERVED, np.where(others >= 3, RECONSTRUCTED, MISSING))
+        np.testing.assert_array_equal(st, expected)
+        keep = st != MISSING
+        np.testing.assert_allclose(lm.get(name)[keep], truth[keep, j], atol=1e-9, rtol=0)
+        assert np.isnan(lm.get(name)[~keep]).all()

@@ -70,13 +70,13 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-from scipy.interpolate import CubicSpline
+from scipy.linalg import solve_banded
 
 from pipeline.errors import DataQualityError, ShapeError
 from pipeline.filters import finite_runs, lowpass
 from pipeline.io.trial import Trial
-from pipeline.kinematics.frames import median_plane, mirror
-from pipeline.kinematics.rigid import fit_rigid, reference_from_frames, transform_points
+from pipeline.kinematics.frames import median_plane
+from pipeline.kinematics.rigid import fit_rigid_cm, reference_from_frames_cm
 from pipeline.mapping import LANDMARKS, Cluster, MarkerMapping
 
 __all__ = [
@@ -117,6 +117,8 @@ _SWAP = {
     "wheelchair_rear_right": "wheelchair_rear_left",
 }
 _META_KEY = b"ttpipe"
+#: Normals shorter than this (m) are degenerate (as in :mod:`pipeline.kinematics.frames`).
+_TINY_NORMAL = 1e-12
 
 
 @dataclass(frozen=True)
@@ -398,10 +400,10 @@ def _read_meta(table: pa.Table, stage: str) -> dict[str, Any]:
 
 
 # -- the stage ----------------------------------------------------------------------------
-def _check_markers(trial: Trial, mapping: MarkerMapping) -> None:
+def _check_markers(trial: Trial, mapping: MarkerMapping, by_marker: np.ndarray) -> None:
+    """Raise DataQualityError for unusable marker data; ``by_marker`` is the (M, 3, N)
+    marker-major copy of the positions (the reductions then run over contiguous memory)."""
     ms, file = trial.markers, trial.source
-    # marker-major copy (M, 3, N): the reductions below then run over contiguous memory
-    by_marker = np.ascontiguousarray(ms.positions.transpose(1, 2, 0))
     absmax = _abs_max(by_marker)
     if ms.n_frames == 0 or absmax is None:
         raise DataQualityError(file, "/markers", "every marker position is NaN (nothing was tracked)")
@@ -423,14 +425,11 @@ def _check_markers(trial: Trial, mapping: MarkerMapping) -> None:
     for c in mapping.clusters:
         present = [m for m in c.markers if m in col]
         pairs += [(present[0], m, f"cluster {c.name}") for m in present[1:]]
-    if not pairs:
-        return
-    ia = np.array([col[a] for a, _, _ in pairs], dtype=np.intp)
-    ib = np.array([col[b] for _, b, _ in pairs], dtype=np.intp)
-    d = by_marker[ia] - by_marker[ib]  # (P, 3, N)
-    dist = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])  # (P, N)
-    for k, (a, b, what) in enumerate(pairs):  # a few pairs; the first too long is reported
-        dk = dist[k]
+    for a, b, what in pairs:  # a few pairs; the first too long is reported
+        d = by_marker[col[a]] - by_marker[col[b]]  # (3, N)
+        dk = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        if np.fmax.reduce(dk) <= MAX_SEGMENT_DISTANCE_M:
+            continue  # no distance is too long, so neither is the median (NaN ignored)
         dk = dk[np.isfinite(dk)]
         med = float(np.median(dk)) if dk.size else float("nan")
         if med > MAX_SEGMENT_DISTANCE_M:
@@ -448,9 +447,11 @@ def _abs_max(by_marker: np.ndarray) -> np.ndarray | None:
     m = by_marker.shape[0]
     if by_marker.size == 0:
         return None
-    a = np.abs(by_marker.reshape(m, -1))
-    absmax = np.fmax.reduce(a, axis=1)  # NaN-ignoring
+    flat = by_marker.reshape(m, -1)
+    # NaN-ignoring largest and smallest value: |x| max without an |x| copy of the data
+    absmax = np.fmax(np.fmax.reduce(flat, axis=1), -np.fmin.reduce(flat, axis=1))
     if np.isinf(absmax).any():  # rare: infinities must not count (masked, slower path)
+        a = np.abs(flat)
         a[~np.isfinite(a)] = np.nan
         absmax = np.fmax.reduce(a, axis=1)
     if np.isnan(absmax).all():
@@ -459,45 +460,37 @@ def _abs_max(by_marker: np.ndarray) -> np.ndarray | None:
 
 
 class _Markers:
-    """Column lookup of a trial's markers, gathering (frames, labels) blocks in one take."""
+    """A trial's markers in marker-major layout, gathering (labels, frames) blocks."""
 
     def __init__(self, trial: Trial) -> None:
-        self.positions = trial.markers.positions
-        self.n = trial.markers.n_frames
-        self.col = {lab: k for k, lab in enumerate(trial.markers.labels)}
-        self._seen: np.ndarray | None = None
+        ms = trial.markers
+        self.n = ms.n_frames
+        self.col = {lab: k for k, lab in enumerate(ms.labels)}
+        #: (M, 3, N) positions (m): per-marker rows of frames, contiguous
+        self.cm = np.ascontiguousarray(ms.positions.transpose(1, 2, 0), dtype=np.float64)
+        fin = np.isfinite(self.cm)
+        #: (M, N) bool: marker seen (all three coordinates finite)
+        self.seen = fin[:, 0] & fin[:, 1] & fin[:, 2]
 
-    @property
-    def seen(self) -> np.ndarray:
-        """(N, M) bool: marker seen (all three coordinates finite), computed once."""
-        if self._seen is None:
-            self._seen = np.isfinite(self.positions).all(axis=2)
-        return self._seen
-
-    def observed(self, labels: tuple[str, ...], rows: np.ndarray | None = None) -> np.ndarray:
-        """(R, K, 3) positions of ``labels`` in ``rows`` (all frames if None); NaN columns
-        for labels not in the recording."""
-        present = [k for k, lab in enumerate(labels) if lab in self.col]
-        idx = np.array([self.col[labels[k]] for k in present], dtype=np.intp)
-        src = self.positions if rows is None else self.positions[rows]
-        if len(present) == len(labels):
-            return src[:, idx]
-        out = np.full((src.shape[0], len(labels), 3), np.nan)
-        out[:, present] = src[:, idx]
+    def columns(self, cols: list[int], rows: np.ndarray | None = None) -> np.ndarray:
+        """(K, 3, R) positions of the marker columns ``cols`` in ``rows`` (all if None)."""
+        if rows is None:
+            return self.cm[np.asarray(cols, dtype=np.intp)]
+        out = np.empty((len(cols), 3, rows.size))
+        for k, c in enumerate(cols):
+            np.take(self.cm[c], rows, axis=1, out=out[k])
         return out
 
-
-def _place(
-    ref: np.ndarray, obs: np.ndarray, local: np.ndarray, params: LandmarkParams
-) -> np.ndarray:
-    """(R, 3) ``local`` (cluster coordinates) placed by per-frame rigid fits of ``ref`` on
-    ``obs`` (R, K, 3); NaN with too few markers or too large an RMS residual."""
-    rot, trans, rms = fit_rigid(ref, obs, min_markers=params.min_cluster_markers)
-    with np.errstate(invalid="ignore"):
-        bad = ~(rms <= params.max_cluster_rms_m)
-    placed = transform_points(rot, trans, local[None])[:, 0]
-    placed[bad] = np.nan
-    return placed
+    def block(self, labels: tuple[str, ...], rows: np.ndarray | None = None) -> np.ndarray:
+        """(K, 3, R) positions of ``labels`` in ``rows`` (all frames if None); NaN rows for
+        labels not in the recording."""
+        present = [k for k, lab in enumerate(labels) if lab in self.col]
+        src = self.columns([self.col[labels[k]] for k in present], rows)
+        if len(present) == len(labels):
+            return src
+        out = np.full((len(labels), 3, src.shape[2]), np.nan)
+        out[present] = src
+        return out
 
 
 def _calibrate(
@@ -521,20 +514,21 @@ def _calibrate(
     else:
         present = [k for k, lab in enumerate(labels) if lab in markers.col]
         cols = np.zeros(len(labels), dtype=bool)
-        cols[present] = markers.seen[:, [markers.col[labels[k]] for k in present]].any(axis=0)
+        at = [markers.col[labels[k]] for k in present]
+        cols[present] = markers.seen[at].any(axis=1)
         ref = None
     if ref is None and cols[own] and cols.sum() - 1 >= params.min_cluster_markers:
         use = [markers.col[labels[k]] for k in np.flatnonzero(cols)]
-        idx = np.flatnonzero(markers.seen[:, use].all(axis=1))
+        idx = np.flatnonzero(markers.seen[use].all(axis=0))
         min_frames = max(params.calibration_min_frames, 1)
         max_frames = params.calibration_max_frames
         if max_frames is not None and idx.size > max_frames and max_frames >= min_frames:
             # the same evenly spread frames reference_from_frames picks (it then uses all)
             pick = np.linspace(0, idx.size - 1, max(int(max_frames), 1)).round().astype(int)
-            idx = idx[np.unique(pick)]
+            idx = idx[pick[np.r_[True, pick[1:] != pick[:-1]]]]  # np.unique of a sorted pick
         ref = np.full((len(labels), 3), np.nan)
-        ref[cols] = reference_from_frames(
-            markers.positions[idx][:, use], min_frames=min_frames, max_frames=max_frames
+        ref[cols] = reference_from_frames_cm(
+            markers.columns(use, idx), min_frames=min_frames, max_frames=max_frames
         )
     cache[labels] = (cols, ref)
     return cols, ref
@@ -547,7 +541,18 @@ def _usable(cols: np.ndarray, ref: np.ndarray | None, own: int, params: Landmark
     return bool(np.isfinite(ref[cols]).all())
 
 
+#: (frames, rt (3, 3, R) transposed rotations, t (3, R) m, rms (R,) m) of one cluster fit.
 _Fit = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def _fit(
+    ref: np.ndarray, obs: np.ndarray, params: LandmarkParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rt, t, rms) rigid fit of ``ref`` (K, 3) on component-major ``obs`` (K, 3, R), see
+    :func:`~pipeline.kinematics.rigid.fit_rigid_cm`."""
+    if params.min_cluster_markers < 3:
+        raise ShapeError("min_markers must be at least 3")
+    return fit_rigid_cm(ref, obs, min_markers=params.min_cluster_markers)
 
 
 def _shared_fit(
@@ -558,7 +563,7 @@ def _shared_fit(
     params: LandmarkParams,
     fits: dict[tuple[str, ...], _Fit],
 ) -> _Fit:
-    """(rows, R, t, rms) of one rigid fit of ``ref`` (all of ``labels``) over every frame
+    """(rows, rt, t, rms) of one rigid fit of ``ref`` (all of ``labels``) over every frame
     where some label of ``carried`` is not seen, memoised per label tuple.
 
     In a frame where the landmark is missing its own marker is not seen, so it drops out of
@@ -567,31 +572,34 @@ def _shared_fit(
     """
     if labels not in fits:
         cols = [markers.col[lab] for lab in carried]
-        rows = np.flatnonzero(~markers.seen[:, cols].all(axis=1))
-        rot, trans, rms = fit_rigid(
-            ref, markers.observed(labels, rows), min_markers=params.min_cluster_markers
-        )
-        fits[labels] = (rows, rot, trans, rms)
+        rows = np.flatnonzero(~markers.seen[cols].all(axis=0))
+        rt, trans, rms = _fit(ref, markers.block(labels, rows), params)
+        fits[labels] = (rows, rt, trans, rms)
     return fits[labels]
 
 
 def _place(
     ref: np.ndarray, obs: np.ndarray, local: np.ndarray, params: LandmarkParams
 ) -> np.ndarray:
-    """(R, 3) ``local`` (cluster coordinates) placed by per-frame rigid fits of ``ref`` on
-    ``obs`` (R, K, 3); NaN with too few markers or too large an RMS residual."""
-    rot, trans, rms = fit_rigid(ref, obs, min_markers=params.min_cluster_markers)
-    return _placed(rot, trans, rms, local, params)
+    """(3, R) ``local`` (cluster coordinates) placed by per-frame rigid fits of ``ref`` on
+    ``obs`` (K, 3, R); NaN with too few markers or too large an RMS residual."""
+    rt, trans, rms = _fit(ref, obs, params)
+    return _placed(rt, trans, rms, local, params)
 
 
 def _placed(
-    rot: np.ndarray, trans: np.ndarray, rms: np.ndarray, local: np.ndarray, params: LandmarkParams
+    rt: np.ndarray, trans: np.ndarray, rms: np.ndarray, local: np.ndarray, params: LandmarkParams
 ) -> np.ndarray:
-    """(R, 3) ``local`` placed by fitted (R, t); NaN where the RMS residual is too large."""
+    """(3, R) ``local`` (3,) placed by fitted transposed rotations ``rt`` (3, 3, R) and
+    translations (3, R), R @ local + t (m); NaN where the RMS residual is too large."""
+    placed = rt[0] * local[0]
+    placed += rt[1] * local[1]
+    placed += rt[2] * local[2]
+    placed += trans
     with np.errstate(invalid="ignore"):
         bad = ~(rms <= params.max_cluster_rms_m)
-    placed = transform_points(rot, trans, local[None])[:, 0]
-    placed[bad] = np.nan
+    if bad.any():
+        placed[:, bad] = np.nan
     return placed
 
 
@@ -605,7 +613,7 @@ def _reconstruct(
     cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray | None]],
     fits: dict[tuple[str, ...], _Fit] | None = None,
 ) -> np.ndarray | None:
-    """(R, 3) ``landmark`` rebuilt from ``cluster`` in the frames ``rows`` (NaN where no
+    """(3, R) ``landmark`` rebuilt from ``cluster`` in the frames ``rows`` (NaN where no
     valid fit), or None if the cluster cannot carry it.
 
     The other landmarks the cluster carries are rigid with it by definition: their own
@@ -632,26 +640,27 @@ def _reconstruct(
                     assert ref is not None
                     if fits is None:
                         fits = {}
-                    at, rot, trans, rms = _shared_fit(markers, labels, carried, ref, params, fits)
+                    at, rt, trans, rms = _shared_fit(markers, labels, carried, ref, params, fits)
+                    if rows.size == at.size and np.array_equal(at, rows):
+                        return _placed(rt, trans, rms, ref[j], params)
                     pos = np.searchsorted(at, rows)
                     if np.all(pos < at.size) and np.array_equal(at[np.minimum(pos, at.size - 1)], rows):
-                        return _placed(rot[pos], trans[pos], rms[pos], ref[j], params)
+                        return _placed(rt[:, :, pos], trans[:, pos], rms[pos], ref[j], params)
                     # (rows outside the shared fit cannot happen; fit them directly)
                     keep = np.arange(len(labels)) != j
                     others = tuple(lab for k, lab in enumerate(labels) if k != j)
-                    return _place(ref[keep], markers.observed(others, rows), ref[j], params)
+                    return _place(ref[keep], markers.block(others, rows), ref[j], params)
             else:  # a label used twice: the partners' own fit, as listed
                 labels = cluster.markers + tuple(lab for _, lab in partners) + (own,)
                 cols, ref = _calibrate(markers, labels, params, cache)
                 if _usable(cols, ref, -1, params):
                     assert ref is not None
-                    obs = markers.observed(labels[:-1], rows)
-                    return _place(ref[:-1], obs, ref[-1], params)
+                    return _place(ref[:-1], markers.block(labels[:-1], rows), ref[-1], params)
         labels = cluster.markers + (own,)
         cols, ref = _calibrate(markers, labels, params, cache)
         if _usable(cols, ref, -1, params):
             assert ref is not None
-            return _place(ref[:-1], markers.observed(labels[:-1], rows), ref[-1], params)
+            return _place(ref[:-1], markers.block(labels[:-1], rows), ref[-1], params)
     if landmark in cluster.calibration and cluster.reference:  # static calibration
         stored = tuple((lm, lab) for lm, lab in partners if lm in cluster.calibration)
         ref = np.array(
@@ -659,17 +668,57 @@ def _reconstruct(
             + [cluster.calibration[lm] for lm, _ in stored],
             dtype=np.float64,
         ).reshape(-1, 3)
-        obs = markers.observed(cluster.markers + tuple(lab for _, lab in stored), rows)
+        obs = markers.block(cluster.markers + tuple(lab for _, lab in stored), rows)
         local = np.asarray(cluster.calibration[landmark], dtype=np.float64)
         return _place(ref, obs, local, params)
     return None
 
 
+def _spline_at(x: np.ndarray, y: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Not-a-knot cubic spline through ``y`` (C, n) at knots ``x`` (n >= 4, increasing),
+    evaluated at ``at`` (A,) strictly inside knot intervals: (C, A).
+
+    The arithmetic of SciPy's ``CubicSpline(x, y.T, bc_type="not-a-knot")(at)`` (the same
+    tridiagonal slope system, solved by ``solve_banded``, and the same piecewise power
+    form), but the polynomial pieces are formed only for the intervals holding ``at``.
+    """
+    n = x.size
+    dx = np.diff(x)
+    slope = np.diff(y, axis=1) / dx
+    ab = np.zeros((3, n))  # banded matrix of the slope system
+    ab[1, 1:-1] = 2 * (dx[:-1] + dx[1:])
+    ab[0, 2:] = dx[:-1]
+    ab[-1, :-2] = dx[1:]
+    b = np.empty(y.shape)
+    inner = b[:, 1:-1]  # 3 (dx[1:] slope[:-1] + dx[:-1] slope[1:]), in place
+    np.multiply(dx[1:], slope[:, :-1], out=inner)
+    inner += dx[:-1] * slope[:, 1:]
+    inner *= 3
+    ab[1, 0] = dx[1]
+    ab[0, 1] = x[2] - x[0]
+    d = x[2] - x[0]
+    b[:, 0] = ((dx[0] + 2 * d) * dx[1] * slope[:, 0] + dx[0] ** 2 * slope[:, 1]) / d
+    ab[1, -1] = dx[-2]
+    ab[-1, -2] = x[-1] - x[-3]
+    d = x[-1] - x[-3]
+    b[:, -1] = (dx[-1] ** 2 * slope[:, -2] + (2 * d + dx[-1]) * dx[-2] * slope[:, -1]) / d
+    s = solve_banded((1, 1), ab, b.T, overwrite_ab=True, overwrite_b=True, check_finite=False).T
+    i = np.searchsorted(x, at, side="right") - 1  # interval x[i] < at < x[i + 1]
+    h, sl, s0 = dx[i], slope[:, i], s[:, i]
+    t = (s0 + s[:, i + 1] - 2 * sl) / h
+    c0 = t / h
+    c1 = (sl - s0) / h - t
+    u = at - x[i]
+    u2 = u * u
+    return y[:, i] + s0 * u + c1 * u2 + c0 * (u2 * u)
+
+
 def _interpolate(xyz: np.ndarray, status: np.ndarray, max_gap: int) -> None:
-    """Fill interior gaps of at most ``max_gap`` frames in place (cubic spline)."""
+    """Fill interior gaps of at most ``max_gap`` frames of ``xyz`` (3, N) in place (cubic
+    spline)."""
     if max_gap <= 0:
         return
-    valid = ~np.isnan(xyz).any(axis=1)  # rows are all finite or all NaN here
+    valid = ~np.isnan(xyz).any(axis=0)  # frames are all finite or all NaN here
     n = len(valid)
     gaps = finite_runs(~valid)
     if len(gaps) == 0 or n - int(gaps[:, 1].sum() - gaps[:, 0].sum()) < 2:
@@ -684,16 +733,17 @@ def _interpolate(xyz: np.ndarray, status: np.ndarray, max_gap: int) -> None:
     idx = np.flatnonzero(valid).astype(np.float64)
     at = at_i.astype(np.float64)
     if idx.size >= 4:
-        xyz[at_i] = CubicSpline(idx, xyz[valid], axis=0, bc_type="not-a-knot")(at)
+        xyz[:, at_i] = _spline_at(idx, xyz[:, valid], at)
     else:
-        xyz[at_i] = np.stack([np.interp(at, idx, xyz[valid, c]) for c in range(3)], axis=1)
+        xyz[:, at_i] = np.stack([np.interp(at, idx, xyz[c, valid]) for c in range(3)])
     status[at_i] = INTERPOLATED
 
 
 def _median_plane(
-    positions: np.ndarray, names: tuple[str, ...], file: str
+    by_landmark: np.ndarray, names: tuple[str, ...], file: str
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Per-frame point (N, 3) and unit normal (N, 3) of the wheelchair median plane."""
+    """Per-frame point (N, 3) and unit normal (N, 3) of the wheelchair median plane, from
+    landmark-major positions (L, 3, N)."""
     for left, right in (
         ("wheel_centre_left", "wheel_centre_right"),
         ("wheelchair_rear_left", "wheelchair_rear_right"),
@@ -701,14 +751,15 @@ def _median_plane(
         if left not in names or right not in names:
             continue
         point, normal = median_plane(
-            positions[:, names.index(left)], positions[:, names.index(right)]
+            by_landmark[names.index(left)].T, by_landmark[names.index(right)].T
         )
         ok = np.isfinite(normal).all(axis=1) & np.isfinite(point).all(axis=1)
         if not ok.any():
             continue
-        med_n = np.median(normal[ok], axis=0)
-        normal[~ok] = med_n / np.linalg.norm(med_n)
-        point[~ok] = np.median(point[ok], axis=0)
+        if not ok.all():
+            med_n = np.median(normal[ok], axis=0)
+            normal[~ok] = med_n / np.linalg.norm(med_n)
+            point[~ok] = np.median(point[ok], axis=0)
         return point, normal
     raise DataQualityError(
         file,
@@ -716,6 +767,30 @@ def _median_plane(
         "left-side trial cannot be mirrored: neither the rear wheel centres nor the rear "
         "wheelchair markers are available in any frame",
     )
+
+
+def _mirror_cm(
+    by_landmark: np.ndarray, status_lm: np.ndarray, names: tuple[str, ...], file: str
+) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+    """:func:`mirror_landmarks` on landmark-major positions (L, 3, N) and statuses (L, N).
+
+    The reflection is :func:`pipeline.kinematics.frames.mirror`'s ``p - 2 ((p - q) · n) n``
+    with the same operations in the same order, on rows of frames.
+    """
+    point, normal = _median_plane(by_landmark, names, file)
+    q = np.ascontiguousarray(point.T)  # (3, N)
+    v = np.ascontiguousarray(normal.T)
+    norm = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        unit = np.where(norm > _TINY_NORMAL, v / norm, np.nan)  # frames.mirror's unit normal
+    prod = (by_landmark - q) * unit  # (L, 3, N)
+    d = prod[:, 0] + prod[:, 1]
+    d += prod[:, 2]
+    d *= 2.0
+    mirrored = by_landmark - d[:, None, :] * unit
+    swapped = [_SWAP.get(n, n) for n in names]
+    order = sorted(range(len(names)), key=lambda j: LANDMARKS.index(swapped[j]))
+    return mirrored[order], status_lm[order], tuple(swapped[j] for j in order)
 
 
 def mirror_landmarks(
@@ -726,11 +801,9 @@ def mirror_landmarks(
     Returns the mirrored positions, the status array with the swapped columns, and the names
     in canonical order, ``*_left`` and ``*_right`` wheelchair landmarks renamed to each other.
     """
-    point, normal = _median_plane(positions, names, file)
-    mirrored = mirror(positions, point, normal)
-    swapped = [_SWAP.get(n, n) for n in names]
-    order = sorted(range(len(names)), key=lambda j: LANDMARKS.index(swapped[j]))
-    return mirrored[:, order], status[:, order], tuple(swapped[j] for j in order)
+    by_landmark = np.ascontiguousarray(np.asarray(positions, dtype=np.float64).transpose(1, 2, 0))
+    mirrored, st, out = _mirror_cm(by_landmark, np.asarray(status).T, names, file)
+    return np.ascontiguousarray(mirrored.transpose(2, 0, 1)), np.ascontiguousarray(st.T), out
 
 
 def run(
@@ -762,27 +835,27 @@ def run(
     ConfigError
         Bad low-pass settings.
     """
-    _check_markers(trial, mapping)
     ms = trial.markers
     markers = _Markers(trial)
+    _check_markers(trial, mapping, markers.cm)
     n = ms.n_frames
     wanted = set(mapping.landmarks)
     for c in mapping.clusters:
         wanted.update(c.landmarks)
     names = tuple(lm for lm in LANDMARKS if lm in wanted)
-    positions = np.full((n, len(names), 3), np.nan)
-    status = np.full((n, len(names)), MISSING, dtype=np.int8)
+    # landmark-major (L, 3, N) while building: each landmark's frames are contiguous
+    by_landmark = np.full((len(names), 3, n), np.nan)
+    status_lm = np.full((len(names), n), MISSING, dtype=np.int8)
     notes: list[str] = []
     cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray | None]] = {}
     fits: dict[tuple[str, ...], _Fit] = {}
     for j, name in enumerate(names):
         label = mapping.label(name)
-        xyz = np.full((n, 3), np.nan)
-        st = np.full(n, MISSING, dtype=np.int8)
+        xyz, st = by_landmark[j], status_lm[j]
         if label is not None and label in markers.col:
-            own = ms.positions[:, markers.col[label]]
-            seen = np.isfinite(own).all(axis=1)
-            xyz[seen] = own[seen]
+            k = markers.col[label]
+            seen = markers.seen[k]
+            np.copyto(xyz, markers.cm[k], where=seen)
             st[seen] = OBSERVED
         for cluster in mapping.clusters_for(name):
             rows = np.flatnonzero(st == MISSING)
@@ -792,15 +865,19 @@ def run(
             if rec is None:
                 notes.append(f"{name}: cluster {cluster.name} could not be calibrated")
                 continue
-            good = ~np.isnan(rec).any(axis=1)
-            xyz[rows[good]] = rec[good]
-            st[rows[good]] = RECONSTRUCTED
+            good = ~np.isnan(rec).any(axis=0)
+            if good.all():
+                xyz[:, rows] = rec
+                st[rows] = RECONSTRUCTED
+            else:
+                xyz[:, rows[good]] = rec[:, good]
+                st[rows[good]] = RECONSTRUCTED
         _interpolate(xyz, st, params.max_gap_frames)
-        positions[:, j] = xyz
-        status[:, j] = st
     mirrored = trial.info.side == "left"
     if mirrored:
-        positions, status, names = mirror_landmarks(positions, status, names, trial.source)
+        by_landmark, status_lm, names = _mirror_cm(by_landmark, status_lm, names, trial.source)
+    positions = np.ascontiguousarray(by_landmark.transpose(2, 0, 1))
+    status = np.ascontiguousarray(status_lm.T)
     if params.lowpass_hz is not None:
         for j in range(len(names)):  # per landmark: each has its own NaN runs
             positions[:, j] = lowpass(
