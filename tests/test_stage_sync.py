@@ -532,6 +532,179 @@ def test_robust_line_ignores_outliers() -> None:
 
 
 # ---------------------------------------------------------------------------------------------
+# the stage's fast kernels: the same values as the pipeline.signal helpers (and closed forms)
+# ---------------------------------------------------------------------------------------------
+
+
+def test_fast_interp_is_bit_identical_to_interp_linear() -> None:
+    from pipeline.stages.sync import _interp
+
+    rng = np.random.default_rng(30)
+    for case in range(400):
+        s, n = int(rng.integers(2, 80)), int(rng.integers(0, 120))
+        x = np.arange(s) * 0.25 + 1.0 if case % 4 == 0 else np.cumsum(rng.uniform(0.01, 1, s))
+        y = rng.normal(size=(s, 3)) if case % 2 else rng.normal(size=s)
+        y[rng.random(s) < 0.1] = np.nan
+        q = rng.uniform(x[0] - 1, x[-1] + 1, n)
+        if case % 4 == 0 and n:  # queries exactly on the nodes
+            q[: n // 2] = x[rng.integers(0, s, n // 2)]
+        if case % 3 == 0:
+            q = np.sort(q)
+        assert _interp(q, x, y).tobytes() == interp_linear(q, x, y).tobytes(), case
+    # closed form: exact on a linear signal, NaN outside
+    x = np.cumsum(rng.uniform(0.1, 1.0, 40))
+    q = np.sort(rng.uniform(x[0] - 1, x[-1] + 1, 200))
+    got = _interp(q, x, 3 * x - 2)
+    inside = (q >= x[0]) & (q <= x[-1])
+    np.testing.assert_allclose(got[inside], 3 * q[inside] - 2, rtol=0, atol=1e-12)
+    assert np.isnan(got[~inside]).all()
+
+
+def test_locate_is_searchsorted() -> None:
+    from pipeline.stages.sync import _locate
+
+    rng = np.random.default_rng(31)
+    for xs in (
+        np.arange(500) / 240.0,  # uniform clock
+        np.rint(np.arange(500) * 1e9 / 240) * 1e-9,  # ns-rounded clock
+        np.cumsum(rng.exponential(1.0, 300)),  # irregular
+    ):
+        q = np.concatenate([xs, rng.uniform(xs[0], xs[-1], 1000)])
+        j, x0, x1 = _locate(xs, q)
+        want = np.clip(np.searchsorted(xs, q, side="right") - 1, 0, xs.size - 2)
+        assert np.array_equal(j, want)
+        assert np.array_equal(x0, xs[want]) and np.array_equal(x1, xs[want + 1])
+
+
+def test_fast_xcorr_matches_corrcoef_per_lag() -> None:
+    from pipeline.stages.sync import _xcorr
+
+    rng = np.random.default_rng(32)
+    y = rng.normal(size=400)
+    x = np.concatenate([rng.normal(size=9), y]) + 0.3 * rng.normal(size=409)
+    for gaps in (False, True):  # one finite block each (running sums), or gaps (6 FFTs)
+        a, b = x.copy(), y.copy()
+        a[:3], b[-5:] = np.nan, np.nan
+        if gaps:
+            a[50:60], b[200:230] = np.nan, np.nan
+        lags, r = _xcorr(a, b, -30, 40, 16)
+        assert np.array_equal(lags, np.arange(-30, 41))
+        for lag, val in zip(lags, r, strict=True):
+            i = np.arange(max(0, -lag), min(len(b), len(a) - lag))
+            u, v = a[i + lag], b[i]
+            ok = np.isfinite(u) & np.isfinite(v)
+            assert val == pytest.approx(np.corrcoef(u[ok], v[ok])[0, 1], abs=1e-9)
+        assert lags[np.nanargmax(r)] == 9
+        ref_lags, ref = masked_xcorr(a, b, -30, 40, 16)
+        assert np.array_equal(np.isnan(r), np.isnan(ref))
+    # lags beyond the overlap are NaN, as in masked_xcorr
+    lags, r = _xcorr(x[:50], y[:40], 45, 60, 16)
+    assert np.isnan(r).all() and np.isnan(masked_xcorr(x[:50], y[:40], 45, 60, 16)[1]).all()
+
+
+def test_fast_median_and_robust_line_are_exact() -> None:
+    from pipeline.stages.sync import _median, _moving_mean, _robust_line
+
+    rng = np.random.default_rng(33)
+    for case in range(300):
+        n = int(rng.integers(1, 40)) if case % 2 else int(rng.integers(4096, 9000))
+        v = [
+            rng.normal(size=n),
+            np.round(rng.normal(size=n), 1),  # ties
+            np.sort(rng.exponential(size=n)),  # sorted
+            np.where(rng.random(n) < 0.3, 1.0, 3.0),  # two values
+        ][case % 4]
+        assert _median(v.copy()) == np.median(v), case
+    x = np.linspace(0, 60, 9000) + 1e3
+    for _ in range(20):
+        y = 1.00004 * x + 0.25 + rng.normal(0, 1e-4, x.size)
+        y[rng.random(x.size) < 0.05] += rng.exponential(0.05)  # delayed messages
+        for fit in (True, False):
+            assert _robust_line(x, y, fit) == robust_line(x, y, fit)
+    slope, icpt, scale, _ = _robust_line(x, y)
+    assert slope == pytest.approx(1.00004, abs=1e-6)
+    assert icpt + slope * 1e3 == pytest.approx(0.25 + 1.00004e3, abs=1e-4)
+    for case in range(200):
+        n = int(rng.integers(1, 200))
+        y = rng.normal(size=n)
+        y[rng.random(n) < 0.3] = np.nan
+        w = int(rng.integers(0, 2 * n + 3))
+        assert _moving_mean(y, w).tobytes() == moving_mean(y, w).tobytes(), case
+    np.testing.assert_allclose(
+        _moving_mean(np.array([1.0, np.nan, 3.0, 5.0, np.nan]), 3), [1.0, 2.0, 4.0, 4.0, 5.0]
+    )
+
+
+def test_planar_angle_with_occlusions_matches_direct_procrustes() -> None:
+    """The per-visibility-pattern closed form equals an explicit per-frame planar Procrustes
+    (centre the seen markers, project on the axle plane, atan2 of the summed cross and dot
+    products) on frames with 1, 2 and 3 of the 3 markers hidden at random."""
+    from pipeline.stages.sync import _planar_angle
+
+    rng = np.random.default_rng(34)
+    n, k = 600, 4
+    axle = np.array([0.1, 0.98, 0.15])
+    axle /= np.linalg.norm(axle)
+    ref = rng.normal(0, 0.15, (k, 3))
+    angle = np.cumsum(rng.normal(0.05, 0.02, n))
+    rot = _rot(axle, angle)  # (n, 3, 3)
+    obs = np.einsum("nij,kj->nki", rot, ref) + rng.normal(0, 1e-3, (n, k, 3)) + [0.3, -0.2, 0.5]
+    obs[rng.random((n, k)) < 0.2] = np.nan
+    q = np.ascontiguousarray(obs.transpose(2, 1, 0))  # (3, K, N)
+    seen = np.isfinite(q).all(axis=0)
+    got = _planar_angle(q, seen, ref, axle)
+    proj = np.eye(3) - np.outer(axle, axle)
+    want = np.full(n, np.nan)
+    for i in range(n):  # the reference implementation, frame by frame
+        vis = seen[:, i]
+        if vis.sum() < 2:
+            continue
+        r = (ref[vis] - ref[vis].mean(axis=0)) @ proj
+        o = (obs[i, vis] - obs[i, vis].mean(axis=0)) @ proj
+        if np.sum(r * r) < 0.02**2:
+            continue
+        want[i] = math.atan2(np.sum(np.cross(r, o) @ axle), np.sum(r * o))
+    assert np.array_equal(np.isnan(got), np.isnan(want))
+    np.testing.assert_allclose(got[np.isfinite(got)], want[np.isfinite(want)], rtol=0, atol=1e-12)
+    ok = np.isfinite(got)
+    err = np.angle(np.exp(1j * (got[ok] - angle[ok])))
+    assert np.max(np.abs(err - np.median(err))) < 0.05  # and it follows the true rotation
+
+
+def test_two_wheels_share_the_chair_and_match_single_wheel_runs() -> None:
+    """Both wheels carry markers: each is synced as in a trial with that wheel alone (the
+    wheelchair rotation, fitted once, is shared) and to the true clock."""
+    right, mapping_r, truth = make_trial(side="right", seed=40)
+    left, mapping_l, _ = make_trial(side="left", seed=40)
+    mk_r, mk_l = right.markers, left.markers
+    assert np.array_equal(mk_r.positions[:, :6], mk_l.positions[:, :6])  # the same chair
+    labels = mk_r.labels + tuple("L" + lab for lab in WHEEL_LOCAL)
+    pos = np.concatenate([mk_r.positions, mk_l.positions[:, 6:]], axis=1)
+    markers = MarkerStream(
+        labels, pos, mk_r.frame, mk_r.device_time_ns, mk_r.log_time_ns, MARKER_RATE
+    )
+    mapping = MarkerMapping.from_dict(
+        {
+            **mapping_r.to_dict(),
+            "wheels": {"right": list(WHEEL_LOCAL), "left": ["L" + lab for lab in WHEEL_LOCAL]},
+        }
+    )
+    both = Trial(
+        right.info,
+        markers,
+        {"right": right.wheels["right"], "left": left.wheels["left"]},
+        source=right.source,
+    )
+    result = run(both, mapping)
+    for side, alone, m in (("right", right, mapping_r), ("left", left, mapping_l)):
+        w, w1 = result.wheels[side], run(alone, m).wheels[side]
+        assert w.method == "wheel-angle", w.notes
+        assert abs(w.offset_s - truth.offset_s) <= 1e-3
+        assert w.offset_s == w1.offset_s and w.drift_ppm == w1.drift_ppm
+        assert w.quality == w1.quality and w.notes == w1.notes
+
+
+# ---------------------------------------------------------------------------------------------
 # simulated trials (pipeline.simulate, when present)
 # ---------------------------------------------------------------------------------------------
 

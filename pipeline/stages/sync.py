@@ -372,6 +372,7 @@ def run(trial: Trial, mapping: MarkerMapping, params: SyncParams = SyncParams())
     """
     marker_time = trial.markers.time_s()
     wheels: dict[str, WheelSync] = {}
+    cache: dict[Any, Any] = {}  # what the wheels of the trial share (wheelchair rotation)
     for side in SIDES:
         wheel = trial.wheels.get(side) if trial.wheels else None
         if wheel is None:
@@ -382,7 +383,7 @@ def run(trial: Trial, mapping: MarkerMapping, params: SyncParams = SyncParams())
         quality = float("nan")
         if method == "wheel-angle":
             try:
-                c, d, quality, more = _by_wheel_angle(trial, mapping, wheel, params)
+                c, d, quality, more = _by_wheel_angle(trial, mapping, wheel, params, cache)
                 notes += more
             except _Impossible as why:
                 if params.fallback is None:
@@ -392,7 +393,7 @@ def run(trial: Trial, mapping: MarkerMapping, params: SyncParams = SyncParams())
                 notes.append(f"wheel-angle sync impossible ({why}); fell back to {params.fallback}")
                 method = params.fallback
         if method == "recorder":
-            c, d, more = _by_recorder(trial, wheel, params)
+            c, d, more = _by_recorder(trial, wheel, params, cache.get(("recorder", side)))
             notes += more
         elif method == "fixed":
             c, d = _by_fixed(trial, wheel)
@@ -419,7 +420,7 @@ def _check_rate(trial: Trial, wheel: WheelStream, params: SyncParams) -> None:
         raise TimestampError(
             trial.source, ch, f"device time not strictly increasing at sample {i + 1}"
         )
-    median_s = float(np.median(step)) * 1e-9
+    median_s = _median_int(step) * 1e-9
     rate = wheel.rate_hz
     measured = 1.0 / median_s
     if not math.isfinite(rate) or rate < params.min_rate_hz or measured < params.min_rate_hz:
@@ -455,8 +456,17 @@ def _apply(
     time from its first sample.
     """
     time_s = c + _wheel_rel_s(wheel) * (1.0 + d)
-    values = np.column_stack([wheel.forces, wheel.moments, wheel.angle_rad])
-    frame = interp_linear(marker_time, time_s, values)
+    n = marker_time.shape[0]
+    if time_s.shape[0] >= 2:  # one interpolation of each series (interp_linear, bit for bit)
+        at = _interp_at(marker_time, time_s)
+        forces, moments, angle = (
+            _interp_with(at, np.asarray(v, dtype=np.float64), n)
+            for v in (wheel.forces, wheel.moments, wheel.angle_rad)
+        )
+    else:
+        values = np.column_stack([wheel.forces, wheel.moments, wheel.angle_rad])
+        frame = interp_linear(marker_time, time_s, values)
+        forces, moments, angle = frame[:, 0:3], frame[:, 3:6], frame[:, 6]
     span = float(time_s[-1] - time_s[0])
     return WheelSync(
         side=wheel.side,
@@ -468,9 +478,9 @@ def _apply(
         forces=wheel.forces.copy(),
         moments=wheel.moments.copy(),
         angle_rad=wheel.angle_rad.copy(),
-        frame_forces=np.ascontiguousarray(frame[:, 0:3]),
-        frame_moments=np.ascontiguousarray(frame[:, 3:6]),
-        frame_angle_rad=np.ascontiguousarray(frame[:, 6]),
+        frame_forces=np.ascontiguousarray(forces),
+        frame_moments=np.ascontiguousarray(moments),
+        frame_angle_rad=np.ascontiguousarray(angle),
         rate_hz=(wheel.n_samples - 1) / span if span > 0 else float("nan"),
         notes=notes,
     )
@@ -525,11 +535,15 @@ def _by_fixed(trial: Trial, wheel: WheelStream) -> tuple[float, float]:
 
 
 def _by_recorder(
-    trial: Trial, wheel: WheelStream, params: SyncParams
+    trial: Trial,
+    wheel: WheelStream,
+    params: SyncParams,
+    fitted: tuple[float, float, float, list[str]] | None = None,
 ) -> tuple[float, float, list[str]]:
-    """Relative clock (c, d) from the recorder's log times (see the module doc)."""
-    c, d, _, notes = _recorder_fit(trial, wheel, params)
-    return c, d, notes
+    """Relative clock (c, d) from the recorder's log times (see the module doc); ``fitted``:
+    the result of :func:`_recorder_fit` when already computed."""
+    c, d, _, notes = _recorder_fit(trial, wheel, params) if fitted is None else fitted
+    return c, d, list(notes)
 
 
 def _recorder_fit(
@@ -547,7 +561,9 @@ def _recorder_fit(
     ):
         x = (dev - dev[0]) * 1e-9
         y = (log - log0) * 1e-9
-        slope, icpt, jitter, slope_se = robust_line(x, y, params.estimate_drift, params.outlier_mad)
+        slope, icpt, jitter, slope_se = _robust_line(
+            x, y, params.estimate_drift, params.outlier_mad
+        )
         if not abs(slope - 1.0) < 1e-3:
             raise TimestampError(
                 trial.source,
@@ -565,6 +581,308 @@ def _recorder_fit(
         f"wheel {jw * 1e3:.3g} ms; accuracy limited by the latency difference"
     )
     return c, d, sd_d, [note]
+
+
+# ---------------------------------------------------------------------------------------------
+# interpolation and correlation kernels (same values as pipeline.signal, fewer passes)
+# ---------------------------------------------------------------------------------------------
+
+
+def _locate(xs: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``j = clip(searchsorted(xs, q, "right") - 1, 0, S - 2)``, exactly, with ``xs[j]`` and
+    ``xs[j + 1]``, for ``q`` in ``[xs[0], xs[-1]]``.
+
+    The interval is guessed from the mean spacing of ``xs`` ((S,) strictly increasing, S >= 2)
+    and checked; a binary search only for the wrong guesses. About 3x faster than
+    ``searchsorted`` on the nearly uniform device clocks met here.
+    """
+    s = xs.shape[0]
+    first = float(xs[0])
+    span = float(xs[-1]) - first
+    if s < 3 or not span > 0:
+        j = np.clip(np.searchsorted(xs, q, side="right") - 1, 0, s - 2)
+        return j, xs[j], xs[j + 1]
+    j = np.clip((q - first) * ((s - 1) / span), 0.0, s - 2).astype(np.int64)
+    x0, x1 = xs[j], xs[j + 1]
+    wrong = (x0 > q) | ((x1 <= q) & (j < s - 2))
+    if wrong.any():
+        k = np.flatnonzero(wrong)
+        j[k] = jk = np.clip(np.searchsorted(xs, q[k], side="right") - 1, 0, s - 2)
+        x0[k], x1[k] = xs[jk], xs[jk + 1]
+    return j, x0, x1
+
+
+def _interp_at(
+    x_new: np.ndarray, x: np.ndarray
+) -> tuple[slice | np.ndarray, np.ndarray, np.ndarray]:
+    """Where :func:`pipeline.signal.interp_linear` reads: ``(inside, j, w)``.
+
+    ``x_new`` (N,) query abscissae, ``x`` (S >= 2,) strictly increasing. ``inside`` selects
+    the queries within ``[x[0], x[-1]]`` (a slice when ``x_new`` is nondecreasing, else a
+    mask); for those, in order, ``j`` is the interval and ``w`` the weight of ``y[j + 1]``.
+    """
+    inside: slice | np.ndarray
+    if bool(np.all(x_new[1:] >= x_new[:-1])):
+        inside = slice(
+            int(np.searchsorted(x_new, x[0], side="left")),
+            int(np.searchsorted(x_new, x[-1], side="right")),
+        )
+    else:
+        inside = (x_new >= x[0]) & (x_new <= x[-1])
+    q = x_new[inside]
+    j, x0, x1 = _locate(x, q)
+    return inside, j, (q - x0) / (x1 - x0)
+
+
+def _interp_with(
+    at: tuple[slice | np.ndarray, np.ndarray, np.ndarray], y: np.ndarray, n: int
+) -> np.ndarray:
+    """``interp_linear`` of ``y`` ((S,) or (S, C)) at the ``n`` queries located by
+    :func:`_interp_at`, bit for bit: NaN outside and next to a NaN sample that carries a
+    non-zero weight."""
+    inside, j, w = at
+    y0, y1 = np.take(y, j, axis=0), np.take(y, j + 1, axis=0)
+    val = y0 + (w if y.ndim == 1 else w[:, None]) * (y1 - y0)
+    # never multiply a NaN by a zero weight: the exact sample at the nodes
+    node = np.flatnonzero(w == 0.0)
+    val[node] = y0[node]
+    node = np.flatnonzero(w == 1.0)
+    val[node] = y1[node]
+    if val.shape[0] == n:
+        return val
+    out = np.empty((n,) + y.shape[1:])
+    if isinstance(inside, slice):
+        out[: inside.start] = np.nan
+        out[inside] = val
+        out[inside.stop :] = np.nan
+    else:
+        out.fill(np.nan)
+        out[inside] = val
+    return out
+
+
+def _interp(x_new: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """:func:`pipeline.signal.interp_linear`, bit for bit, in fewer passes over the data.
+
+    ``x_new`` (N,) query abscissae, ``x`` (S,) strictly increasing, ``y`` (S,) or (S, C); NaN
+    outside ``[x[0], x[-1]]`` and next to a NaN sample that carries a non-zero weight.
+    """
+    xq = np.asarray(x_new, dtype=np.float64)
+    xs = np.asarray(x, dtype=np.float64)
+    ys = np.asarray(y, dtype=np.float64)
+    if (
+        xq.ndim != 1
+        or xs.ndim != 1
+        or xs.shape[0] < 2
+        or ys.ndim not in (1, 2)
+        or ys.shape[0] != xs.shape[0]
+    ):
+        return interp_linear(xq, xs, ys)
+    return _interp_with(_interp_at(xq, xs), ys, xq.shape[0])
+
+
+def _moving_mean(y: np.ndarray, window: int) -> np.ndarray:
+    """:func:`pipeline.signal.moving_mean`, bit for bit: the same running sums, read by slices
+    instead of gathers. ``y`` (N,), NaN = missing; ``window`` samples (made odd)."""
+    a = np.asarray(y, dtype=np.float64)
+    n = a.shape[0]
+    if a.ndim != 1 or n == 0:
+        return moving_mean(y, window)
+    half = min(max(int(window), 1) // 2, n)
+    ok = np.isfinite(a)
+    c_val = np.empty(n + 1)
+    c_val[0] = 0.0
+    np.cumsum(np.where(ok, a, 0.0), out=c_val[1:])
+    c_cnt = np.empty(n + 1, dtype=np.int64)
+    c_cnt[0] = 0
+    np.cumsum(ok, out=c_cnt[1:])
+
+    def window_sums(c: np.ndarray) -> np.ndarray:
+        # c[min(i + half + 1, n)] - c[max(i - half, 0)] for every i
+        hi = np.empty(n, dtype=c.dtype)
+        e = n - half  # the i with i + half + 1 <= n
+        hi[:e] = c[half + 1 : half + 1 + e]
+        hi[e:] = c[n]
+        lo = np.empty(n, dtype=c.dtype)
+        lo[:half] = c[0]
+        lo[half:] = c[: n - half]
+        return hi - lo
+
+    cnt = window_sums(c_cnt)
+    total = window_sums(c_val)
+    return np.where(cnt > 0, total / np.maximum(cnt, 1), np.nan)
+
+
+def _select(a: np.ndarray, r0: int, r1: int) -> None:
+    """Partition ``a`` in place so that ``a[r0]`` and ``a[r1]`` (r0 <= r1) are those order
+    statistics (always two distinct ranks: NumPy 2 selects one rank several times slower)."""
+    n = a.shape[0]
+    if r0 != r1:
+        a.partition([r0, r1])
+    elif n > 1:
+        a.partition([r0 - 1, r0] if r0 > 0 else [0, 1])
+
+
+def _median_int(a: np.ndarray) -> float:
+    """``np.median`` of a 1-D int64 array (same value): by counting when its values span a
+    short range (sample intervals of a device clock), else by :func:`_median`."""
+    lo, hi = int(a.min()), int(a.max())
+    if hi - lo > 4096:
+        return _median(a.astype(np.float64))
+    counts = np.cumsum(np.bincount(a - lo))
+    n = a.shape[0]
+    h = n // 2
+    upper = lo + int(np.searchsorted(counts, h, side="right"))  # order statistic h
+    if n % 2:
+        return float(upper)
+    lower = lo + int(np.searchsorted(counts, h - 1, side="right"))
+    return (float(lower) + float(upper)) / 2.0
+
+
+def _median(a: np.ndarray) -> float:
+    """``np.median`` of a finite 1-D array, the same value; reorders ``a``.
+
+    Long arrays: the middle order statistics are selected among the values between two
+    quantiles of an evenly spaced sample (one branch-free pass counts those below, one
+    gathers those between; about 4 sample standard deviations of margin), and by a full
+    partition only when that bracket misses them.
+    """
+    n = a.shape[0]
+    h = n // 2
+    if n < 2:
+        return float(a[0])
+    r0, r1 = (h, h) if n % 2 else (h - 1, h)
+    if n >= 4096:
+        sample = a[:: n // 1024].copy()
+        m = sample.shape[0]
+        k = int(2.0 * math.sqrt(m)) + 1
+        i0, i1 = max(m // 2 - k, 0), min(m // 2 + k, m - 1)
+        _select(sample, i0, i1)
+        lo, hi = sample[i0], sample[i1]
+        below = int(np.count_nonzero(a < lo))
+        sub = np.take(a, np.flatnonzero((a >= lo) & (a <= hi)))
+        if below <= r0 and r1 - below < sub.shape[0]:
+            a, r0, r1 = sub, r0 - below, r1 - below
+    _select(a, r0, r1)
+    return float(a[r1]) if n % 2 else float((a[r0] + a[r1]) / 2.0)
+
+
+def _robust_line(
+    x: np.ndarray, y: np.ndarray, fit_slope: bool = True, outlier_mad: float = 5.0
+) -> tuple[float, float, float, float]:
+    """:func:`pipeline.signal.robust_line`, the same result bit for bit, without its repeated
+    selections and copies: statistics of an unchanged set of kept points are reused.
+
+    Returns ``slope, intercept, scale, slope_se`` (see there).
+    """
+    xs = np.asarray(x, dtype=np.float64)
+    ys = np.asarray(y, dtype=np.float64)
+    ok = np.isfinite(xs) & np.isfinite(ys)
+    if not ok.all():
+        xs, ys = xs[ok], ys[ok]
+    if xs.ndim != 1 or xs.shape[0] < 2:
+        return robust_line(x, y, fit_slope, outlier_mad)
+    x0, y0 = xs[0], ys[0]  # centre on the first point for precision (large absolute times)
+    dx, dy = xs - x0, ys - y0
+    keep: np.ndarray | None = None  # None: every point
+    slope = 1.0
+    sxx = 0.0
+    stale = False  # whether keep changed after the last statistics
+    for _ in range(2):
+        kdx = dx if keep is None else dx[keep]
+        if fit_slope:
+            kdy = dy if keep is None else dy[keep]
+            mx, my = kdx.mean(), kdy.mean()
+            cx = kdx - mx
+            sxx = np.sum(cx**2)
+            slope = float(np.sum(cx * (kdy - my)) / sxx) if sxx > 0 else 1.0
+        res = dy - slope * dx
+        kres = res.copy() if keep is None else res[keep]
+        med = _median(kres)
+        scale = 1.4826 * _median(np.abs(kres - med))
+        stale = False
+        new_keep = np.abs(res - med) <= outlier_mad * max(scale, 1e-12)
+        same = bool(new_keep.all()) if keep is None else np.array_equal(new_keep, keep)
+        if new_keep.sum() < 2 or same:
+            break
+        keep, stale = new_keep, True
+    if stale:  # the last round changed the kept points: their statistics afresh
+        kres = res[keep]
+        med = _median(kres)
+        scale = 1.4826 * _median(np.abs(kres - med))
+        if fit_slope:
+            kdx = dx[keep]
+            sxx = np.sum((kdx - kdx.mean()) ** 2)
+    intercept = float(y0 + med - slope * x0)
+    slope_se = 0.0
+    if fit_slope:
+        slope_se = float(scale) / math.sqrt(float(sxx)) if sxx > 0 else math.inf
+    return slope, intercept, float(scale), slope_se
+
+
+def _xcorr(
+    x: np.ndarray, y: np.ndarray, lag_min: int, lag_max: int, min_overlap: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`pipeline.signal.masked_xcorr` (same definition and result up to rounding).
+
+    ``x`` is cut to the span that the lags ``lag_min..lag_max`` reach and only those lags are
+    formed, so the FFTs are about half as long; and when each signal is finite on a single
+    block (no gaps, the usual case) only the ``x y`` sums need a correlation, the others are
+    running sums over the overlap of the blocks (3 FFTs instead of 12).
+    """
+    a_full = np.asarray(x, dtype=np.float64)
+    b = np.asarray(y, dtype=np.float64)
+    n, m = a_full.shape[0], b.shape[0]
+    h = int(lag_max) - int(lag_min)
+    if h < 0 or m == 0:
+        return masked_xcorr(a_full, b, lag_min, lag_max, min_overlap)
+    a = np.full(m + h, np.nan)  # a[u] = x[u + lag_min]
+    s0, s1 = max(0, -int(lag_min)), min(m + h, n - int(lag_min))
+    if s1 > s0:
+        a[s0:s1] = a_full[s0 + lag_min : s1 + lag_min]
+    ma, mb = np.isfinite(a), np.isfinite(b)
+    a0, b0 = np.where(ma, a, 0.0), np.where(mb, b, 0.0)
+    size = 1 << int(np.ceil(np.log2(max(m + h, 2))))  # no wrap-around: i + lag < m + h
+    ia, ib = np.flatnonzero(ma), np.flatnonzero(mb)
+    if ia.size and ib.size and ia[-1] - ia[0] == ia.size - 1 and ib[-1] - ib[0] == ib.size - 1:
+        # each signal finite on one block (no gap): the masked sums other than x y are
+        # running sums over the overlap of the two blocks, so one correlation suffices
+        prod = np.fft.rfft(a0, size) * np.conj(np.fft.rfft(b0, size))
+        sxy = np.fft.irfft(prod, size)[: h + 1]
+        shift = np.arange(h + 1)
+        first = np.maximum(ib[0], ia[0] - shift)  # overlap: first <= i < last
+        last = np.minimum(ib[-1] + 1, ia[-1] + 1 - shift)
+        none = last <= first
+        first[none] = last[none] = 0
+        cnt = (last - first).astype(np.float64)
+
+        def window(v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+            # sums of v and v^2 over [lo, hi), from running sums
+            run = np.zeros((2, v.shape[0] + 1))
+            np.cumsum(v, out=run[0, 1:])
+            np.cumsum(v * v, out=run[1, 1:])
+            return run[:, hi] - run[:, lo]
+
+        sx, sxx = window(a0, first + shift, last + shift)
+        sy, syy = window(b0, first, last)
+    else:
+        fa = np.fft.rfft(np.stack([a0, a0 * a0, ma.astype(np.float64)]), size)
+        fb = np.conj(np.fft.rfft(np.stack([b0, b0 * b0, mb.astype(np.float64)]), size))
+        # all six correlations in one inverse transform: x y, x 1, 1 y, x^2 1, 1 y^2, 1 1
+        prod = np.empty((6, fa.shape[1]), dtype=fa.dtype)
+        for row, (i, j) in enumerate(((0, 0), (0, 2), (2, 0), (1, 2), (2, 1), (2, 2))):
+            np.multiply(fa[i], fb[j], out=prod[row])
+        sxy, sx, sy, sxx, syy, cnt = np.fft.irfft(prod, size)[:, : h + 1]
+        cnt = np.rint(cnt)
+    lags = np.arange(int(lag_min), int(lag_max) + 1, dtype=np.int64)
+    valid = (lags > -m) & (lags < n)
+    num = cnt * sxy - sx * sy
+    vx = cnt * sxx - sx**2
+    vy = cnt * syy - sy**2
+    good = valid & (cnt >= min_overlap) & (vx > 0) & (vy > 0)
+    r = np.full(lags.shape[0], np.nan)
+    r[good] = num[good] / np.sqrt(vx[good] * vy[good])
+    return lags, np.clip(r, -1.0, 1.0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -586,72 +904,159 @@ def _subsample(ok: np.ndarray, n_max: int) -> np.ndarray:
     return idx
 
 
-def _reference(obs: np.ndarray, given: dict, labels: list[str]) -> np.ndarray:
-    """Cluster reference (K, 3): the stored one, else from up to 200 fully visible frames."""
-    if given and all(lab in given for lab in labels):
-        return np.asarray([given[lab] for lab in labels], dtype=np.float64)
-    full = np.all(np.isfinite(obs), axis=(1, 2))
-    return reference_from_frames(obs[_subsample(full, 200)])
+_WHEEL_CENTRES = ("wheel_centre_left", "wheel_centre_right")
+
+
+class _Block:
+    """Positions (N, U, 3) of every marker the wheel-angle sync reads (wheelchair clusters,
+    wheel centres, wheel clusters), gathered in one pass over the marker stream."""
+
+    def __init__(self, markers: MarkerStream, mapping: MarkerMapping) -> None:
+        wanted: list[str] = []
+        for cluster in mapping.clusters:
+            if any(n in cluster.landmarks for n in _WHEEL_CENTRES):
+                wanted += cluster.markers
+        wanted += [lab for n in _WHEEL_CENTRES if (lab := mapping.label(n)) is not None]
+        for side in SIDES:
+            wanted += mapping.wheels.get(side, ())
+        self.labels = [lab for lab in dict.fromkeys(wanted) if lab in markers.labels]
+        self._col = {lab: i for i, lab in enumerate(self.labels)}
+        self._markers = markers
+        self.pos = np.take(markers.positions, [markers.index(lab) for lab in self.labels], axis=1)
+        self._seen: np.ndarray | None = None
+
+    def seen(self, labels: list[str]) -> np.ndarray:
+        """(K, N) True where all 3 coordinates of a marker of ``labels`` are finite."""
+        if not all(lab in self._col for lab in labels):
+            fin = np.isfinite(self.get(labels))
+            return (fin[..., 0] & fin[..., 1] & fin[..., 2]).T
+        if self._seen is None:
+            fin = np.isfinite(self.pos)
+            self._seen = np.ascontiguousarray((fin[..., 0] & fin[..., 1] & fin[..., 2]).T)
+        return self._seen[[self._col[lab] for lab in labels]]
+
+    def get(self, labels: list[str]) -> np.ndarray:
+        """(N, K, 3) positions of ``labels`` (a view when they are adjacent in the block)."""
+        if not all(lab in self._col for lab in labels):
+            mk = self._markers
+            return np.take(mk.positions, [mk.index(lab) for lab in labels], axis=1)
+        cols = [self._col[lab] for lab in labels]
+        if cols == list(range(cols[0], cols[0] + len(cols))):
+            return self.pos[:, cols[0] : cols[0] + len(cols)]
+        return np.take(self.pos, cols, axis=1)
+
+
+def _block(markers: MarkerStream, mapping: MarkerMapping, cache: dict[Any, Any]) -> _Block:
+    """The :class:`_Block` of the trial, made once (``cache["block"]``)."""
+    if "block" not in cache:
+        cache["block"] = _Block(markers, mapping)
+    return cache["block"]
+
+
+def _all_seen(seen: np.ndarray) -> np.ndarray:
+    """(N,) True where every one of the K (few) markers of (K, N) ``seen`` is seen."""
+    full = seen[0].copy()
+    for k in range(1, seen.shape[0]):
+        full &= seen[k]
+    return full
 
 
 def _chair_rotation(
-    markers: MarkerStream, cluster: Cluster, decimate: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """Wheelchair rotation (N, 3, 3) per frame, fitted on every ``decimate``-th frame.
+    markers: MarkerStream, cluster: Cluster, decimate: int, block: _Block
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray], np.ndarray] | None:
+    """Wheelchair rotation per frame, fitted on every ``decimate``-th frame.
 
     The chair turns slowly, so the rotation is fitted on a decimated set of frames and
     interpolated element-wise in between (error ~ (rotation step)^2 / 8, negligible at
-    30 Hz); frames farther than 0.25 s from a fitted frame are NaN. Also returns the fitted
-    (R, t) at the decimated frames and their indices, for the landmark calibration.
+    30 Hz); frames farther than 0.25 s from a fitted frame are NaN. Returns the rotations as
+    a (9, N) component-major array (``R[a, b] = rc[3 a + b]``), the fitted (R, t) at the
+    decimated frames and their indices (for the landmark calibration).
     """
     present = [lab for lab in cluster.markers if lab in markers.labels]
     if len(present) < 3:
         return None
-    obs = markers.positions[:, [markers.index(lab) for lab in present], :]
-    ref = _reference(obs, dict(cluster.reference), present)
+    obs = block.get(present)
+    given = dict(cluster.reference)
+    if given and all(lab in given for lab in present):
+        ref = np.asarray([given[lab] for lab in present], dtype=np.float64)
+    else:  # from up to 200 fully visible frames
+        full = _all_seen(block.seen(present))
+        ref = reference_from_frames(obs[_subsample(full, 200)])
     if not np.all(np.isfinite(ref)):
         return None
     n = obs.shape[0]
-    idx = np.unique(np.concatenate([np.arange(0, n, decimate), [n - 1]]))
+    idx = np.arange(0, n, decimate)
+    if idx.size == 0 or idx[-1] != n - 1:
+        idx = np.append(idx, n - 1)
     rot, trans, _ = fit_rigid(ref, obs[idx])
     good = np.isfinite(rot[:, 0, 0])
     if not good.any():
         return None
     t = markers.time_s()
-    tf = t[idx[good]]
-    full = interp_linear(t, tf, rot[good].reshape(-1, 9)).reshape(n, 3, 3)
-    if tf.size > 1:  # no interpolation across long gaps of the fit
-        j = np.clip(np.searchsorted(tf, t, side="right") - 1, 0, tf.size - 2)
-        full[(tf[j + 1] - tf[j]) > 0.25] = np.nan
-    return full, (rot[good], trans[good]), idx[good]
+    if not good.all():
+        rot, trans, idx = rot[good], trans[good], idx[good]
+    tf = t[idx]
+    rows = rot.reshape(-1, 9)
+    if tf.size < 2:
+        rc = np.ascontiguousarray(interp_linear(t, tf, rows).T)
+        return rc, (rot, trans), idx
+    # interp_linear(t, tf, rows), transposed, with the same arithmetic (the rotations are
+    # finite, so at the fitted frames y0 + 0 * (y1 - y0) is y0 itself: no node fix-up)
+    comp = np.ascontiguousarray(rows.T)  # (9, F)
+    inside = (t >= tf[0]) & (t <= tf[-1])
+    every = bool(inside.all())
+    q = t if every else t[inside]
+    j, x0, x1 = _locate(tf, q)
+    dt = x1 - x0
+    w = (q - x0) / dt
+    y0, y1 = np.take(comp, j, axis=1), np.take(comp, j + 1, axis=1)
+    val = y0 + w * (y1 - y0)
+    node = np.flatnonzero(w == 1.0)
+    val[:, node] = y1[:, node]
+    val[:, dt > 0.25] = np.nan  # no interpolation across long gaps of the fit
+    if every:
+        rc = val
+    else:
+        rc = np.full((9, n), np.nan)
+        rc[:, inside] = val
+    return rc, (rot, trans), idx
 
 
 def _chair(
-    markers: MarkerStream, mapping: MarkerMapping
+    markers: MarkerStream, mapping: MarkerMapping, cache: dict[Any, Any]
 ) -> tuple[np.ndarray, np.ndarray | None] | None:
-    """(R_chair (N, 3, 3), mediolateral axis in the chair frame (3,) or None), or None."""
-    names = ("wheel_centre_left", "wheel_centre_right")
+    """(R_chair as (9, N) components, see :func:`_chair_rotation`; mediolateral axis in the
+    chair frame (3,) or None), or None. ``cache`` may hold the trial's :class:`_Block`."""
+    names = _WHEEL_CENTRES
     decimate = max(1, int(round(markers.rate_hz / 30.0))) if markers.rate_hz > 0 else 1
+    block = _block(markers, mapping, cache)
     for cluster in mapping.clusters:
         if not any(n in cluster.landmarks for n in names):
             continue
-        fitted = _chair_rotation(markers, cluster, decimate)
+        fitted = _chair_rotation(markers, cluster, decimate, block)
         if fitted is None:
             continue
         full, (rot, trans), at = fitted
-        local = {}
-        for n in names:
-            if n in cluster.calibration:
-                local[n] = np.asarray(cluster.calibration[n], dtype=np.float64)
-                continue
-            label = mapping.label(n)
-            if label is None or label not in markers.labels:
-                continue
-            p = markers.get(label)[at]
-            loc = np.einsum("nji,nj->ni", rot, p - trans)  # R^T (p - t)
-            ok = np.all(np.isfinite(loc), axis=1)
-            if ok.any():
-                local[n] = np.median(loc[ok], axis=0)
+        local = {
+            n: np.asarray(cluster.calibration[n], dtype=np.float64)
+            for n in names
+            if n in cluster.calibration
+        }
+        todo = [
+            (n, label)
+            for n in names
+            if n not in local
+            and (label := mapping.label(n)) is not None
+            and label in markers.labels
+        ]
+        if todo:  # median position in the chair frame over the fitted frames
+            p = block.get([label for _, label in todo])[at]  # (F, L, 3)
+            loc = np.einsum("nji,nkj->nki", rot, p - trans[:, None, :])  # R^T (p - t)
+            ok = np.isfinite(loc).all(axis=2)
+            for i, (n, _) in enumerate(todo):
+                if ok[:, i].any():
+                    seen = loc[ok[:, i], i]
+                    local[n] = np.array([_median(seen[:, c].copy()) for c in range(3)])
         axis = None
         if len(local) == 2:
             axis = _unit(local["wheel_centre_right"] - local["wheel_centre_left"])
@@ -667,6 +1072,9 @@ def _lab_axis(markers: MarkerStream, mapping: MarkerMapping) -> np.ndarray | Non
     v = _unit(markers.get(right) - markers.get(left))
     ok = np.all(np.isfinite(v), axis=1)
     return _unit(np.median(v[ok], axis=0)) if ok.any() else None
+
+
+_NO_CHAIR_YET = object()
 
 
 def mocap_wheel_angle(
@@ -724,32 +1132,49 @@ def mocap_wheel_angle(
     >>> bool(np.allclose(np.abs(step), 6.0 / 49))
     True
     """
+    return _wheel_angle(markers, mapping, side, file, {})
+
+
+def _wheel_angle(
+    markers: MarkerStream, mapping: MarkerMapping, side: str, file: str, cache: dict[Any, Any]
+) -> tuple[np.ndarray, tuple[str, ...]]:
+    """:func:`mocap_wheel_angle`; the wheelchair rotation is taken from (or stored in)
+    ``cache["chair"]``, so that both wheels of a trial share it."""
     wanted = tuple(mapping.wheels.get(side, ()))
     labels = [lab for lab in wanted if lab in markers.labels]
     if len(labels) < 3:
         missing = [lab for lab in wanted if lab not in markers.labels] or ["3 wheel markers"]
         raise MappingError(file, missing, f"the wheel-angle sync of the {side} wheel")
     notes: list[str] = []
-    chair = _chair(markers, mapping)
-    lab = markers.positions[:, [markers.index(x) for x in labels], :]
+    chair = cache.get("chair", _NO_CHAIR_YET)
+    if chair is _NO_CHAIR_YET:
+        chair = cache["chair"] = _chair(markers, mapping, cache)
+    lab = _block(markers, mapping, cache).get(labels)
+    q = np.empty((3, lab.shape[1], lab.shape[0]))  # wheel markers in the chair frame (3, K, N)
     if chair is not None:
-        r_chair, hint = chair
-        # rotation only: R^T p, component by component (cheaper than einsum here)
-        q = (
-            r_chair[:, None, 0, :] * lab[..., 0:1]
-            + r_chair[:, None, 1, :] * lab[..., 1:2]
-            + r_chair[:, None, 2, :] * lab[..., 2:3]
-        )
+        rc, hint = chair
+        lx, ly, lz = np.ascontiguousarray(lab.transpose(2, 1, 0))  # (K, N) each
+        # R^T p: the same products and sums, in the same order, as R^T @ p
+        q[0] = rc[0] * lx + rc[3] * ly + rc[6] * lz
+        q[1] = rc[1] * lx + rc[4] * ly + rc[7] * lz
+        q[2] = rc[2] * lx + rc[5] * ly + rc[8] * lz
     else:
-        q, hint = lab, _lab_axis(markers, mapping)
+        q[:] = lab.transpose(2, 1, 0)
+        hint = _lab_axis(markers, mapping)
         notes.append("no wheelchair cluster: wheel angle taken relative to the laboratory")
-    ref = _reference(q, {}, labels)
+    fin = np.isfinite(q)
+    seen = fin[0] & fin[1] & fin[2]  # (K, N)
+    full = _all_seen(seen)
+
+    def frames(idx: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(q[:, :, idx].transpose(2, 1, 0))  # (n, K, 3)
+
+    ref = reference_from_frames(frames(_subsample(full, 200)))
     if not np.all(np.isfinite(ref)):
         raise DataQualityError(
             file, "/markers", f"the {side} wheel cluster {labels} is never fully seen"
         )
-    full = np.all(np.isfinite(q), axis=(1, 2))
-    rot, _, _ = fit_rigid(ref, q[_subsample(full, 400)])
+    rot, _, _ = fit_rigid(ref, frames(_subsample(full, 400)))
     rot = rot[np.isfinite(rot[:, 0, 0])]
     axle = None
     if rot.shape[0] >= 3:
@@ -768,33 +1193,55 @@ def mocap_wheel_angle(
     elif hint is not None and float(axle @ hint) < 0:
         axle = -axle
     axle = _unit(axle)
-    # planar Procrustes about the axle, visible markers only
-    seen = np.all(np.isfinite(q), axis=2)  # (N, K)
-    w = seen.astype(np.float64)
-    count = w.sum(axis=1)
-    safe = np.maximum(count, 1.0)
-    # explicit x, y, z components: (N, K) arrays, no einsum/cross overhead
-    ax, ay, az = (float(v) for v in axle)
+    return _planar_angle(q, seen, ref, axle), tuple(notes)
+
+
+def _planar_angle(q: np.ndarray, seen: np.ndarray, ref: np.ndarray, axle: np.ndarray) -> np.ndarray:
+    """(N,) rotation (rad) about the unit ``axle`` of the seen markers of ``q`` ((3, K, N),
+    coordinate-major; ``seen`` (K, N)) relative to ``ref`` (K, 3): planar Procrustes per frame.
+
+    With ``r_k`` the reference markers projected on the plane normal to the axle and centred
+    on the seen ones, the angle is ``atan2(sum_k (axle x r_k) . q_k, sum_k r_k . q_k)``: the
+    centring of ``q`` and its projection drop out of both sums, and ``r_k`` depends only on
+    which markers are seen, so the per-frame work is two dot products per marker. NaN where
+    fewer than 2 markers, or less than 2 cm of lever arm about the axle, are seen.
+    """
+    n_lab, n = seen.shape
+    theta = np.full(n, np.nan)
+    pattern = seen[0].astype(np.int64)
+    for k in range(1, n_lab):
+        pattern |= seen[k].astype(np.int64) << k
+    if n_lab <= 16:
+        counts = np.bincount(pattern, minlength=1)
+        patterns = np.flatnonzero(counts)
+        counts = counts[patterns]
+    else:
+        patterns, counts = np.unique(pattern, return_counts=True)
     refp = ref - np.outer(ref @ axle, axle)
-    obs = np.where(seen[..., None], q, 0.0)
-    ox, oy, oz = obs[..., 0], obs[..., 1], obs[..., 2]
-    along = ox * ax + oy * ay + oz * az
-    ox, oy, oz = ox - along * ax, oy - along * ay, oz - along * az
-    c_ref = (w @ refp) / safe[:, None]
-    ox = (ox - ((w * ox).sum(axis=1) / safe)[:, None]) * w
-    oy = (oy - ((w * oy).sum(axis=1) / safe)[:, None]) * w
-    oz = (oz - ((w * oz).sum(axis=1) / safe)[:, None]) * w
-    rx = (refp[None, :, 0] - c_ref[:, None, 0]) * w
-    ry = (refp[None, :, 1] - c_ref[:, None, 1]) * w
-    rz = (refp[None, :, 2] - c_ref[:, None, 2]) * w
-    dot = (rx * ox + ry * oy + rz * oz).sum(axis=1)
-    crs = ((ry * oz - rz * oy) * ax + (rz * ox - rx * oz) * ay + (rx * oy - ry * ox) * az).sum(
-        axis=1
-    )
-    lever = (rx * rx + ry * ry + rz * rz).sum(axis=1)
-    theta = np.arctan2(crs, dot)
-    theta[(count < 2) | (lever < 0.02**2)] = np.nan
-    return theta, tuple(notes)
+    for pat, count in zip(patterns.tolist(), counts.tolist(), strict=True):
+        ks = [k for k in range(n_lab) if (pat >> k) & 1]
+        if len(ks) < 2:
+            continue
+        r = refp[ks] - refp[ks].mean(axis=0)  # (k, 3), centred, in the plane
+        if float(np.sum(r * r)) < 0.02**2:
+            continue
+        v = np.cross(axle, r)
+        # the majority pattern on every frame (no gather), the others on their frames
+        rows = None if 2 * count > n else np.flatnonzero(pattern == pat)
+        dot = crs = 0.0
+        for a, k in enumerate(ks):
+            for c in range(3):
+                x = q[c, k] if rows is None else q[c, k, rows]
+                dot = x * r[a, c] if a == c == 0 else dot + x * r[a, c]
+                crs = x * v[a, c] if a == c == 0 else crs + x * v[a, c]
+        ang = np.arctan2(crs, dot)
+        if rows is not None:
+            theta[rows] = ang
+        elif count == n:
+            theta = ang
+        else:
+            np.copyto(theta, ang, where=pattern == pat)
+    return theta
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -802,14 +1249,23 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 
 def _by_wheel_angle(
-    trial: Trial, mapping: MarkerMapping, wheel: WheelStream, params: SyncParams
+    trial: Trial,
+    mapping: MarkerMapping,
+    wheel: WheelStream,
+    params: SyncParams,
+    cache: dict[Any, Any] | None = None,
 ) -> tuple[float, float, float, list[str]]:
-    """Relative clock (c, d), quality and notes by matching the wheel angles."""
+    """Relative clock (c, d), quality and notes by matching the wheel angles.
+
+    ``cache`` shares the wheelchair rotation between the wheels of a trial and keeps the
+    recorder fit of this wheel (``cache[("recorder", side)]``) for a fallback.
+    """
+    cache = {} if cache is None else cache
     mk = trial.markers
     if mk.n_frames < 16:
         raise _Impossible(f"only {mk.n_frames} marker frame(s)")
     try:
-        theta, more = mocap_wheel_angle(mk, mapping, wheel.side, trial.source)
+        theta, more = _wheel_angle(mk, mapping, wheel.side, trial.source, cache)
     except InputError as exc:
         raise _Impossible(exc.problem) from None
     notes = list(more)
@@ -818,7 +1274,9 @@ def _by_wheel_angle(
     aw = wheel.angle_rad
     # -- prior from the recorder ---------------------------------------------------------
     try:
-        c0, d0, sd_d0, _ = _recorder_fit(trial, wheel, params)
+        rec = _recorder_fit(trial, wheel, params)
+        cache["recorder", wheel.side] = rec
+        c0, d0, sd_d0, _ = rec
     except TimestampError:
         c0, d0, sd_d0 = 0.0, 0.0, math.inf
         notes.append("log times unusable: offset searched around 'both streams start together'")
@@ -829,12 +1287,14 @@ def _by_wheel_angle(
     nominal = 1.0 / mk.rate_hz if mk.rate_hz > 0 else float(np.median(dt_m))
     pair &= dt_m < 1.5 * nominal
     with np.errstate(invalid="ignore", divide="ignore"):
-        wm = np.where(pair, _wrap(np.diff(theta)) / dt_m, np.nan)
-        ww = np.diff(aw) / np.diff(tw)
+        dtheta = _wrap(np.diff(theta))
+        wm = np.where(pair, dtheta / dt_m, np.nan)
+        dt_w = np.diff(tw)
+        ww = np.diff(aw) / dt_w
     tm_mid = 0.5 * (tm[1:] + tm[:-1])
     tw_mid = 0.5 * (tw[1:] + tw[:-1])
     moving = np.abs(ww) > params.still_rad_s
-    moving_s = float(np.sum(np.diff(tw)[moving & np.isfinite(ww)]))
+    moving_s = float(np.sum(dt_w[moving & np.isfinite(ww)]))
     if moving_s < params.min_moving_s:
         raise _Impossible(f"the wheel moves for only {moving_s:.3g} s")
     if np.sum(pair) < 16:
@@ -843,14 +1303,14 @@ def _by_wheel_angle(
     step = nominal
     grid_m = np.arange(0.0, tm[-1] + step / 2, step)
     grid_w = np.arange(0.0, tw[-1] + step / 2, step)
-    xm = interp_linear(grid_m, tm_mid, wm)
-    xw = interp_linear(grid_w, tw_mid, ww)
+    xm = _interp(grid_m, tm_mid, wm)
+    xw = _interp(grid_w, tw_mid, ww)
     win = max(int(round(params.highpass_s / step)), 3)
-    xm = xm - moving_mean(xm, win)
-    xw = xw - moving_mean(xw, win)
+    xm = xm - _moving_mean(xm, win)
+    xw = xw - _moving_mean(xw, win)
     lo = int(math.floor((c0 - params.max_offset_s) / step))
     hi = int(math.ceil((c0 + params.max_offset_s) / step))
-    lags, r = masked_xcorr(xm, xw, lo, hi, min_overlap=max(16, int(params.min_moving_s / step)))
+    lags, r = _xcorr(xm, xw, lo, hi, min_overlap=max(16, int(params.min_moving_s / step)))
     if not np.isfinite(r).any():
         raise _Impossible("the streams do not overlap within the offset search range")
     k = int(np.nanargmax(np.abs(r)))
@@ -859,12 +1319,12 @@ def _by_wheel_angle(
     if sign < 0:
         notes.append("encoder angle = -(mocap angle about the axle): opposite sign conventions")
     # -- refinement: least squares of (c, d) on the angle residual -----------------------
-    unwrapped = np.concatenate([[0.0], np.cumsum(np.where(pair, _wrap(np.diff(theta)), 0.0))])
+    unwrapped = np.concatenate([[0.0], np.cumsum(np.where(pair, dtheta, 0.0))])
     first = seen & ~np.concatenate([[False], pair])  # a new run also starts after a gap
     run_id = np.where(seen, np.cumsum(first) - 1, -1)
     span_moving = _moving_span(tw_mid, moving)
     fit_drift = params.estimate_drift and span_moving >= params.min_drift_span_s
-    y = sign * unwrapped
+    model = _AngleModel(sign * unwrapped, tm, run_id, tw, aw, slope=ww)
     keep = seen.copy()
     d = 0.0
     if params.estimate_drift and not fit_drift:
@@ -873,8 +1333,7 @@ def _by_wheel_angle(
             f"moving span {span_moving:.3g} s < {params.min_drift_span_s:g} s: "
             f"drift taken from the recorder ({d0 * 1e6:.4g} ppm)"
         )
-    fit = _refine(y, tm, keep, run_id, tw, aw, c, d, fit_drift, c0, params)
-    c, d, sd_d, rejected = fit
+    c, d, sd_d, rejected = _refine(model, keep, c, d, fit_drift, c0, params)
     if rejected:
         notes.append(f"{rejected} outlier frame(s) rejected in the angle fit")
     if fit_drift and math.isfinite(sd_d0):
@@ -885,10 +1344,10 @@ def _by_wheel_angle(
             f"drift: wheel-angle {d * 1e6:.4g} +/- {sd_d * 1e6:.2g} ppm, recorder "
             f"{d0 * 1e6:.4g} +/- {sd_d0 * 1e6:.2g} ppm, combined {d_comb * 1e6:.4g} ppm"
         )
-        c, d, _, _ = _refine(y, tm, keep, run_id, tw, aw, c, d_comb, False, c0, params)
+        c, d, _, _ = _refine(model, keep, c, d_comb, False, c0, params)
     # -- quality: velocity correlation over the moving frames ----------------------------
     tau_mid = (tm_mid - c) / (1.0 + d)
-    ww_at = interp_linear(tau_mid, tw_mid, ww)
+    ww_at = _interp(tau_mid, tw_mid, ww)
     both = np.isfinite(wm) & np.isfinite(ww_at) & (np.abs(ww_at) > params.still_rad_s)
     quality = 0.0
     if both.sum() >= 16:
@@ -906,12 +1365,8 @@ def _by_wheel_angle(
 
 
 def _refine(
-    y: np.ndarray,
-    tm: np.ndarray,
+    model: _AngleModel,
     keep: np.ndarray,
-    run_id: np.ndarray,
-    tw: np.ndarray,
-    aw: np.ndarray,
     c: float,
     d: float,
     fit_drift: bool,
@@ -929,10 +1384,12 @@ def _refine(
     sd_d = math.inf
     for rejection in range(2):
         for _ in range(30):
-            res, jac, used = _residual(y, tm, keep, run_id, tw, aw, c, d, fit_drift)
-            if used.sum() < 16:
+            rows, idx = model.residual(keep, c, d, fit_drift)
+            if idx.shape[0] < 16:
                 raise _Impossible("too few matched frames after alignment")
-            delta = _lstsq_small(jac, -res)
+            jac, res = rows[:-1], rows[-1]
+            gram = _gram(rows)
+            delta = _solve_small(gram[:-1, :-1], -gram[:-1, -1])
             c += float(delta[0])
             if fit_drift:
                 d += float(delta[1]) * 1e-6
@@ -940,36 +1397,44 @@ def _refine(
                 break
             if abs(c - c0) > params.max_offset_s + 1.0:
                 raise _Impossible("the offset refinement diverged")
-        res, jac, used = _residual(y, tm, keep, run_id, tw, aw, c, d, fit_drift)
+        # the residual at the updated (c, d) without a new evaluation: the model is linear in
+        # c, and in d to first order, while no frame crosses an encoder sample (a last step
+        # below 1 ns moves the residual by ~1e-8 rad at most, against a ~1e-3 rad spread)
+        res = res + np.einsum("i,in->n", delta, jac)
         if rejection == 0:
-            med = np.median(res)
-            scale = 1.4826 * np.median(np.abs(res - med))
-            bad = np.zeros_like(keep)
-            bad[np.flatnonzero(used)] = np.abs(res - med) > params.outlier_mad * max(scale, 1e-9)
+            med = _median(res.copy())
+            scale = 1.4826 * _median(np.abs(res - med))
+            bad = np.abs(res - med) > params.outlier_mad * max(scale, 1e-9)
             if not bad.any():
                 break
-            keep &= ~bad
+            keep[idx[bad]] = False
             rejected = int(bad.sum())
     if fit_drift:
-        n_runs = np.unique(run_id[used]).size
-        dof = max(int(used.sum()) - n_runs - jac.shape[1], 1)
+        dof = max(int(idx.shape[0]) - model.n_runs - jac.shape[0], 1)
         sigma2 = float(np.einsum("i,i->", res, res)) / dof
         try:
-            cov = np.linalg.inv(np.einsum("ni,nj->ij", jac, jac)) * sigma2
+            cov = np.linalg.inv(gram[:-1, :-1]) * sigma2
             sd_d = math.sqrt(max(float(cov[1, 1]), 0.0)) * 1e-6
         except np.linalg.LinAlgError:
             sd_d = math.inf
     return c, d, sd_d, rejected
 
 
-def _lstsq_small(jac: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """Least-squares solution of ``jac @ x = rhs`` for a tall (n, k<=2) ``jac``.
+def _gram(rows: np.ndarray) -> np.ndarray:
+    """``A A^T`` (k, k) of a (k, n) array: an einsum over the n frames (no threaded BLAS)."""
+    return np.einsum("in,jn->ij", rows, rows)
 
-    Through the k x k normal equations (einsum sums, no threaded BLAS call on the n rows),
-    solved by ``lstsq`` so a rank-deficient system still gets the minimum-norm answer.
-    """
-    ata = np.einsum("ni,nj->ij", jac, jac)
-    atb = np.einsum("ni,n->i", jac, rhs)
+
+def _solve_small(ata: np.ndarray, atb: np.ndarray) -> np.ndarray:
+    """Solution of the k x k (k <= 2) normal equations ``ata @ x = atb``: in closed form when
+    well conditioned, else by ``lstsq`` (the minimum-norm answer of a rank-deficient system)."""
+    if ata.shape == (1, 1) and ata[0, 0] > 0:
+        return atb / ata[0, 0]
+    if ata.shape == (2, 2):
+        (a, b), (_, e) = ata
+        det = a * e - b * b
+        if det > 1e-12 * a * e:
+            return np.array([e * atb[0] - b * atb[1], a * atb[1] - b * atb[0]]) / det
     return np.linalg.lstsq(ata, atb, rcond=None)[0]
 
 
@@ -978,48 +1443,118 @@ def _moving_span(t: np.ndarray, moving: np.ndarray) -> float:
     return float(t[idx[-1]] - t[idx[0]]) if idx.size else 0.0
 
 
-def _residual(
-    y: np.ndarray,
-    tm: np.ndarray,
-    keep: np.ndarray,
-    run_id: np.ndarray,
-    tw: np.ndarray,
-    aw: np.ndarray,
-    c: float,
-    d: float,
-    fit_drift: bool,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Angle residual demeaned per run of visible frames, its Jacobian and the used mask.
+class _AngleModel:
+    """The angle residual of the refinement, for any (c, d) and set of kept frames.
 
-    Model: ``y(t) = aw(tau) + k_run`` with ``tau = (t - c) / (1 + d)``. Jacobian columns:
-    d r / d c (s^-1 ... rad/s) and d r / d drift_ppm.
+    Model: ``y(t) = aw(tau) + k_run`` with ``tau = (t - c) / (1 + d)``, ``aw`` the encoder angle
+    interpolated linearly, and one free constant per run of visible frames. What does not
+    change between evaluations (the slope of each encoder interval; the runs of the frames
+    used, while that set stays the same) is computed once.
+
+    Parameters
+    ----------
+    y
+        (N,) mocap wheel angle (rad), unwrapped within each run, sign matched to the encoder.
+    tm
+        (N,) marker frame times (s from the first frame).
+    run_id
+        (N,) run of visible frames of each frame (nondecreasing; -1 where not seen).
+    tw, aw
+        (S,) wheel sample times (s from the first sample, wheel clock) and encoder angle (rad).
+    slope
+        (S - 1,) ``diff(aw) / diff(tw)`` (rad/s) if already computed.
     """
-    tau = (tm - c) / (1.0 + d)
-    inside = keep & (tau >= tw[0]) & (tau <= tw[-1])
-    idx = np.flatnonzero(inside)
-    tq = tau[idx]
-    j = np.clip(np.searchsorted(tw, tq, side="right") - 1, 0, tw.shape[0] - 2)
-    slope = (aw[j + 1] - aw[j]) / (tw[j + 1] - tw[j])
-    model = aw[j] + slope * (tq - tw[j])
-    # smoother derivative for the Jacobian: central difference of neighbouring intervals
-    omega = slope
-    res = y[idx] - model
-    cols = [omega / (1.0 + d)]
-    if fit_drift:
-        cols.append(omega * tq / (1.0 + d) * 1e-6)
-    jac = np.column_stack(cols)
-    groups = run_id[idx]  # nondecreasing: idx is sorted and run ids grow along the frames
-    inv = np.zeros(groups.shape[0], dtype=np.int64)
-    if groups.shape[0] > 1:
-        np.cumsum(groups[1:] != groups[:-1], out=inv[1:])
-    counts = np.bincount(inv)
 
-    def demean(v: np.ndarray) -> np.ndarray:
-        sums = np.bincount(inv, weights=v)
-        return v - (sums / counts)[inv]
+    def __init__(
+        self,
+        y: np.ndarray,
+        tm: np.ndarray,
+        run_id: np.ndarray,
+        tw: np.ndarray,
+        aw: np.ndarray,
+        slope: np.ndarray | None = None,
+    ) -> None:
+        self.y, self.tm, self.run_id, self.tw, self.aw = y, tm, run_id, tw, aw
+        # rad/s of each encoder interval
+        self.slope = np.diff(aw) / np.diff(tw) if slope is None else slope
+        # with increasing frame times the frames within the wheel span are one slice
+        self._increasing = bool(np.all(tm[1:] > tm[:-1]))
+        self._key: tuple[int, int] | np.ndarray | None = None
+        self._sel: slice | np.ndarray = slice(0, 0)
+        self._idx = np.zeros(0, dtype=np.int64)
+        self._starts = np.zeros(0, dtype=np.int64)
+        self._counts = np.zeros(0, dtype=np.int64)
+        # encoder interval of each used frame at the last evaluation: (j, tw[j], tw[j + 1],
+        # slope[j], aw[j]), the guess for the next one (the frames move little between them)
+        self._at: tuple[np.ndarray, ...] | None = None
 
-    res = demean(res)
-    jac = np.column_stack([demean(jac[:, i]) for i in range(jac.shape[1])])
-    used = np.zeros(tm.shape[0], dtype=bool)
-    used[idx] = True
-    return res, jac, used
+    @property
+    def n_runs(self) -> int:
+        """Number of runs among the frames used by the last evaluation."""
+        return int(self._starts.shape[0])
+
+    def _frames(self, keep: np.ndarray, tau: np.ndarray) -> None:
+        """The frames used at these ``tau``: kept, within the wheel span; their runs."""
+        tw = self.tw
+        if self._increasing:
+            lo = int(np.searchsorted(tau, tw[0], side="left"))
+            hi = int(np.searchsorted(tau, tw[-1], side="right"))
+            if keep[lo:hi].all():
+                if self._key != (lo, hi):
+                    self._key, self._sel = (lo, hi), slice(lo, hi)
+                    self._set_runs(np.arange(lo, hi))
+                return
+        used = keep & (tau >= tw[0]) & (tau <= tw[-1])
+        if isinstance(self._key, np.ndarray) and np.array_equal(used, self._key):
+            return
+        self._key = used
+        self._sel = idx = np.flatnonzero(used)
+        self._set_runs(idx)
+
+    def _set_runs(self, idx: np.ndarray) -> None:
+        self._at = None
+        self._idx = idx
+        groups = self.run_id[idx]  # nondecreasing: idx is sorted and run ids grow with time
+        starts = np.flatnonzero(groups[1:] != groups[:-1]) + 1
+        self._starts = np.concatenate([[0], starts]) if idx.size else starts
+        self._counts = np.diff(np.append(self._starts, idx.size))
+
+    def _demean(self, v: np.ndarray) -> np.ndarray:
+        """``v`` minus its mean over each run."""
+        if v.shape[0] == 0:
+            return v
+        if self._starts.shape[0] == 1:
+            return v - np.sum(v) / v.shape[0]
+        means = np.add.reduceat(v, self._starts) / self._counts
+        return v - np.repeat(means, self._counts)
+
+    def residual(
+        self, keep: np.ndarray, c: float, d: float, fit_drift: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The transposed Jacobian (k, n) and residual (rad) demeaned per run, stacked as
+        (k + 1, n) rows, and the indices (n,) of the frames used.
+
+        Jacobian rows: d r / d c (rad/s) and, with ``fit_drift``, d r / d drift_ppm.
+        """
+        tw = self.tw
+        tau = (self.tm - c) / (1.0 + d)
+        self._frames(keep, tau)
+        sel, idx = self._sel, self._idx
+        tq = tau[sel]
+        if self._at is None:
+            j, tw_j, tw_j1 = _locate(tw, tq)
+            self._at = (j, tw_j, tw_j1, self.slope[j], self.aw[j])
+        else:  # same frames: move the few that left their interval
+            j, tw_j, tw_j1, sj, aj = self._at
+            moved = np.flatnonzero((tw_j > tq) | ((tw_j1 <= tq) & (j < tw.shape[0] - 2)))
+            if moved.size:
+                jm, tw_j[moved], tw_j1[moved] = _locate(tw, tq[moved])
+                j[moved], sj[moved], aj[moved] = jm, self.slope[jm], self.aw[jm]
+        j, tw_j, _, slope, aw_j = self._at
+        res = self.y[sel] - (aw_j + slope * (tq - tw_j))
+        rows = np.empty((3 if fit_drift else 2, idx.shape[0]))
+        rows[0] = self._demean(slope / (1.0 + d))
+        if fit_drift:
+            rows[1] = self._demean(slope * tq / (1.0 + d) * 1e-6)
+        rows[-1] = self._demean(res)
+        return rows, idx
