@@ -16,13 +16,16 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
+import pyarrow.parquet as pq
 
 from pipeline import __version__
 from pipeline.cache import stage_key
 from pipeline.config import Config
-from pipeline.io.tables import atomic_write_table, conform, read_table
+from pipeline.errors import CacheError
+from pipeline.io.tables import atomic_write_table, conform
 
 if TYPE_CHECKING:
     from pipeline.runner import RunState
@@ -30,10 +33,54 @@ if TYPE_CHECKING:
 __all__ = ["reduce_cohort"]
 
 
+#: String columns holding a few distinct values (ids and labels) of the per-trial tables and
+#: of participant_stats: read dictionary-encoded, so that no string is made per row and the
+#: statistics code the values from the dictionaries.
+_TRIAL_LABELS = ("session", "trial", "side", "phase", "method", "angle")
+_PARTICIPANT_LABELS = ("phase", "method", "angle", "statistic")
+
+
+#: The phase_stats columns participant_stats uses (the others are not read).
+_PARTICIPANT_INPUTS = ("phase", "method", "angle", "included", "min_deg", "mean_deg", "max_deg",
+                       "range_deg")
+
+
+def _read(
+    path: Path, labels: tuple[str, ...] = _TRIAL_LABELS, columns: tuple[str, ...] | None = None
+) -> pa.Table:
+    """One output table (Parquet; only ``columns`` if given) with its ``labels`` columns
+    dictionary-encoded, read on this thread (a reduction is one task among others); damaged
+    files raise :class:`CacheError`."""
+    try:
+        try:
+            pf = pq.ParquetFile(path, read_dictionary=list(labels))
+        except KeyError:  # a label column is absent: the others as they come
+            names = set(pq.read_schema(path).names)
+            pf = pq.ParquetFile(path, read_dictionary=[c for c in labels if c in names])
+        with pf:  # closed before the file may be replaced
+            if columns is not None:
+                have = set(pf.schema_arrow.names)
+                return pf.read(columns=[c for c in columns if c in have], use_threads=False)
+            return pf.read(use_threads=False)
+    except (OSError, pa.ArrowException) as exc:
+        raise CacheError(f"{path}: unreadable Parquet ({exc})") from None
+
+
 def _with_participant(table: pa.Table, participant: str) -> pa.Table:
+    """``table`` with a first ``participant`` column (dictionary-encoded: one value)."""
     if "participant" in table.column_names:
         table = table.drop(["participant"])
-    return table.add_column(0, "participant", pa.array([participant] * table.num_rows, pa.string()))
+    n = table.num_rows
+    zeros = _ZEROS[0]
+    if zeros.size < n:  # a larger one; arrays made from the old one keep it alive
+        zeros = _ZEROS[0] = np.zeros(max(n, 2 * zeros.size), dtype=np.int32)
+    indices = pa.Array.from_buffers(pa.int32(), n, [None, pa.py_buffer(zeros[:n])], null_count=0)
+    col = pa.DictionaryArray.from_arrays(indices, pa.array([participant], pa.string()))
+    return table.add_column(0, "participant", col)
+
+
+#: Zeros shared by the (immutable) participant index arrays, never written.
+_ZEROS = [np.zeros(1 << 16, dtype=np.int32)]
 
 
 def _meta(config: Config, inputs: list[str]) -> dict[str, str]:
@@ -60,9 +107,9 @@ def reduce_participant(
         rel_ps = t["outputs"].get("phase_stats")
         rel_pr = t["outputs"].get("profiles")
         if rel_ps:
-            ps_parts.append(_with_participant(read_table(out / rel_ps), participant))
+            ps_parts.append(_with_participant(_read(out / rel_ps, columns=_PARTICIPANT_INPUTS), participant))
         if rel_pr:
-            prof_parts.append((rel_pr, _with_participant(read_table(out / rel_pr), participant)))
+            prof_parts.append((rel_pr, _with_participant(_read(out / rel_pr), participant)))
     inputs = sorted(t["keys"]["outputs"] for t in trials)
     meta = _meta(config, inputs)
     if ps_parts:
@@ -84,6 +131,8 @@ def reduce_participant(
             same = pc.all(pc.equal(part.column("representative"), new.column("representative")))
             if n and not same.as_py():
                 keep_meta = part.schema.metadata
+                # label columns stay dictionary-encoded: atomic_write_table writes them as the
+                # plain string columns they were read from (the same file)
                 table = conform(new, "profiles").drop(["participant"])
                 atomic_write_table(out / rel, table.replace_schema_metadata(keep_meta))
 
@@ -142,7 +191,7 @@ def reduce_cohort(
     for p in sorted(by_p):
         f = out / "participant_stats" / f"participant={p}" / "participant_stats.parquet"
         if f.is_file():
-            parts.append(_with_participant(read_table(f).replace_schema_metadata(None), p))
+            parts.append(_with_participant(_read(f, _PARTICIPANT_LABELS).replace_schema_metadata(None), p))
     if parts:
         cohort = stats.cohort_stats(pa.concat_tables(parts))
     else:

@@ -421,3 +421,133 @@ def test_simulated_trial_through_the_sync_stage():
     starts = ph.start_s[[p == "push" for p in ph.phase]]
     assert len(starts) == len(sim.pushes)
     assert np.max(np.abs(starts - sim.pushes[:, 0])) <= FRAME
+
+
+# ---- fast paths ------------------------------------------------------------------------------
+
+
+def _reference_phase(t, starts, ends):
+    """(code, cycle) of each time by a plain loop over the pushes (the documented rule)."""
+    code, cyc = [], []
+    for x in t:
+        c, k = 0, -1
+        for n, (s, e) in enumerate(zip(starts, ends, strict=True), start=1):
+            if s <= x < e:
+                c, k = 1, n
+            elif n < len(starts) and e <= x < starts[n]:
+                c, k = 2, n
+        code.append(c)
+        cyc.append(k)
+    return code, cyc
+
+
+def test_assign_phases_on_blocks_of_times_and_nan():
+    from pipeline.stages.phases import assign_phases
+
+    starts = np.array([0.3, 1.0, 1.7])
+    ends = np.array([0.6, 1.4, 2.2])
+    block = np.arange(0.0, 2.5, 0.05)
+    rng = np.random.default_rng(4)
+    cases = {
+        "sorted": block,
+        "two blocks": np.concatenate([block, block]),  # one block per method
+        "interleaved": np.repeat(block, 2),
+        "shuffled": rng.permutation(np.concatenate([block, block])),
+        "nan": np.concatenate([block[:10], [np.nan], block[10:]]),
+        "on bounds": np.concatenate([starts, ends, block]),
+    }
+    for name, t in cases.items():
+        code, cyc = assign_phases(t, starts, ends)
+        exp_code, exp_cyc = _reference_phase(t, starts, ends)
+        assert code.tolist() == exp_code and cyc.tolist() == exp_cyc, name
+        assert code.dtype == np.int8 and cyc.dtype == np.int32
+
+
+def _reference_missing(angles, mt):
+    """Fraction of NaN angle values per frame, by a dictionary over the rows."""
+    cols = [c for c in ("plane_of_elevation_deg", "elevation_deg", "internal_rotation_deg")
+            if c in angles.column_names]
+    per: dict[float, list[int]] = {}
+    t = angles.column("time_s").to_pylist()
+    vals = [angles.column(c).to_numpy(zero_copy_only=False) for c in cols]
+    for i, x in enumerate(t):
+        nan = sum(not np.isfinite(v[i]) for v in vals)
+        acc = per.setdefault(x, [0, 0])
+        acc[0] += nan
+        acc[1] += len(cols)
+    return np.array([per[x][0] / per[x][1] if x in per else 1.0 for x in mt.tolist()])
+
+
+def test_missing_from_angles_layouts():
+    from pipeline.stages.phases import missing_from_angles
+
+    mt = np.arange(0.0, 2.0, 1 / 120)
+    rng = np.random.default_rng(6)
+    v = rng.normal(size=2 * mt.size)
+    v[rng.random(v.size) < 0.1] = np.nan
+    base = pa.table({"time_s": np.concatenate([mt, mt]), "method": ["yxy"] * mt.size + ["tt"] * mt.size,
+                     "plane_of_elevation_deg": v, "elevation_deg": np.roll(v, 7),
+                     "internal_rotation_deg": np.zeros(v.size)})
+    n = base.num_rows
+    layouts = {
+        "blocks": base,
+        "interleaved": base.take(pa.array(np.arange(n).reshape(2, -1).T.ravel())),
+        "shuffled": base.take(pa.array(rng.permutation(n))),
+        "rows missing": base.take(pa.array(np.sort(rng.choice(n, n - 50, replace=False)))),
+    }
+    for name, tab in layouts.items():
+        np.testing.assert_array_equal(missing_from_angles(tab, mt), _reference_missing(tab, mt), name)
+    dup = np.concatenate([mt[:5], mt[4:]])  # a repeated frame time: the general way
+    np.testing.assert_array_equal(missing_from_angles(base, dup), _reference_missing(base, dup))
+
+
+def test_detect_pushes_recovery_terms_match_build_phases():
+    """The recovery peak |F| and mean Mz that detect_pushes keeps are those build_phases
+    computes from the signals (closed form: a 0.25 A sin push gives mean Mz 0.25 A 2/pi over
+    a whole half-sine, and the noise-free recoveries carry only the threshold tails)."""
+    from dataclasses import replace
+
+    starts, durations, amplitudes = regular(n=6)
+    t, f, m, _, _, _ = half_sine_trial(starts, durations, amplitudes)
+    p = detect_pushes(t, f, m)
+    assert p.recovery_peak_force_n.shape == (5,) and p.recovery_mean_mz_nm.shape == (5,)
+    mt = np.arange(0, 30, FRAME)
+    fast = build_phases(p, mt, "right").cycles_table()
+    slow = build_phases(replace(p, recovery_peak_force_n=None, recovery_mean_mz_nm=None), mt,
+                        "right").cycles_table()
+    assert fast.equals(slow)
+    rec = fast.to_pandas().query("phase == 'recovery'")
+    assert (rec.peak_force_n < 5.0).all() and (rec.mean_mz_nm.abs() < 0.25 * 60 * 2 / np.pi).all()
+
+
+def test_norm_is_numpy_row_norm_bit_for_bit():
+    from pipeline.stages.phases import _norm3
+
+    rng = np.random.default_rng(8)
+    x = rng.normal(size=(5000, 6)) * 50
+    x[::97] = np.nan
+    for v in (x[:, :3], np.ascontiguousarray(x[:, :3]), np.asfortranarray(x[:, 3:])):
+        with np.errstate(invalid="ignore"):
+            ref = np.sqrt(np.sum(v**2, axis=1))
+        np.testing.assert_array_equal(_norm3(v), ref)
+
+
+def test_label_angles_strings_and_kept_labels():
+    from pipeline.stages.phases import labels_of, phase_labels
+
+    code = np.array([0, 0, 1, 1, 2, 2, 2, 0, 1, 2, 1], dtype=np.int8)
+    names = [None, "push", "recovery"]
+    assert phase_labels(code).to_pylist() == [names[c] for c in code]
+    many = np.tile(code, 300)
+    assert phase_labels(many).to_pylist() == [names[c] for c in many]
+    starts, durations, amplitudes = regular(n=6)
+    t, f, m, theta, _, _ = half_sine_trial(starts, durations, amplitudes)
+    ph = run(_sync(t, f, m, theta), "right")
+    mt = ph.marker_time_s
+    angles = pa.table({"time_s": np.repeat(mt, 2), "method": ["yxy", "tt"] * mt.size,
+                       "elevation_deg": np.zeros(2 * mt.size)})
+    out = label_angles(angles, ph)
+    code, cyc = labels_of(out)
+    assert out.column("phase").to_pylist() == [names[c] for c in code]
+    assert out.column("cycle").to_pylist() == [c if c > 0 else None for c in cyc.tolist()]
+    assert labels_of(angles) is None and labels_of(out.slice(1)) is None

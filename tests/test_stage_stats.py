@@ -7,6 +7,7 @@ Expected values come from closed forms (sines, lines), numpy on the sampled valu
 from __future__ import annotations
 
 import statistics
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -332,3 +333,169 @@ def test_most_repeatable_fast_path_equals_the_step_by_step_rule():
         if rng.random() < 0.3:
             x[2] = x[1]  # exact ties
         assert most_repeatable(x) == _most_repeatable_general(x)
+
+
+# ---- fast paths: codes, grouping, string building, Phases input ------------------------------
+
+
+def _reference_codes(values, levels=()):
+    """Ranks as documented: levels present first (in that order), then the others sorted;
+    -1 for None. Plain Python."""
+    present = {v for v in values if v is not None}
+    order = [x for x in levels if x in present] + sorted(present - set(levels))
+    return [order.index(v) if v is not None else -1 for v in values], order
+
+
+@pytest.mark.parametrize("layout", ["plain", "dictionary", "chunked", "runs", "small"])
+def test_codes_of_string_columns_rank_levels_first_then_sorted(layout):
+    from pipeline.stages.stats import _codes
+
+    rng = np.random.default_rng(11)
+    pool = ["push", "recovery", "zeta", "alpha", None]
+    n = 40 if layout == "small" else 3000
+    if layout == "runs":  # long runs of equal labels, as in a labelled angles table
+        values = [pool[i % 5] for i in range(30) for _ in range(n // 30)]
+    else:
+        values = [pool[i] for i in rng.integers(0, 5, n)]
+    arr = pa.array(values, pa.string())
+    col = {"plain": arr, "small": arr, "runs": arr, "dictionary": arr.dictionary_encode(),
+           "chunked": pa.chunked_array([arr.slice(0, 1000), arr.slice(1000).dictionary_encode()
+                                        .cast(pa.string())])}[layout]
+    codes, labels = _codes(col, ("recovery", "push"))
+    exp_codes, exp_labels = _reference_codes(values, ("recovery", "push"))
+    assert labels == exp_labels and codes.tolist() == exp_codes
+    # a level that never occurs takes no rank
+    codes, labels = _codes(pa.array([v for v in values if v != "push"], pa.string()), ("push", "recovery"))
+    assert labels[0] == "recovery" and "push" not in labels
+
+
+def test_codes_of_numbers_with_nulls_and_nan():
+    from pipeline.stages.stats import _codes
+
+    ints = pa.chunked_array([pa.array([5, None, 3, 7], pa.int32()), pa.array([3, None], pa.int32())])
+    codes, labels = _codes(ints)
+    assert codes.tolist() == [2, -1, 0, 4, 0, -1] and labels == [3, 4, 5, 6, 7]
+    pct = np.tile(np.linspace(0.0, 100.0, 101), 60)  # > 4096 values, 101 distinct
+    pct_nan = pct.copy()
+    pct_nan[7] = np.nan
+    for v in (pct, pct_nan, pct[::-1].copy()):
+        codes, labels = _codes(pa.array(v))
+        ref = np.unique(v[~np.isnan(v)])
+        assert labels == ref.tolist()
+        expect = np.where(np.isnan(v), -1, np.searchsorted(ref, np.nan_to_num(v)))
+        assert codes.tolist() == expect.tolist()
+
+
+def test_str_pattern_and_groups_against_numpy():
+    from pipeline.stages.stats import _groups, _str_pattern, _str_tiled
+
+    labels = ("plane_of_elevation", "elevation", "", "é")
+    codes = np.array([1, 0, 3, 2, 1])
+    got = _str_pattern(labels, codes, [3, 1, 2, 0, 4], 3)
+    exp = np.tile(np.repeat(np.array(labels, dtype=object)[codes], [3, 1, 2, 0, 4]), 3)
+    assert got.to_pylist() == exp.tolist()
+    assert _str_tiled(labels, [0, 1], 2, 5).to_pylist() == [labels[0]] * 2 + [labels[1]] * 2 + (
+        [labels[0]] * 2 + [labels[1]] * 2) * 4
+    assert _str_tiled(labels, [0, 1], 2, 1).to_pylist() == [labels[0]] * 2 + [labels[1]] * 2
+    rng = np.random.default_rng(2)
+    keys = [rng.integers(0, 4, 500), rng.integers(0, 3, 500), rng.integers(0, 7, 500)]
+    order, starts, first = _groups(keys)
+    np.testing.assert_array_equal(order, np.lexsort(tuple(reversed(keys))))
+    sorted_keys = np.stack([k[order] for k in keys], axis=1)
+    change = np.r_[True, (sorted_keys[1:] != sorted_keys[:-1]).any(axis=1)]
+    np.testing.assert_array_equal(starts, np.flatnonzero(change))
+
+
+def test_trial_stats_from_phases_equals_from_cycles_table_and_any_row_order():
+    """The trial-level tables do not depend on the Phases shortcut nor on the row order
+    of the labelled angles: frames interleaved give the very same tables (same rows per
+    group, in time order), shuffled rows the same up to the order of the sums."""
+    from pipeline.stages.stats import (
+        StatsParams,
+        phase_stats_from_trial_stats,
+        profiles_from_trial_stats,
+        trial_stats_table,
+    )
+
+    ph = _phases(BOUNDS)
+    mt = ph.marker_time_s
+    funcs = {"plane_of_elevation": _sine_in_push, "elevation": lambda t, m: 2.0 * t,
+             "internal_rotation": lambda t, m: -t}
+    angles = _angles(mt, funcs)
+    v = angles.column("elevation_deg").to_numpy().copy()
+    v[100:140] = np.nan  # a gap: NaN statistics, NaN profile points
+    angles = angles.set_column(angles.column_names.index("elevation_deg"), "elevation_deg",
+                               pa.array(v))
+    params = StatsParams(max_gap_s=0.05)
+    ref = trial_stats_table(label_angles(angles, ph), ph, params)
+    generic = trial_stats_table(label_angles(angles, ph), SimpleNamespace(cycles_table=ph.cycles_table),
+                                params)
+    assert ref.equals(generic)
+    n = angles.num_rows
+    st_ref = phase_stats_from_trial_stats(ref)
+    pr_ref = profiles_from_trial_stats(ref)
+    assert st_ref.equals(phase_stats(label_angles(angles, ph), ph.cycles_table()))
+    assert pr_ref.equals(profiles(angles, ph.cycles_table(), params.n_points, params.max_gap_s))
+    interleaved = label_angles(angles.take(pa.array(np.arange(n).reshape(2, -1).T.ravel())), ph)
+    t = trial_stats_table(interleaved, ph, params)
+    assert phase_stats_from_trial_stats(t).equals(st_ref)
+    assert profiles_from_trial_stats(t).equals(pr_ref)
+    shuffled = label_angles(angles.take(pa.array(np.random.default_rng(0).permutation(n))), ph)
+    t = trial_stats_table(shuffled, ph, params)
+    assert profiles_from_trial_stats(t).equals(pr_ref)
+    st = phase_stats_from_trial_stats(t)
+    for name in st.column_names:
+        a, b = st.column(name).to_numpy(zero_copy_only=False), st_ref.column(name).to_numpy(zero_copy_only=False)
+        if a.dtype.kind == "f":
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+        else:
+            np.testing.assert_array_equal(a, b)
+
+
+def test_profile_gaps_closed_form():
+    """Samples every 0.01 s with one 0.3 s hole: targets strictly inside the hole are NaN,
+    targets on a sample or across small steps are interpolated (here: the line 2 t)."""
+    t = np.round(np.arange(0.0, 2.0001, 0.01), 10)
+    t = t[(t <= 0.8) | (t >= 1.1)]
+    a = pa.table({"time_s": t, "method": ["tt"] * t.size, "plane_of_elevation_deg": 2 * t,
+                  "elevation_deg": 2 * t, "internal_rotation_deg": 2 * t})
+    c = pa.table({"cycle": pa.array([1], pa.int32()), "phase": ["push"], "start_s": [0.5],
+                  "end_s": [1.5], "included": [True]})
+    p = profiles(a, c, n_points=101, max_gap_s=0.1).to_pandas()
+    p = p[p.angle == "elevation"]
+    x = 0.5 + p.percent.to_numpy() / 100.0
+    inside = (x > 0.8 + 1e-9) & (x < 1.1 - 1e-9)
+    assert np.isnan(p.value_deg.to_numpy()[inside]).all()
+    np.testing.assert_allclose(p.value_deg.to_numpy()[~inside], 2 * x[~inside], atol=1e-12)
+
+
+def test_mark_representative_dictionary_chunks_and_participants():
+    """Cycles c = base + s with s in (0, 1, -1, 5, -5): the rule drops -5 (tie with 5, the
+    later), 5, -1 (farther from the mean of {0, 1, -1, 5}), then 1: the cycle with s = 0.
+    Dictionary-encoded, chunked and several participants give the same flags."""
+    base = np.sin(np.linspace(0, 3, 101))
+    shifts = [0.0, 1.0, -1.0, 5.0, -5.0]
+    rows = []
+    for cyc, sh in enumerate(shifts, start=1):
+        for phase in ("push", "recovery"):
+            for method in ("yxy", "tt"):
+                for angle in ANGLES_:
+                    rows.append(pd.DataFrame({
+                        "session": "1", "trial": "sprint1", "sprint": 1, "cycle": cyc,
+                        "phase": phase, "method": method, "angle": angle,
+                        "percent": np.linspace(0, 100, 101), "value_deg": base + sh,
+                        "representative": False}))
+    df = pd.concat(rows, ignore_index=True)
+    plain = pa.Table.from_pandas(df.assign(participant="P1"), preserve_index=False)
+    flags = mark_representative(plain).column("representative").to_numpy()
+    assert set(df.cycle[flags]) == {1}
+    two = pa.concat_tables([plain, pa.Table.from_pandas(df.assign(participant="P2", cycle=df.cycle + 10),
+                                                        preserve_index=False)])
+    enc = pa.table({n: (two.column(n).dictionary_encode() if pa.types.is_string(two.column(n).type)
+                        else two.column(n)) for n in two.column_names})
+    for t in (two, enc, pa.concat_tables([enc.slice(0, 700), enc.slice(700)])):
+        got = mark_representative(t).to_pandas()
+        assert sorted(set(got.cycle[got.representative])) == [1, 11]
+
+
+ANGLES_ = ("plane_of_elevation", "elevation", "internal_rotation")

@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import json
 import math
+import weakref
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal
 
@@ -67,6 +68,8 @@ __all__ = [
     "cycles_schema",
     "detect_pushes",
     "label_angles",
+    "labels_of",
+    "phase_labels",
     "missing_from_angles",
     "run",
     "run_from_angles",
@@ -194,6 +197,10 @@ class Pushes:
     saturated
         (K, 2) [start_s, end_s] of stretches where the raw Fx, Fy, Fz and Mz stay exactly
         constant for more than ``max_constant_s`` at a force above the start threshold.
+    recovery_peak_force_n, recovery_mean_mz_nm
+        (P - 1,) the same over each recovery, from the end of a push to the start of the next
+        (N, N m), as :func:`build_phases` reports them; None when not computed (it then
+        computes them from ``forces`` and ``moments``).
     """
 
     start_s: np.ndarray
@@ -207,6 +214,8 @@ class Pushes:
     forces: np.ndarray | None = field(default=None, repr=False)
     moments: np.ndarray | None = field(default=None, repr=False)
     saturated: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    recovery_peak_force_n: np.ndarray | None = field(default=None, repr=False)
+    recovery_mean_mz_nm: np.ndarray | None = field(default=None, repr=False)
 
     def __len__(self) -> int:
         return int(self.start_s.shape[0])
@@ -219,9 +228,17 @@ def _hysteresis(signal: np.ndarray, hi: float, lo: float) -> np.ndarray:
     with np.errstate(invalid="ignore"):
         code[signal > hi] = 1
         code[(signal < lo) | ~np.isfinite(signal)] = 0
-    idx = np.where(code >= 0, np.arange(n), -1)
+    idx_type = np.int32 if n < 2**31 else np.int64
+    idx = np.where(code >= 0, np.arange(n, dtype=idx_type), idx_type(-1))
     np.maximum.accumulate(idx, out=idx)
     return np.where(idx >= 0, code[np.maximum(idx, 0)] == 1, False)
+
+
+def _norm3(v: np.ndarray) -> np.ndarray:
+    """(S,) row norms of an (S, 3) array: ``sqrt((x**2 + y**2) + z**2)``, the very sums of
+    ``np.sqrt(np.sum(v**2, axis=1))`` (same order) without numpy's slow 3-wide reduction."""
+    with np.errstate(invalid="ignore"):
+        return np.sqrt(v[:, 0] ** 2 + v[:, 1] ** 2 + v[:, 2] ** 2)
 
 
 def _crossing(t: np.ndarray, s: np.ndarray, i: np.ndarray, level: float) -> np.ndarray:
@@ -239,39 +256,57 @@ def _crossing(t: np.ndarray, s: np.ndarray, i: np.ndarray, level: float) -> np.n
     return out
 
 
-def _interval_reduce(
-    values: np.ndarray, starts: np.ndarray, ends: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """(max, mean) of ``values`` over sorted, disjoint ``[start, end)`` sample ranges, NaN-aware.
+def _finite_counts(finite: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """Number of finite samples in each ``[start, end)`` (``end - start`` when all are)."""
+    if finite.all():
+        return ends - starts
+    ccnt = np.concatenate([[0], np.cumsum(finite)])
+    return ccnt[ends] - ccnt[starts]
 
-    Empty or all-NaN ranges give NaN.
-    """
+
+def _interval_max(values: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """Max of ``values`` over each ``[start, end)`` sample range (any order, overlaps
+    allowed), NaN-aware: empty or all-NaN ranges give NaN."""
     n = values.shape[0]
     if starts.size == 0:
-        return np.zeros(0), np.zeros(0)
+        return np.zeros(0)
     finite = np.isfinite(values)
-    csum = np.concatenate([[0.0], np.cumsum(np.where(finite, values, 0.0))])
-    ccnt = np.concatenate([[0], np.cumsum(finite)])
-    cnt = ccnt[ends] - ccnt[starts]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.where(cnt > 0, (csum[ends] - csum[starts]) / np.maximum(cnt, 1), np.nan)
-    arr = np.append(np.where(finite, values, -np.inf), -np.inf)
+    cnt = _finite_counts(finite, starts, ends)
+    arr = np.append(values if finite.all() else np.where(finite, values, -np.inf), -np.inf)
     idx = np.empty(2 * starts.size, dtype=np.int64)
     idx[0::2] = np.minimum(starts, n)
     idx[1::2] = np.minimum(ends, n)
     peak = np.maximum.reduceat(arr, idx)[0::2]
     peak[(cnt == 0) | ~np.isfinite(peak)] = np.nan
-    return peak, mean
+    return peak
+
+
+def _interval_mean(values: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """Mean of ``values`` over each ``[start, end)`` sample range, NaN-aware (differences of
+    one cumulative sum over the whole signal, so a range's mean does not depend on the
+    others); empty or all-NaN ranges give NaN."""
+    if starts.size == 0:
+        return np.zeros(0)
+    finite = np.isfinite(values)
+    cnt = _finite_counts(finite, starts, ends)
+    csum = np.concatenate([[0.0], np.cumsum(values if finite.all() else np.where(finite, values, 0.0))])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(cnt > 0, (csum[ends] - csum[starts]) / np.maximum(cnt, 1), np.nan)
 
 
 def _detect_once(
-    t: np.ndarray, forces: np.ndarray, moments: np.ndarray, params: PhaseParams
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(start_s, end_s, start_index, end_index) of the pushes on signals already corrected."""
-    with np.errstate(invalid="ignore"):
-        total = np.sqrt(np.sum(forces**2, axis=1))
+    t: np.ndarray,
+    forces: np.ndarray,
+    moments: np.ndarray,
+    params: PhaseParams,
+    total: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(start_s, end_s, start_index, end_index, peak) of the pushes on signals already
+    corrected (``total``: ``|forces|`` when already computed); ``peak`` is that of the
+    criterion's signal (|F| or |Mz|)."""
     if params.criterion == "force":
-        sig, hi, lo, min_peak = total, params.start_threshold_n, params.end_threshold_n, params.min_peak_force_n
+        sig = _norm3(forces) if total is None else total
+        hi, lo, min_peak = params.start_threshold_n, params.end_threshold_n, params.min_peak_force_n
     else:
         sig = np.abs(moments[:, 2])
         hi, lo, min_peak = params.start_threshold_nm, params.end_threshold_nm, params.min_peak_moment_nm
@@ -284,7 +319,7 @@ def _detect_once(
     si, ei = si[keep], ei[keep]
     if si.size == 0:
         e = np.zeros(0)
-        return e, e, si.astype(np.int64), ei.astype(np.int64)
+        return e, e, si.astype(np.int64), ei.astype(np.int64), e
     ts = _crossing(t, sig, si, hi)
     te = _crossing(t, sig, ei, lo)
     # merge pushes separated by a recovery shorter than min_phase_s
@@ -296,9 +331,9 @@ def _detect_once(
     # drop pushes shorter than min_phase_s, then pushes that do not peak high enough
     ok = (te - ts) >= params.min_phase_s
     ts, te, si, ei = ts[ok], te[ok], si[ok], ei[ok]
-    peak, _ = _interval_reduce(sig, si, ei)
+    peak = _interval_max(sig, si, ei)
     ok = np.nan_to_num(peak, nan=-np.inf) >= min_peak
-    return ts[ok], te[ok], si[ok].astype(np.int64), ei[ok].astype(np.int64)
+    return ts[ok], te[ok], si[ok].astype(np.int64), ei[ok].astype(np.int64), peak[ok]
 
 
 #: Samples within this margin (s) of a push are left out of the offset fit on recoveries.
@@ -358,10 +393,11 @@ def detect_pushes(
         raise ShapeError(
             f"time_s (S,), forces (S, 3), moments (S, 3) expected, got {t.shape}, {f.shape}, {m.shape}"
         )
-    raw = np.concatenate([f, m], axis=1)
     model: OffsetModel | None = None
-    corrected = raw
+    fc, mc = f, m  # the signals detection uses (offsets removed)
     if params.offset_removal != "none":
+        raw = np.concatenate([f, m], axis=1)
+        corrected = raw
         if angle_rad is None:
             raise ConfigError("phases.offset_removal", f"{params.offset_removal!r} needs the wheel angle")
         theta = np.asarray(angle_rad, dtype=np.float64)
@@ -376,39 +412,50 @@ def detect_pushes(
             # seed the recoveries with |Mz|, which force offsets barely touch (the force
             # offsets can keep |F| above the thresholds through the recoveries)
             seed = replace(params, criterion="moment")
-            _, _, si, ei = _detect_once(t, raw[:, :3], raw[:, 3:], seed)
+            _, _, si, ei, _ = _detect_once(t, raw[:, :3], raw[:, 3:], seed)
             dt = float(np.median(np.diff(t))) if n > 1 else 1.0
             pad = int(math.ceil(RECOVERY_MARGIN_S / dt)) if dt > 0 else 0
             prev: tuple[np.ndarray, np.ndarray] | None = None
             for _ in range(int(params.offset_iterations)):
                 model = fit_offsets(theta, raw, _recovery_mask(n, si, ei, pad))
                 corrected = model.remove(theta, raw)
-                _, _, si, ei = _detect_once(t, corrected[:, :3], corrected[:, 3:], params)
+                _, _, si, ei, _ = _detect_once(t, corrected[:, :3], corrected[:, 3:], params)
                 if prev is not None and np.array_equal(prev[0], si) and np.array_equal(prev[1], ei):
                     break
                 prev = (si, ei)
-    fc, mc = corrected[:, :3], corrected[:, 3:]
-    ts, te, si, ei = _detect_once(t, fc, mc, params)
-    with np.errstate(invalid="ignore"):
-        total = np.sqrt(np.sum(fc**2, axis=1))
-    peak, _ = _interval_reduce(total, si, ei)
-    _, mean_mz = _interval_reduce(mc[:, 2], si, ei)
+        fc, mc = corrected[:, :3], corrected[:, 3:]
+    total = _norm3(fc)
+    ts, te, si, ei, peak = _detect_once(t, fc, mc, params, total)
+    p = si.size
+    rs, re_ = ei[:-1], si[1:]  # the recoveries between the pushes
+    if params.criterion != "force":  # the detection peaks are those of |Mz|
+        peak = _interval_max(total, si, ei)
+    rec_peak = _interval_max(total, rs, re_)
+    # one cumulative sum of Mz for the pushes and the recoveries
+    mz = _interval_mean(mc[:, 2], np.concatenate([si, rs]), np.concatenate([ei, re_]))
+    mean_mz, rec_mz = mz[:p], mz[p:]
     with np.errstate(invalid="ignore"):
         braking = mean_mz < 0
+    raw_total = total if params.offset_removal == "none" else _norm3(f)
     return Pushes(ts, te, si, ei, peak, mean_mz, braking, model, fc, mc,
-                  _saturated_stretches(t, raw, params))
+                  _saturated_stretches(t, f, m, raw_total, params), rec_peak, rec_mz)
 
 
-def _saturated_stretches(t: np.ndarray, raw: np.ndarray, params: PhaseParams) -> np.ndarray:
-    """(K, 2) [start_s, end_s] where Fx, Fy, Fz and Mz repeat exactly (a clipped, saturated
-    SmartWheel) for more than ``max_constant_s`` while |F| >= ``start_threshold_n``."""
+def _saturated_stretches(
+    t: np.ndarray, forces: np.ndarray, moments: np.ndarray, total: np.ndarray, params: PhaseParams
+) -> np.ndarray:
+    """(K, 2) [start_s, end_s] where the raw Fx, Fy, Fz and Mz repeat exactly (a clipped,
+    saturated SmartWheel) for more than ``max_constant_s`` while |F| (``total``, of the raw
+    forces) >= ``start_threshold_n``."""
     if t.shape[0] < 2:
         return np.zeros((0, 2))
-    sig = raw[:, [0, 1, 2, 5]]
-    same = np.all(sig[1:] == sig[:-1], axis=1)
     with np.errstate(invalid="ignore"):
-        loud = np.sqrt(np.sum(raw[1:, :3] ** 2, axis=1)) >= params.start_threshold_n
-    label = runs(same & loud)
+        cand = total[1:] >= params.start_threshold_n
+    for sig in (forces[:, 0], forces[:, 1], forces[:, 2], moments[:, 2]):
+        if not cand.any():
+            return np.zeros((0, 2))
+        cand &= sig[1:] == sig[:-1]
+    label = runs(cand)
     if label.max(initial=-1) < 0:
         return np.zeros((0, 2))
     idx = np.flatnonzero(label >= 0)
@@ -452,20 +499,55 @@ def assign_phases(
     none. A time in ``[start_n, end_n)`` is push n, in ``[end_n, start_{n+1})`` recovery n;
     times before the first push or after the end of the last one have no phase.
     """
+    code, cycle, _ = _assign(time_s, start_s, end_s)
+    return code, cycle
+
+
+def _assign(
+    time_s: np.ndarray, start_s: np.ndarray, end_s: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`assign_phases` and the phase row of each time (push n is row 2n - 2, recovery n
+    row 2n - 1, as :func:`build_phases` orders them; -1 for none)."""
     t = np.asarray(time_s, dtype=np.float64)
     p = start_s.shape[0]
-    code = np.zeros(t.shape, dtype=np.int8)
-    cycle = np.full(t.shape, -1, dtype=np.int32)
     if p == 0:
-        return code, cycle
+        return (np.zeros(t.shape, dtype=np.int8), np.full(t.shape, -1, dtype=np.int32),
+                np.full(t.shape, -1, dtype=np.int64))
     bounds = np.empty(2 * p)
     bounds[0::2] = start_s
     bounds[1::2] = end_s
-    k = np.searchsorted(bounds, t, side="right") - 1
+    # k: index of the last bound <= t (-1 before the first) = the phase row
+    k = _last_bound(t, bounds)
     valid = (k >= 0) & (k < 2 * p - 1) & np.isfinite(t)
-    code[valid] = np.where(k[valid] % 2 == 0, 1, 2).astype(np.int8)
-    cycle[valid] = (k[valid] // 2 + 1).astype(np.int32)
-    return code, cycle
+    code = np.where(valid, (k & 1) + 1, 0).astype(np.int8)
+    cycle = np.where(valid, (k >> 1) + 1, -1).astype(np.int32)
+    return code, cycle, np.where(valid, k, -1)
+
+
+def _last_bound(t: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    """``np.searchsorted(bounds, t, side="right") - 1``: the index of the last bound <= each
+    time. When the times come in a few ascending blocks (one per method, frames in order)
+    the few bounds are located in each block instead of every time among the bounds; the
+    counts are the same."""
+    k = None
+    if t.ndim == 1 and t.size > 1 and bool(np.all(bounds[1:] >= bounds[:-1])):
+        with np.errstate(invalid="ignore"):
+            down = np.flatnonzero(~(t[1:] >= t[:-1])) + 1  # block starts (NaN: ends a block)
+        if down.size <= 16 and not np.isnan(t[down]).any() and not np.isnan(t[0]):
+            edges = [0, *down.tolist(), t.size]
+            ks = np.arange(-1, bounds.size, dtype=np.int64)
+            parts = []
+            for a, b in zip(edges[:-1], edges[1:], strict=True):
+                blk = t[a:b]
+                if np.isnan(blk[-1]):  # NaN inside a block: the general way
+                    break
+                pos = np.searchsorted(blk, bounds, side="left")
+                parts.append(np.repeat(ks, np.diff(pos, prepend=0, append=b - a)))
+            else:
+                k = parts[0] if len(parts) == 1 else np.concatenate(parts)
+    if k is None:
+        k = np.searchsorted(bounds, t, side="right") - 1
+    return k
 
 
 @dataclass(frozen=True, eq=False)
@@ -531,9 +613,7 @@ class Phases:
             raise ShapeError("Phases.phase and excluded_reason must have one entry per row")
         is_push = np.array([p == PUSH for p in self.phase], dtype=bool)
         push_rows = np.flatnonzero(is_push)
-        code, cyc = assign_phases(
-            self.marker_time_s, self.start_s[push_rows], self.end_s[push_rows]
-        )
+        code, cyc, k = _assign(self.marker_time_s, self.start_s[push_rows], self.end_s[push_rows])
         names = np.array([None, PUSH, RECOVERY], dtype=object)
         frame_phase = names[code]
         # included flag of each (cycle, phase): rows are push n at 2n-2, recovery n at 2n-1
@@ -541,9 +621,10 @@ class Phases:
         lookup = np.zeros(2 * max(len(push_rows), 1) + 1, dtype=bool)
         row_key = 2 * (self.cycle.astype(np.int64) - 1) + np.where(is_push, 0, 1)
         lookup[row_key] = included_rows
-        key = 2 * (cyc.astype(np.int64) - 1) + (code == 2)
-        frame_included = np.where(code > 0, lookup[np.clip(key, 0, lookup.shape[0] - 1)], False)
+        # the key 2 (cycle - 1) + (phase is recovery) of a frame is its phase row k
+        frame_included = np.where(code > 0, lookup[np.clip(k, 0, lookup.shape[0] - 1)], False)
         set_(self, "frame_phase", frame_phase)
+        set_(self, "_frame_code", code)  # 0 / 1 / 2 per frame, for to_table
         set_(self, "frame_cycle", cyc)
         set_(self, "frame_included", frame_included)
 
@@ -605,7 +686,7 @@ class Phases:
         table = pa.table(
             {
                 "time_s": pa.array(self.marker_time_s, pa.float64()),
-                "phase": pa.array(self.frame_phase.tolist(), pa.string()),
+                "phase": phase_labels(self._frame_code),  # type: ignore[attr-defined]
                 "cycle": pa.array(cyc, pa.int32(), mask=cyc < 0),
                 "included": pa.array(self.frame_included, pa.bool_()),
             }
@@ -694,19 +775,24 @@ def build_phases(
     mz = np.full(r, np.nan)
     peak[is_push] = pushes.peak_force_n
     mz[is_push] = pushes.mean_mz_nm
-    if r > 1 and pushes.forces is not None and pushes.moments is not None:
+    known = (pushes.recovery_peak_force_n, pushes.recovery_mean_mz_nm)
+    if r > 1 and all(k is not None and np.shape(k) == (p - 1,) for k in known):
+        peak[~is_push], mz[~is_push] = known  # computed by detect_pushes (same signals)
+    elif r > 1 and pushes.forces is not None and pushes.moments is not None:
         rs = pushes.end_index[:-1]
         re_ = pushes.start_index[1:]
-        with np.errstate(invalid="ignore"):
-            total = np.sqrt(np.sum(pushes.forces**2, axis=1))
-        peak[~is_push], _ = _interval_reduce(total, rs, re_)
-        _, mz[~is_push] = _interval_reduce(pushes.moments[:, 2], rs, re_)
+        peak[~is_push] = _interval_max(_norm3(np.asarray(pushes.forces)), rs, re_)
+        mz[~is_push] = _interval_mean(np.asarray(pushes.moments)[:, 2], rs, re_)
     braking = np.zeros(r, dtype=bool)
     braking[is_push] = pushes.braking
     cycle_braking = np.repeat(pushes.braking, 2)[:r]
     nfr, frac = _missing_fraction(mt, missing, start, end)
     t_lo = mt[0] if mt.size else np.inf
-    t_hi = mt[-1] + (np.median(np.diff(mt)) if mt.size > 1 else 0.0) if mt.size else -np.inf
+    t_hi = mt[-1] if mt.size else -np.inf
+    # the end bound is the last frame plus the median frame step (>= 0 for frames in order),
+    # needed only when some phase ends after the last frame
+    if mt.size > 1 and end.size and not (end.max() <= mt[-1] and bool(np.all(mt[1:] >= mt[:-1]))):
+        t_hi = mt[-1] + np.median(np.diff(mt))
     reasons: list[str | None] = []
     k = int(params.exclude_first_pushes)
     for i in range(r):
@@ -803,6 +889,22 @@ def missing_from_angles(angles: pa.Table, marker_time_s: np.ndarray) -> np.ndarr
     for c in cols:
         v = angles.column(c).to_numpy(zero_copy_only=False).astype(np.float64)
         nan += ~np.isfinite(v)
+    if mt.ndim == 1 and t.ndim == 1 and bool(np.all(mt[1:] > mt[:-1])):
+        # frames strictly in order: each row belongs to the frame of its time, if any
+        n = mt.size
+        if t.size and t.size % n == 0 and bool((t.reshape(-1, n) == mt).all()):
+            # the usual layout: one block of rows per method, each on every frame
+            k = t.size // n
+            return nan.reshape(k, n).sum(axis=0) / (k * len(cols))
+        j = np.searchsorted(mt, t)
+        hit = np.flatnonzero(mt[np.minimum(j, n - 1)] == t)
+        jh = j[hit]
+        per_frame_nan = np.bincount(jh, weights=nan[hit], minlength=n)
+        per_frame_n = np.bincount(jh, minlength=n) * len(cols)
+        frac = np.ones(mt.shape)
+        found = per_frame_n > 0
+        frac[found] = per_frame_nan[found] / per_frame_n[found]
+        return frac
     uniq, inv = np.unique(t, return_inverse=True)
     if uniq.size == 0:
         return np.ones(mt.shape)
@@ -835,18 +937,72 @@ def label_angles(angles: pa.Table, phases: Phases) -> pa.Table:
     ``time_s`` with the same ``[start, end)`` rule as the frame labels."""
     t = angles.column("time_s").to_numpy()
     push_rows = np.array([p == PUSH for p in phases.phase], dtype=bool)
-    code, cyc = assign_phases(t, phases.start_s[push_rows], phases.end_s[push_rows])
+    code, cyc, k = _assign(t, phases.start_s[push_rows], phases.end_s[push_rows])
     included_rows = phases.included
     lookup = np.zeros(2 * max(int(push_rows.sum()), 1) + 1, dtype=bool)
     lookup[2 * (phases.cycle.astype(np.int64) - 1) + np.where(push_rows, 0, 1)] = included_rows
-    key = np.clip(2 * (cyc.astype(np.int64) - 1) + (code == 2), 0, lookup.shape[0] - 1)
-    inc = np.where(code > 0, lookup[key], False)
-    names = np.array([None, PUSH, RECOVERY], dtype=object)
+    # the (cycle, phase) key 2 (cycle - 1) + (phase is recovery) of a row is its phase row k
+    inc = np.where(code > 0, lookup[np.clip(k, 0, lookup.shape[0] - 1)], False)
     out = angles
     for name in ("phase", "cycle", "included"):
         if name in out.column_names:
             out = out.drop_columns([name])
-    out = out.append_column("phase", pa.array(names[code].tolist(), pa.string()))
-    out = out.append_column("cycle", pa.array(cyc, pa.int32(), mask=cyc < 0))
-    out = out.append_column("included", pa.array(inc, pa.bool_()))
+    valid = code > 0
+    out = out.append_column("phase", phase_labels(code))
+    out = out.append_column("cycle", _masked_array(cyc, pa.int32(), valid))
+    out = out.append_column("included", _masked_array(inc, pa.bool_(), None))
+    key = id(out)
+    _LABELLED[key] = (weakref.ref(out, lambda _, key=key: _LABELLED.pop(key, None)), code, cyc)
     return out
+
+
+#: For each table :func:`label_angles` returned, while it lives: (a weak reference to it, the
+#: phase code (0 none, 1 push, 2 recovery) and the cycle (-1 for none) of each row, i.e. what
+#: its ``phase`` and ``cycle`` columns hold). See :func:`labels_of`.
+_LABELLED: dict[int, tuple[weakref.ref, np.ndarray, np.ndarray]] = {}
+
+
+def labels_of(table: pa.Table) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(code, cycle)`` of each row of a table returned by :func:`label_angles` (the
+    :func:`assign_phases` arrays its ``phase`` and ``cycle`` columns were written from), so
+    that they need not be parsed back; None for any other table."""
+    entry = _LABELLED.get(id(table))
+    if entry is None or entry[0]() is not table:
+        return None
+    return entry[1], entry[2]
+
+
+def phase_labels(code: np.ndarray) -> pa.Array:
+    """String array of the phase names of codes 0 (no phase: null), 1 (push), 2 (recovery),
+    as :func:`label_angles` writes them; built from the runs of equal codes (labels come in
+    long runs) rather than one Python string per row."""
+    code = np.asarray(code, dtype=np.int8).ravel()
+    n = code.size
+    names = [b"", PUSH.encode(), RECOVERY.encode()]
+    starts = np.flatnonzero(np.concatenate(([True], code[1:] != code[:-1]))) if n else np.zeros(0, np.int64)
+    if starts.size > n // 8 + 16:  # short runs: let Arrow gather the strings
+        return pa.array([None, PUSH, RECOVERY], pa.string()).take(
+            pa.array(code.astype(np.int32), mask=code == 0))
+    lengths = np.diff(np.append(starts, n))
+    data = b"".join([names[c] * r for c, r in zip(code[starts].tolist(), lengths.tolist(), strict=True)])
+    offsets = np.zeros(n + 1, dtype=np.int32)
+    np.cumsum(np.array([len(x) for x in names], dtype=np.int32)[code], out=offsets[1:])
+    valid = code > 0
+    return _masked_array_from(pa.string(), n, [pa.py_buffer(offsets), pa.py_buffer(data)], valid)
+
+
+def _masked_array(values: np.ndarray, type_: pa.DataType, valid: np.ndarray | None) -> pa.Array:
+    """Arrow int32 or bool array of ``values``, null where ``valid`` is False (None: no null);
+    buffers packed with numpy."""
+    if pa.types.is_boolean(type_):
+        data = pa.py_buffer(np.packbits(np.ascontiguousarray(values, dtype=bool), bitorder="little"))
+    else:
+        data = pa.py_buffer(np.ascontiguousarray(values, dtype=type_.to_pandas_dtype()))
+    return _masked_array_from(type_, len(values), [data], valid)
+
+
+def _masked_array_from(type_: pa.DataType, n: int, buffers: list, valid: np.ndarray | None) -> pa.Array:
+    if valid is None or bool(valid.all()):
+        return pa.Array.from_buffers(type_, n, [None, *buffers], null_count=0)
+    bitmap = pa.py_buffer(np.packbits(valid, bitorder="little"))
+    return pa.Array.from_buffers(type_, n, [bitmap, *buffers], null_count=int(n - np.count_nonzero(valid)))
