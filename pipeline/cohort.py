@@ -5,7 +5,9 @@ Called by the runner after every trial is done. Work is per participant (memory 
 participant's phase statistics and profiles at a time) and incremental: a participant whose
 trials' output keys did not change is not recomputed, and nothing of theirs is rewritten.
 The cohort table is recomputed from the (small) per-participant tables whenever any
-participant changed.
+participant changed. Tables are written without a per-file fsync: the runner's state save
+that follows (which records the participants and the cohort as done) is the durability
+barrier (see :func:`pipeline.io.tables.sync_filesystem`).
 """
 
 from __future__ import annotations
@@ -119,6 +121,7 @@ def reduce_participant(
             out / "participant_stats" / f"participant={participant}" / "participant_stats.parquet",
             pstats.drop(["participant"]),
             meta,
+            durable=False,
         )
     if prof_parts:
         allp = pa.concat_tables([t.replace_schema_metadata(None) for _, t in prof_parts])
@@ -134,7 +137,7 @@ def reduce_participant(
                 # label columns stay dictionary-encoded: atomic_write_table writes them as the
                 # plain string columns they were read from (the same file)
                 table = conform(new, "profiles").drop(["participant"])
-                atomic_write_table(out / rel, table.replace_schema_metadata(keep_meta))
+                atomic_write_table(out / rel, table.replace_schema_metadata(keep_meta), durable=False)
 
 
 def _participant_task(args: tuple[str, str, list[dict[str, Any]], Config]) -> str:
@@ -203,5 +206,6 @@ def reduce_cohort(
         )
     inputs = sorted(state.participants.values())
     atomic_write_table(
-        out / "cohort_stats" / "cohort_stats.parquet", conform(cohort, "cohort_stats"), _meta(config, inputs)
+        out / "cohort_stats" / "cohort_stats.parquet", conform(cohort, "cohort_stats"), _meta(config, inputs),
+        durable=False,
     )
