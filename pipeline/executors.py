@@ -9,10 +9,18 @@
 Every back end maps a picklable top-level function over picklable tasks and yields results as
 they complete; the runner orders them, so tables do not depend on the executor or on the
 number of workers.
+
+Each task computes on one thread: the native thread pools (BLAS through ``threadpoolctl``,
+Arrow's CPU pool) are limited to one thread while it runs (:func:`native_threads`). The
+parallelism is across trials (``--jobs``); BLAS threads on the small per-frame matrix
+products only spun and oversubscribed the cores (a one-worker run was ~25 % faster with one
+BLAS and Arrow thread, measured in ``benchmarks/README.md``).
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import multiprocessing as mp
 import os
 from collections.abc import Callable, Iterable, Iterator
@@ -21,12 +29,42 @@ from typing import Any, Protocol, TypeVar
 
 from pipeline.errors import ConfigError
 
-__all__ = ["EXECUTORS", "DaskExecutor", "Executor", "InlineExecutor", "LocalExecutor", "make_executor"]
+__all__ = [
+    "EXECUTORS",
+    "DaskExecutor",
+    "Executor",
+    "InlineExecutor",
+    "LocalExecutor",
+    "make_executor",
+    "native_threads",
+]
 
 T = TypeVar("T")
 R = TypeVar("R")
 
 EXECUTORS = ("local", "dask")
+
+
+@contextlib.contextmanager
+def native_threads(n: int = 1) -> Iterator[None]:
+    """Limit the BLAS thread pools (``threadpoolctl``) and Arrow's CPU pool to ``n`` threads
+    inside the block; both are restored after it."""
+    import pyarrow as pa
+    from threadpoolctl import threadpool_limits
+
+    previous = pa.cpu_count()
+    pa.set_cpu_count(n)
+    try:
+        with threadpool_limits(limits=n):
+            yield
+    finally:
+        pa.set_cpu_count(previous)
+
+
+def _one_thread(fn: Callable[[T], R], item: T) -> R:
+    """``fn(item)`` on one native thread (a top-level function, so tasks stay picklable)."""
+    with native_threads(1):
+        return fn(item)
 
 
 class Executor(Protocol):
@@ -48,7 +86,7 @@ class InlineExecutor:
 
     def map_unordered(self, fn: Callable[[T], R], items: list[T]) -> Iterator[tuple[int, R]]:
         for i, item in enumerate(items):
-            yield i, fn(item)
+            yield i, _one_thread(fn, item)
 
     def close(self) -> None:
         return None
@@ -85,7 +123,7 @@ class LocalExecutor:
 
     def map_unordered(self, fn: Callable[[T], R], items: list[T]) -> Iterator[tuple[int, R]]:
         return _bounded_submit(
-            lambda item: self._pool.submit(fn, item), enumerate(items), 4 * self.workers
+            lambda item: self._pool.submit(_one_thread, fn, item), enumerate(items), 4 * self.workers
         )
 
     def close(self) -> None:
@@ -133,7 +171,7 @@ class DaskExecutor:
     def map_unordered(self, fn: Callable[[T], R], items: list[T]) -> Iterator[tuple[int, R]]:
         from distributed import as_completed
 
-        futures = self._client.map(fn, items, pure=False)
+        futures = self._client.map(functools.partial(_one_thread, fn), items, pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
         for fut in as_completed(futures):
             yield index[fut.key], fut.result()

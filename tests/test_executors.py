@@ -234,3 +234,25 @@ def test_cache_stats_and_gc_after_a_parameter_change(cohort, inline_run, tmp_pat
     cached = [r for o in fresh.outcomes for r in o.records if r.stage in CACHED_STAGES]
     assert {r.status for r in cached} == {"hit"}
     assert {(r.stage, r.key) for r in cached} <= second
+
+
+def _native_threads(_item: int) -> tuple[list[int], int]:
+    """(BLAS pool sizes, Arrow CPU pool size) as a task sees them (top level: picklable)."""
+    from threadpoolctl import threadpool_info
+
+    return [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"], pa.cpu_count()
+
+
+@pytest.mark.parametrize("kind", ["inline", "local"])
+def test_tasks_compute_on_one_native_thread_and_the_caller_is_restored(kind):
+    from pipeline.executors import InlineExecutor, LocalExecutor
+
+    before = _native_threads(0)
+    ex = InlineExecutor() if kind == "inline" else LocalExecutor(1)
+    try:
+        results = [r for _i, r in ex.map_unordered(_native_threads, [0, 1])]
+    finally:
+        ex.close()
+    for blas, arrow in results:
+        assert all(n == 1 for n in blas) and arrow == 1
+    assert _native_threads(0) == before  # the calling process keeps its own settings
