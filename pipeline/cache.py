@@ -108,10 +108,35 @@ class DigestMemo:
             except (OSError, ValueError):
                 self._data = {}
 
-    def digest(self, file: str | os.PathLike[str]) -> str:
+    @staticmethod
+    def signature(file: str | os.PathLike[str]) -> tuple[str, list[int]]:
+        """(absolute path, [size, mtime_ns, inode]) of ``file`` (raises OSError)."""
         p = Path(file).resolve()
         st = p.stat()
-        sig = [st.st_size, st.st_mtime_ns, st.st_ino]
+        return str(p), [st.st_size, st.st_mtime_ns, st.st_ino]
+
+    def unknown(self, files: Iterable[str | os.PathLike[str]]) -> list[tuple[str, str, list[int]]]:
+        """(file, absolute path, signature) of the files whose digest is not remembered for
+        their current signature (to hash, e.g. in parallel; unreadable files are left out)."""
+        todo = []
+        for f in files:
+            try:
+                key, sig = self.signature(f)
+            except OSError:
+                continue
+            rec = self._data.get(key)
+            if rec is None or rec.get("sig") != sig or not isinstance(rec.get("sha256"), str):
+                todo.append((str(f), key, sig))
+        return todo
+
+    def remember(self, key: str, sig: list[int], sha256: str) -> None:
+        """Record a digest computed elsewhere for the signature taken before hashing."""
+        self._data[key] = {"sig": list(sig), "sha256": sha256}
+        self._dirty = True
+
+    def digest(self, file: str | os.PathLike[str]) -> str:
+        key, sig = self.signature(file)
+        p = Path(key)
         rec = self._data.get(str(p))
         if rec is not None and rec.get("sig") == sig and isinstance(rec.get("sha256"), str):
             return rec["sha256"]

@@ -41,7 +41,7 @@ from typing import Any
 import pyarrow as pa
 
 from pipeline import __version__
-from pipeline.cache import Cache, DigestMemo, canonical, stage_key
+from pipeline.cache import Cache, DigestMemo, canonical, file_digest, stage_key
 from pipeline.config import Config
 from pipeline.errors import ConfigError, LockError, TtpipeError
 from pipeline.executors import make_executor
@@ -256,6 +256,14 @@ def provenance(stage_params: dict[str, Any], keys: dict[str, str], digest: str, 
     }
 
 
+def _digest_or_none(path: str) -> str | None:
+    """SHA-256 of an input file, or None if it cannot be read (the runner then reports it)."""
+    try:
+        return file_digest(path)
+    except OSError:
+        return None
+
+
 def process_trial(task: TrialTask) -> TrialOutcome:
     """Run every per-trial stage of one trial (cache-aware) and write its output tables.
 
@@ -429,6 +437,22 @@ def run(
         memo = DigestMemo(cache_root / "digests.json", rehash=rehash)
         tasks: list[TrialTask] = []
         outcomes: dict[str, TrialOutcome] = {}
+        ex = None
+        unknown = memo.unknown(files)
+        parallel = executor != "local" or (jobs or os.cpu_count() or 1) > 1
+        if parallel and len(unknown) > 1:
+            # new or changed inputs are hashed on the run's workers (a cold run of a cohort
+            # would otherwise read every file once in this process before any work starts)
+            if executor == "local":
+                jobs = min(jobs or os.cpu_count() or 1, len(unknown))
+            ex = make_executor(executor, jobs, scheduler, dask_workers)
+            try:
+                for i, sha in ex.map_unordered(_digest_or_none, [u[0] for u in unknown]):
+                    if sha is not None:
+                        memo.remember(unknown[i][1], unknown[i][2], sha)
+            except BaseException:
+                ex.close()
+                raise
         for f in files:
             src = str(f)
             try:
@@ -465,8 +489,11 @@ def run(
             from tqdm import tqdm
 
             bar = tqdm(total=len(tasks), unit="trial", file=sys.stderr, desc="ttpipe run")
-        if not tasks:
+        if ex is not None and not tasks:
+            ex.close()
             ex = None
+        if ex is not None or not tasks:
+            pass  # the pool that hashed the inputs runs the trials too
         elif len(tasks) == 1 and executor == "local":
             ex = make_executor("local", 1)  # a pool for one trial only costs start-up
         else:

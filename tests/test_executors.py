@@ -139,6 +139,15 @@ def test_local_pool_of_two_workers_matches_inline(cohort, inline_run, tmp_path):
     assert _manifest_keys(summary) == _manifest_keys(ref)
     n = assert_same_outputs(ref_out, out)
     assert n >= 4 * len(runner.PER_TRIAL_TABLES)
+    # the inputs were hashed on the workers: the remembered digests are the files' SHA-256
+    import hashlib
+    import json
+
+    memo = json.loads((out / ".cache" / "digests.json").read_text())
+    files = sorted(Path(cohort).rglob("*.mcap"))
+    assert sorted(memo) == sorted(str(f.resolve()) for f in files)
+    for f in files:
+        assert memo[str(f.resolve())]["sha256"] == hashlib.sha256(f.read_bytes()).hexdigest()
 
 
 @pytest.mark.slow
