@@ -109,22 +109,26 @@ def main(argv: list[str] | None = None) -> int:
                 cache.put(stage, key, t)
 
     items = {"digest": digest, "read": read, "outputs": write_outputs, "cache": write_cache}
-    parts = {f"  output {n}": (lambda n=n: write_outputs(n)) for n in OUTPUTS}
-    parts |= {f"  cache {s}": (lambda s=s: write_cache(s)) for s in sorted({e[0] for e in entries})}
+    parts = {  # each item's parts, printed under it
+        "outputs": {f"  output {n}": (lambda n=n: write_outputs(n)) for n in OUTPUTS},
+        "cache": {f"  cache {s}": (lambda s=s: write_cache(s)) for s in sorted({e[0] for e in entries})},
+    }
     best: dict[str, tuple[float, float]] = {}
     for name, fn in items.items():
         runs = [_timed(fn) for _ in range(args.repeat)]
         best[name] = (min(r[0] for r in runs), min(r[1] for r in runs))
 
-    detail = {name: min(_timed(fn) for _ in range(args.repeat)) for name, fn in parts.items()}
+    detail = {
+        item: {name: min(_timed(fn) for _ in range(args.repeat)) for name, fn in fns.items()}
+        for item, fns in parts.items()
+    }
     us = 1e6 / frames
     print(f"cohort: {len(sources)} trials, {frames:,} marker frames ({cohort})")
     print(f"{'item':<24} {'wall us/frame':>14} {'cpu us/frame':>13}")
     for name, (w, c) in best.items():
         print(f"{name:<24} {w * us:>14.2f} {c * us:>13.2f}")
-        for part, (pw, pc) in detail.items():
-            if part.split()[0] == name.rstrip("s") or part.split()[0] + "s" == name:
-                print(f"{part:<24} {pw * us:>14.2f} {pc * us:>13.2f}")
+        for part, (pw, pc) in detail.get(name, {}).items():
+            print(f"{part:<24} {pw * us:>14.2f} {pc * us:>13.2f}")
     floor_w = sum(w for w, _ in best.values())
     floor_c = sum(c for _, c in best.values())
     print(f"{'floor (sum)':<24} {floor_w * us:>14.2f} {floor_c * us:>13.2f}   "

@@ -124,10 +124,15 @@ class DigestMemo:
                 key, sig = self.signature(f)
             except OSError:
                 continue
-            rec = self._data.get(key)
-            if rec is None or rec.get("sig") != sig or not isinstance(rec.get("sha256"), str):
+            if self._remembered(key, sig) is None:
                 todo.append((str(f), key, sig))
         return todo
+
+    def _remembered(self, key: str, sig: list[int]) -> str | None:
+        rec = self._data.get(key)
+        if rec is not None and rec.get("sig") == sig and isinstance(rec.get("sha256"), str):
+            return rec["sha256"]
+        return None
 
     def remember(self, key: str, sig: list[int], sha256: str) -> None:
         """Record a digest computed elsewhere for the signature taken before hashing."""
@@ -136,13 +141,11 @@ class DigestMemo:
 
     def digest(self, file: str | os.PathLike[str]) -> str:
         key, sig = self.signature(file)
-        p = Path(key)
-        rec = self._data.get(str(p))
-        if rec is not None and rec.get("sig") == sig and isinstance(rec.get("sha256"), str):
-            return rec["sha256"]
-        d = file_digest(p)
-        self._data[str(p)] = {"sig": sig, "sha256": d}
-        self._dirty = True
+        known = self._remembered(key, sig)
+        if known is not None:
+            return known
+        d = file_digest(key)
+        self.remember(key, sig, d)
         return d
 
     def save(self) -> None:

@@ -437,15 +437,21 @@ def run(
         memo = DigestMemo(cache_root / "digests.json", rehash=rehash)
         tasks: list[TrialTask] = []
         outcomes: dict[str, TrialOutcome] = {}
+
+        def open_executor(n_items: int) -> Any:
+            # locally: inline for one item, never more workers than items (each costs a start-up)
+            if executor == "local":
+                return make_executor("local", min(jobs or os.cpu_count() or 1, n_items))
+            return make_executor(executor, jobs, scheduler, dask_workers)
+
         ex = None
         unknown = memo.unknown(files)
         parallel = executor != "local" or (jobs or os.cpu_count() or 1) > 1
         if parallel and len(unknown) > 1:
             # new or changed inputs are hashed on the run's workers (a cold run of a cohort
-            # would otherwise read every file once in this process before any work starts)
-            if executor == "local":
-                jobs = min(jobs or os.cpu_count() or 1, len(unknown))
-            ex = make_executor(executor, jobs, scheduler, dask_workers)
+            # would otherwise read every file once in this process before any work starts);
+            # the same executor then runs the trials
+            ex = open_executor(len(unknown))
             try:
                 for i, sha in ex.map_unordered(_digest_or_none, [u[0] for u in unknown]):
                     if sha is not None:
@@ -492,14 +498,8 @@ def run(
         if ex is not None and not tasks:
             ex.close()
             ex = None
-        if ex is not None or not tasks:
-            pass  # the pool that hashed the inputs runs the trials too
-        elif len(tasks) == 1 and executor == "local":
-            ex = make_executor("local", 1)  # a pool for one trial only costs start-up
-        else:
-            if executor == "local":  # no more workers than trials: each costs a start-up
-                jobs = min(jobs or os.cpu_count() or 1, len(tasks))
-            ex = make_executor(executor, jobs, scheduler, dask_workers)
+        elif ex is None and tasks:
+            ex = open_executor(len(tasks))
         try:
             if ex is not None:
                 for i, outcome in ex.map_unordered(process_trial, tasks):
