@@ -14,7 +14,7 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from pipeline.errors import DataQualityError, InputError, MetadataError, TimestampError
+from pipeline.errors import DataQualityError, InputError, MetadataError, ShapeError, TimestampError
 from pipeline.io.trial import MarkerStream, Trial, TrialInfo, WheelStream
 from pipeline.mapping import MarkerMapping
 from pipeline.signal import interp_linear, masked_xcorr, moving_mean, parabolic_peak, robust_line
@@ -532,13 +532,92 @@ def test_robust_line_ignores_outliers() -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-# the stage's fast kernels: the same values as the pipeline.signal helpers (and closed forms)
+# pipeline.signal's kernels: the same values, bit for bit, as straightforward references
+# (searchsorted + gathers, index-array running sums, plain np.median) and closed forms
 # ---------------------------------------------------------------------------------------------
 
 
-def test_fast_interp_is_bit_identical_to_interp_linear() -> None:
-    from pipeline.stages.sync import _interp
+def _ref_interp_linear(x_new: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The straightforward implementation (the previous pipeline.signal one): the reference."""
+    xq = np.asarray(x_new, dtype=np.float64)
+    xs = np.asarray(x, dtype=np.float64)
+    ys = np.asarray(y, dtype=np.float64)
+    if xs.ndim != 1 or ys.shape[0] != xs.shape[0] or ys.ndim not in (1, 2):
+        raise ShapeError(f"x must be (S,) and y (S,) or (S, C); got {xs.shape} and {ys.shape}")
+    flat = ys.ndim == 1
+    y2 = ys[:, None] if flat else ys
+    out = np.full((xq.shape[0], y2.shape[1]), np.nan)
+    if xs.shape[0] == 0:
+        return out[:, 0] if flat else out
+    inside = (xq >= xs[0]) & (xq <= xs[-1])
+    if xs.shape[0] == 1:
+        out[inside] = y2[0]
+        return out[:, 0] if flat else out
+    q = xq[inside]
+    j = np.clip(np.searchsorted(xs, q, side="right") - 1, 0, xs.shape[0] - 2)
+    x0, x1 = xs[j], xs[j + 1]
+    w = ((q - x0) / (x1 - x0))[:, None]
+    y0, y1 = y2[j], y2[j + 1]
+    # never multiply a NaN by a zero weight: pick the exact sample at the nodes
+    val = np.where(w == 0.0, y0, np.where(w == 1.0, y1, y0 + w * (y1 - y0)))
+    out[inside] = val
+    return out[:, 0] if flat else out
 
+
+def _ref_moving_mean(y: np.ndarray, window: int) -> np.ndarray:
+    """The straightforward implementation (the previous pipeline.signal one): the reference."""
+    a = np.asarray(y, dtype=np.float64)
+    half = max(int(window), 1) // 2
+    ok = np.isfinite(a)
+    c_val = np.concatenate([[0.0], np.cumsum(np.where(ok, a, 0.0))])
+    c_cnt = np.concatenate([[0], np.cumsum(ok)])
+    idx = np.arange(a.shape[0])
+    lo = np.clip(idx - half, 0, a.shape[0])
+    hi = np.clip(idx + half + 1, 0, a.shape[0])
+    cnt = c_cnt[hi] - c_cnt[lo]
+    total = c_val[hi] - c_val[lo]
+    return np.where(cnt > 0, total / np.maximum(cnt, 1), np.nan)
+
+
+def _ref_robust_line(
+    x: np.ndarray, y: np.ndarray, fit_slope: bool = True, outlier_mad: float = 5.0
+) -> tuple[float, float, float, float]:
+    """The straightforward implementation (the previous pipeline.signal one): the reference."""
+    xs = np.asarray(x, dtype=np.float64)
+    ys = np.asarray(y, dtype=np.float64)
+    ok = np.isfinite(xs) & np.isfinite(ys)
+    xs, ys = xs[ok], ys[ok]
+    if xs.shape[0] < 2:
+        raise ShapeError("robust_line needs at least two finite points")
+    x0, y0 = xs[0], ys[0]  # centre on the first point for precision (large absolute times)
+    dx, dy = xs - x0, ys - y0
+    keep = np.ones(dx.shape[0], dtype=bool)
+    slope = 1.0
+    for _ in range(2):
+        if fit_slope:
+            mx, my = dx[keep].mean(), dy[keep].mean()
+            sxx = np.sum((dx[keep] - mx) ** 2)
+            slope = float(np.sum((dx[keep] - mx) * (dy[keep] - my)) / sxx) if sxx > 0 else 1.0
+        res = dy - slope * dx
+        med = np.median(res[keep])
+        scale = 1.4826 * np.median(np.abs(res[keep] - med))
+        new_keep = np.abs(res - med) <= outlier_mad * max(scale, 1e-12)
+        if new_keep.sum() < 2 or np.array_equal(new_keep, keep):
+            break
+        keep = new_keep
+    res = dy - slope * dx
+    med = float(np.median(res[keep]))
+    scale = float(1.4826 * np.median(np.abs(res[keep] - med)))
+    intercept = float(y0 + med - slope * x0)
+    slope_se = 0.0
+    if fit_slope:
+        sxx = float(np.sum((dx[keep] - dx[keep].mean()) ** 2))
+        slope_se = scale / math.sqrt(sxx) if sxx > 0 else math.inf
+    return slope, intercept, scale, slope_se
+
+
+
+def test_interp_linear_is_bit_identical_to_the_reference() -> None:
     rng = np.random.default_rng(30)
     for case in range(400):
         s, n = int(rng.integers(2, 80)), int(rng.integers(0, 120))
@@ -550,18 +629,18 @@ def test_fast_interp_is_bit_identical_to_interp_linear() -> None:
             q[: n // 2] = x[rng.integers(0, s, n // 2)]
         if case % 3 == 0:
             q = np.sort(q)
-        assert _interp(q, x, y).tobytes() == interp_linear(q, x, y).tobytes(), case
+        assert interp_linear(q, x, y).tobytes() == _ref_interp_linear(q, x, y).tobytes(), case
     # closed form: exact on a linear signal, NaN outside
     x = np.cumsum(rng.uniform(0.1, 1.0, 40))
     q = np.sort(rng.uniform(x[0] - 1, x[-1] + 1, 200))
-    got = _interp(q, x, 3 * x - 2)
+    got = interp_linear(q, x, 3 * x - 2)
     inside = (q >= x[0]) & (q <= x[-1])
     np.testing.assert_allclose(got[inside], 3 * q[inside] - 2, rtol=0, atol=1e-12)
     assert np.isnan(got[~inside]).all()
 
 
 def test_locate_is_searchsorted() -> None:
-    from pipeline.stages.sync import _locate
+    from pipeline.signal import locate
 
     rng = np.random.default_rng(31)
     for xs in (
@@ -570,7 +649,7 @@ def test_locate_is_searchsorted() -> None:
         np.cumsum(rng.exponential(1.0, 300)),  # irregular
     ):
         q = np.concatenate([xs, rng.uniform(xs[0], xs[-1], 1000)])
-        j, x0, x1 = _locate(xs, q)
+        j, x0, x1 = locate(xs, q)
         want = np.clip(np.searchsorted(xs, q, side="right") - 1, 0, xs.size - 2)
         assert np.array_equal(j, want)
         assert np.array_equal(x0, xs[want]) and np.array_equal(x1, xs[want + 1])
@@ -602,8 +681,8 @@ def test_fast_xcorr_matches_corrcoef_per_lag() -> None:
     assert np.isnan(r).all() and np.isnan(masked_xcorr(x[:50], y[:40], 45, 60, 16)[1]).all()
 
 
-def test_fast_median_and_robust_line_are_exact() -> None:
-    from pipeline.stages.sync import _median, _moving_mean, _robust_line
+def test_median_moving_mean_and_robust_line_are_exact() -> None:
+    from pipeline.signal import median_inplace
 
     rng = np.random.default_rng(33)
     for case in range(300):
@@ -614,14 +693,14 @@ def test_fast_median_and_robust_line_are_exact() -> None:
             np.sort(rng.exponential(size=n)),  # sorted
             np.where(rng.random(n) < 0.3, 1.0, 3.0),  # two values
         ][case % 4]
-        assert _median(v.copy()) == np.median(v), case
+        assert median_inplace(v.copy()) == np.median(v), case
     x = np.linspace(0, 60, 9000) + 1e3
     for _ in range(20):
         y = 1.00004 * x + 0.25 + rng.normal(0, 1e-4, x.size)
         y[rng.random(x.size) < 0.05] += rng.exponential(0.05)  # delayed messages
         for fit in (True, False):
-            assert _robust_line(x, y, fit) == robust_line(x, y, fit)
-    slope, icpt, scale, _ = _robust_line(x, y)
+            assert robust_line(x, y, fit) == _ref_robust_line(x, y, fit)
+    slope, icpt, scale, _ = robust_line(x, y)
     assert slope == pytest.approx(1.00004, abs=1e-6)
     assert icpt + slope * 1e3 == pytest.approx(0.25 + 1.00004e3, abs=1e-4)
     for case in range(200):
@@ -629,9 +708,9 @@ def test_fast_median_and_robust_line_are_exact() -> None:
         y = rng.normal(size=n)
         y[rng.random(n) < 0.3] = np.nan
         w = int(rng.integers(0, 2 * n + 3))
-        assert _moving_mean(y, w).tobytes() == moving_mean(y, w).tobytes(), case
+        assert moving_mean(y, w).tobytes() == _ref_moving_mean(y, w).tobytes(), case
     np.testing.assert_allclose(
-        _moving_mean(np.array([1.0, np.nan, 3.0, 5.0, np.nan]), 3), [1.0, 2.0, 4.0, 4.0, 5.0]
+        moving_mean(np.array([1.0, np.nan, 3.0, 5.0, np.nan]), 3), [1.0, 2.0, 4.0, 4.0, 5.0]
     )
 
 

@@ -71,7 +71,18 @@ from pipeline.errors import (
 from pipeline.io.trial import SIDES, MarkerStream, Trial, WheelStream
 from pipeline.kinematics.rigid import fit_rigid, reference_from_frames
 from pipeline.mapping import Cluster, MarkerMapping
-from pipeline.signal import interp_linear, masked_xcorr, moving_mean, parabolic_peak, robust_line
+from pipeline.signal import (
+    interp_at,
+    interp_linear,
+    interp_with,
+    locate,
+    masked_xcorr,
+    median_inplace,
+    median_int,
+    moving_mean,
+    parabolic_peak,
+    robust_line,
+)
 
 __all__ = [
     "PARAMETER_DOCS",
@@ -420,7 +431,7 @@ def _check_rate(trial: Trial, wheel: WheelStream, params: SyncParams) -> None:
         raise TimestampError(
             trial.source, ch, f"device time not strictly increasing at sample {i + 1}"
         )
-    median_s = _median_int(step) * 1e-9
+    median_s = median_int(step) * 1e-9
     rate = wheel.rate_hz
     measured = 1.0 / median_s
     if not math.isfinite(rate) or rate < params.min_rate_hz or measured < params.min_rate_hz:
@@ -458,9 +469,9 @@ def _apply(
     time_s = c + _wheel_rel_s(wheel) * (1.0 + d)
     n = marker_time.shape[0]
     if time_s.shape[0] >= 2:  # one interpolation of each series (interp_linear, bit for bit)
-        at = _interp_at(marker_time, time_s)
+        at = interp_at(marker_time, time_s)
         forces, moments, angle = (
-            _interp_with(at, np.asarray(v, dtype=np.float64), n)
+            interp_with(at, np.asarray(v, dtype=np.float64), n)
             for v in (wheel.forces, wheel.moments, wheel.angle_rad)
         )
     else:
@@ -561,7 +572,7 @@ def _recorder_fit(
     ):
         x = (dev - dev[0]) * 1e-9
         y = (log - log0) * 1e-9
-        slope, icpt, jitter, slope_se = _robust_line(
+        slope, icpt, jitter, slope_se = robust_line(
             x, y, params.estimate_drift, params.outlier_mad
         )
         if not abs(slope - 1.0) < 1e-3:
@@ -584,240 +595,8 @@ def _recorder_fit(
 
 
 # ---------------------------------------------------------------------------------------------
-# interpolation and correlation kernels (same values as pipeline.signal, fewer passes)
+# correlation kernel (masked_xcorr's values up to rounding, over the searched lags only)
 # ---------------------------------------------------------------------------------------------
-
-
-def _locate(xs: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``j = clip(searchsorted(xs, q, "right") - 1, 0, S - 2)``, exactly, with ``xs[j]`` and
-    ``xs[j + 1]``, for ``q`` in ``[xs[0], xs[-1]]``.
-
-    The interval is guessed from the mean spacing of ``xs`` ((S,) strictly increasing, S >= 2)
-    and checked; a binary search only for the wrong guesses. About 3x faster than
-    ``searchsorted`` on the nearly uniform device clocks met here.
-    """
-    s = xs.shape[0]
-    first = float(xs[0])
-    span = float(xs[-1]) - first
-    if s < 3 or not span > 0:
-        j = np.clip(np.searchsorted(xs, q, side="right") - 1, 0, s - 2)
-        return j, xs[j], xs[j + 1]
-    j = np.clip((q - first) * ((s - 1) / span), 0.0, s - 2).astype(np.int64)
-    x0, x1 = xs[j], xs[j + 1]
-    wrong = (x0 > q) | ((x1 <= q) & (j < s - 2))
-    if wrong.any():
-        k = np.flatnonzero(wrong)
-        j[k] = jk = np.clip(np.searchsorted(xs, q[k], side="right") - 1, 0, s - 2)
-        x0[k], x1[k] = xs[jk], xs[jk + 1]
-    return j, x0, x1
-
-
-def _interp_at(
-    x_new: np.ndarray, x: np.ndarray
-) -> tuple[slice | np.ndarray, np.ndarray, np.ndarray]:
-    """Where :func:`pipeline.signal.interp_linear` reads: ``(inside, j, w)``.
-
-    ``x_new`` (N,) query abscissae, ``x`` (S >= 2,) strictly increasing. ``inside`` selects
-    the queries within ``[x[0], x[-1]]`` (a slice when ``x_new`` is nondecreasing, else a
-    mask); for those, in order, ``j`` is the interval and ``w`` the weight of ``y[j + 1]``.
-    """
-    inside: slice | np.ndarray
-    if bool(np.all(x_new[1:] >= x_new[:-1])):
-        inside = slice(
-            int(np.searchsorted(x_new, x[0], side="left")),
-            int(np.searchsorted(x_new, x[-1], side="right")),
-        )
-    else:
-        inside = (x_new >= x[0]) & (x_new <= x[-1])
-    q = x_new[inside]
-    j, x0, x1 = _locate(x, q)
-    return inside, j, (q - x0) / (x1 - x0)
-
-
-def _interp_with(
-    at: tuple[slice | np.ndarray, np.ndarray, np.ndarray], y: np.ndarray, n: int
-) -> np.ndarray:
-    """``interp_linear`` of ``y`` ((S,) or (S, C)) at the ``n`` queries located by
-    :func:`_interp_at`, bit for bit: NaN outside and next to a NaN sample that carries a
-    non-zero weight."""
-    inside, j, w = at
-    y0, y1 = np.take(y, j, axis=0), np.take(y, j + 1, axis=0)
-    val = y0 + (w if y.ndim == 1 else w[:, None]) * (y1 - y0)
-    # never multiply a NaN by a zero weight: the exact sample at the nodes
-    node = np.flatnonzero(w == 0.0)
-    val[node] = y0[node]
-    node = np.flatnonzero(w == 1.0)
-    val[node] = y1[node]
-    if val.shape[0] == n:
-        return val
-    out = np.empty((n,) + y.shape[1:])
-    if isinstance(inside, slice):
-        out[: inside.start] = np.nan
-        out[inside] = val
-        out[inside.stop :] = np.nan
-    else:
-        out.fill(np.nan)
-        out[inside] = val
-    return out
-
-
-def _interp(x_new: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """:func:`pipeline.signal.interp_linear`, bit for bit, in fewer passes over the data.
-
-    ``x_new`` (N,) query abscissae, ``x`` (S,) strictly increasing, ``y`` (S,) or (S, C); NaN
-    outside ``[x[0], x[-1]]`` and next to a NaN sample that carries a non-zero weight.
-    """
-    xq = np.asarray(x_new, dtype=np.float64)
-    xs = np.asarray(x, dtype=np.float64)
-    ys = np.asarray(y, dtype=np.float64)
-    if (
-        xq.ndim != 1
-        or xs.ndim != 1
-        or xs.shape[0] < 2
-        or ys.ndim not in (1, 2)
-        or ys.shape[0] != xs.shape[0]
-    ):
-        return interp_linear(xq, xs, ys)
-    return _interp_with(_interp_at(xq, xs), ys, xq.shape[0])
-
-
-def _moving_mean(y: np.ndarray, window: int) -> np.ndarray:
-    """:func:`pipeline.signal.moving_mean`, bit for bit: the same running sums, read by slices
-    instead of gathers. ``y`` (N,), NaN = missing; ``window`` samples (made odd)."""
-    a = np.asarray(y, dtype=np.float64)
-    n = a.shape[0]
-    if a.ndim != 1 or n == 0:
-        return moving_mean(y, window)
-    half = min(max(int(window), 1) // 2, n)
-    ok = np.isfinite(a)
-    c_val = np.empty(n + 1)
-    c_val[0] = 0.0
-    np.cumsum(np.where(ok, a, 0.0), out=c_val[1:])
-    c_cnt = np.empty(n + 1, dtype=np.int64)
-    c_cnt[0] = 0
-    np.cumsum(ok, out=c_cnt[1:])
-
-    def window_sums(c: np.ndarray) -> np.ndarray:
-        # c[min(i + half + 1, n)] - c[max(i - half, 0)] for every i
-        hi = np.empty(n, dtype=c.dtype)
-        e = n - half  # the i with i + half + 1 <= n
-        hi[:e] = c[half + 1 : half + 1 + e]
-        hi[e:] = c[n]
-        lo = np.empty(n, dtype=c.dtype)
-        lo[:half] = c[0]
-        lo[half:] = c[: n - half]
-        return hi - lo
-
-    cnt = window_sums(c_cnt)
-    total = window_sums(c_val)
-    return np.where(cnt > 0, total / np.maximum(cnt, 1), np.nan)
-
-
-def _select(a: np.ndarray, r0: int, r1: int) -> None:
-    """Partition ``a`` in place so that ``a[r0]`` and ``a[r1]`` (r0 <= r1) are those order
-    statistics (always two distinct ranks: NumPy 2 selects one rank several times slower)."""
-    n = a.shape[0]
-    if r0 != r1:
-        a.partition([r0, r1])
-    elif n > 1:
-        a.partition([r0 - 1, r0] if r0 > 0 else [0, 1])
-
-
-def _median_int(a: np.ndarray) -> float:
-    """``np.median`` of a 1-D int64 array (same value): by counting when its values span a
-    short range (sample intervals of a device clock), else by :func:`_median`."""
-    lo, hi = int(a.min()), int(a.max())
-    if hi - lo > 4096:
-        return _median(a.astype(np.float64))
-    counts = np.cumsum(np.bincount(a - lo))
-    n = a.shape[0]
-    h = n // 2
-    upper = lo + int(np.searchsorted(counts, h, side="right"))  # order statistic h
-    if n % 2:
-        return float(upper)
-    lower = lo + int(np.searchsorted(counts, h - 1, side="right"))
-    return (float(lower) + float(upper)) / 2.0
-
-
-def _median(a: np.ndarray) -> float:
-    """``np.median`` of a finite 1-D array, the same value; reorders ``a``.
-
-    Long arrays: the middle order statistics are selected among the values between two
-    quantiles of an evenly spaced sample (one branch-free pass counts those below, one
-    gathers those between; about 4 sample standard deviations of margin), and by a full
-    partition only when that bracket misses them.
-    """
-    n = a.shape[0]
-    h = n // 2
-    if n < 2:
-        return float(a[0])
-    r0, r1 = (h, h) if n % 2 else (h - 1, h)
-    if n >= 4096:
-        sample = a[:: n // 1024].copy()
-        m = sample.shape[0]
-        k = int(2.0 * math.sqrt(m)) + 1
-        i0, i1 = max(m // 2 - k, 0), min(m // 2 + k, m - 1)
-        _select(sample, i0, i1)
-        lo, hi = sample[i0], sample[i1]
-        below = int(np.count_nonzero(a < lo))
-        sub = np.take(a, np.flatnonzero((a >= lo) & (a <= hi)))
-        if below <= r0 and r1 - below < sub.shape[0]:
-            a, r0, r1 = sub, r0 - below, r1 - below
-    _select(a, r0, r1)
-    return float(a[r1]) if n % 2 else float((a[r0] + a[r1]) / 2.0)
-
-
-def _robust_line(
-    x: np.ndarray, y: np.ndarray, fit_slope: bool = True, outlier_mad: float = 5.0
-) -> tuple[float, float, float, float]:
-    """:func:`pipeline.signal.robust_line`, the same result bit for bit, without its repeated
-    selections and copies: statistics of an unchanged set of kept points are reused.
-
-    Returns ``slope, intercept, scale, slope_se`` (see there).
-    """
-    xs = np.asarray(x, dtype=np.float64)
-    ys = np.asarray(y, dtype=np.float64)
-    ok = np.isfinite(xs) & np.isfinite(ys)
-    if not ok.all():
-        xs, ys = xs[ok], ys[ok]
-    if xs.ndim != 1 or xs.shape[0] < 2:
-        return robust_line(x, y, fit_slope, outlier_mad)
-    x0, y0 = xs[0], ys[0]  # centre on the first point for precision (large absolute times)
-    dx, dy = xs - x0, ys - y0
-    keep: np.ndarray | None = None  # None: every point
-    slope = 1.0
-    sxx = 0.0
-    stale = False  # whether keep changed after the last statistics
-    for _ in range(2):
-        kdx = dx if keep is None else dx[keep]
-        if fit_slope:
-            kdy = dy if keep is None else dy[keep]
-            mx, my = kdx.mean(), kdy.mean()
-            cx = kdx - mx
-            sxx = np.sum(cx**2)
-            slope = float(np.sum(cx * (kdy - my)) / sxx) if sxx > 0 else 1.0
-        res = dy - slope * dx
-        kres = res.copy() if keep is None else res[keep]
-        med = _median(kres)
-        scale = 1.4826 * _median(np.abs(kres - med))
-        stale = False
-        new_keep = np.abs(res - med) <= outlier_mad * max(scale, 1e-12)
-        same = bool(new_keep.all()) if keep is None else np.array_equal(new_keep, keep)
-        if new_keep.sum() < 2 or same:
-            break
-        keep, stale = new_keep, True
-    if stale:  # the last round changed the kept points: their statistics afresh
-        kres = res[keep]
-        med = _median(kres)
-        scale = 1.4826 * _median(np.abs(kres - med))
-        if fit_slope:
-            kdx = dx[keep]
-            sxx = np.sum((kdx - kdx.mean()) ** 2)
-    intercept = float(y0 + med - slope * x0)
-    slope_se = 0.0
-    if fit_slope:
-        slope_se = float(scale) / math.sqrt(float(sxx)) if sxx > 0 else math.inf
-    return slope, intercept, float(scale), slope_se
 
 
 def _xcorr(
@@ -1006,7 +785,7 @@ def _chair_rotation(
     inside = (t >= tf[0]) & (t <= tf[-1])
     every = bool(inside.all())
     q = t if every else t[inside]
-    j, x0, x1 = _locate(tf, q)
+    j, x0, x1 = locate(tf, q)
     dt = x1 - x0
     w = (q - x0) / dt
     y0, y1 = np.take(comp, j, axis=1), np.take(comp, j + 1, axis=1)
@@ -1056,7 +835,7 @@ def _chair(
             for i, (n, _) in enumerate(todo):
                 if ok[:, i].any():
                     seen = loc[ok[:, i], i]
-                    local[n] = np.array([_median(seen[:, c].copy()) for c in range(3)])
+                    local[n] = np.array([median_inplace(seen[:, c].copy()) for c in range(3)])
         axis = None
         if len(local) == 2:
             axis = _unit(local["wheel_centre_right"] - local["wheel_centre_left"])
@@ -1303,11 +1082,11 @@ def _by_wheel_angle(
     step = nominal
     grid_m = np.arange(0.0, tm[-1] + step / 2, step)
     grid_w = np.arange(0.0, tw[-1] + step / 2, step)
-    xm = _interp(grid_m, tm_mid, wm)
-    xw = _interp(grid_w, tw_mid, ww)
+    xm = interp_linear(grid_m, tm_mid, wm)
+    xw = interp_linear(grid_w, tw_mid, ww)
     win = max(int(round(params.highpass_s / step)), 3)
-    xm = xm - _moving_mean(xm, win)
-    xw = xw - _moving_mean(xw, win)
+    xm = xm - moving_mean(xm, win)
+    xw = xw - moving_mean(xw, win)
     lo = int(math.floor((c0 - params.max_offset_s) / step))
     hi = int(math.ceil((c0 + params.max_offset_s) / step))
     lags, r = _xcorr(xm, xw, lo, hi, min_overlap=max(16, int(params.min_moving_s / step)))
@@ -1347,7 +1126,7 @@ def _by_wheel_angle(
         c, d, _, _ = _refine(model, keep, c, d_comb, False, c0, params)
     # -- quality: velocity correlation over the moving frames ----------------------------
     tau_mid = (tm_mid - c) / (1.0 + d)
-    ww_at = _interp(tau_mid, tw_mid, ww)
+    ww_at = interp_linear(tau_mid, tw_mid, ww)
     both = np.isfinite(wm) & np.isfinite(ww_at) & (np.abs(ww_at) > params.still_rad_s)
     quality = 0.0
     if both.sum() >= 16:
@@ -1402,8 +1181,8 @@ def _refine(
         # below 1 ns moves the residual by ~1e-8 rad at most, against a ~1e-3 rad spread)
         res = res + np.einsum("i,in->n", delta, jac)
         if rejection == 0:
-            med = _median(res.copy())
-            scale = 1.4826 * _median(np.abs(res - med))
+            med = median_inplace(res.copy())
+            scale = 1.4826 * median_inplace(np.abs(res - med))
             bad = np.abs(res - med) > params.outlier_mad * max(scale, 1e-9)
             if not bad.any():
                 break
@@ -1542,13 +1321,13 @@ class _AngleModel:
         sel, idx = self._sel, self._idx
         tq = tau[sel]
         if self._at is None:
-            j, tw_j, tw_j1 = _locate(tw, tq)
+            j, tw_j, tw_j1 = locate(tw, tq)
             self._at = (j, tw_j, tw_j1, self.slope[j], self.aw[j])
         else:  # same frames: move the few that left their interval
             j, tw_j, tw_j1, sj, aj = self._at
             moved = np.flatnonzero((tw_j > tq) | ((tw_j1 <= tq) & (j < tw.shape[0] - 2)))
             if moved.size:
-                jm, tw_j[moved], tw_j1[moved] = _locate(tw, tq[moved])
+                jm, tw_j[moved], tw_j1[moved] = locate(tw, tq[moved])
                 j[moved], sj[moved], aj[moved] = jm, self.slope[jm], self.aw[jm]
         j, tw_j, _, slope, aw_j = self._at
         res = self.y[sel] - (aw_j + slope * (tq - tw_j))
