@@ -75,7 +75,7 @@ from scipy.linalg import solve_banded
 from pipeline.errors import DataQualityError, ShapeError
 from pipeline.filters import finite_runs, lowpass
 from pipeline.io.trial import Trial
-from pipeline.kinematics.frames import median_plane
+from pipeline.kinematics.frames import median_plane, mirror
 from pipeline.kinematics.rigid import fit_rigid_cm, reference_from_frames_cm
 from pipeline.mapping import LANDMARKS, Cluster, MarkerMapping
 
@@ -117,8 +117,6 @@ _SWAP = {
     "wheelchair_rear_right": "wheelchair_rear_left",
 }
 _META_KEY = b"ttpipe"
-#: Normals shorter than this (m) are degenerate (as in :mod:`pipeline.kinematics.frames`).
-_TINY_NORMAL = 1e-12
 
 
 @dataclass(frozen=True)
@@ -772,22 +770,10 @@ def _median_plane(
 def _mirror_cm(
     by_landmark: np.ndarray, status_lm: np.ndarray, names: tuple[str, ...], file: str
 ) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
-    """:func:`mirror_landmarks` on landmark-major positions (L, 3, N) and statuses (L, N).
-
-    The reflection is :func:`pipeline.kinematics.frames.mirror`'s ``p - 2 ((p - q) · n) n``
-    with the same operations in the same order, on rows of frames.
-    """
+    """:func:`mirror_landmarks` on landmark-major positions (L, 3, N) and statuses (L, N):
+    :func:`pipeline.kinematics.frames.mirror` through the per-frame median plane."""
     point, normal = _median_plane(by_landmark, names, file)
-    q = np.ascontiguousarray(point.T)  # (3, N)
-    v = np.ascontiguousarray(normal.T)
-    norm = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        unit = np.where(norm > _TINY_NORMAL, v / norm, np.nan)  # frames.mirror's unit normal
-    prod = (by_landmark - q) * unit  # (L, 3, N)
-    d = prod[:, 0] + prod[:, 1]
-    d += prod[:, 2]
-    d *= 2.0
-    mirrored = by_landmark - d[:, None, :] * unit
+    mirrored = np.ascontiguousarray(mirror(by_landmark.transpose(2, 0, 1), point, normal).transpose(1, 2, 0))
     swapped = [_SWAP.get(n, n) for n in names]
     order = sorted(range(len(names)), key=lambda j: LANDMARKS.index(swapped[j]))
     return mirrored[order], status_lm[order], tuple(swapped[j] for j in order)
