@@ -133,3 +133,86 @@ def frames_of(n: int, m: int = 2, *, start: int = 0, seed: int = 1, omit_zero: b
         for i in range(n)
     ]
     return out, pos
+
+
+#: Record fields whose value is a file offset, a compressed length or a CRC over compressed
+#: bytes: they follow from the compressor's output, which changes between zstd releases.
+_COMPRESSION_DEPENDENT = {
+    "Chunk": ("data", "uncompressed_crc"),
+    "ChunkIndex": ("chunk_start_offset", "chunk_length", "compressed_size", "message_index_offsets"),
+    "MetadataIndex": ("offset",),
+    "AttachmentIndex": ("offset",),
+    "DataEnd": ("data_section_crc",),
+    "SummaryOffset": ("group_start",),
+    "Footer": ("summary_start", "summary_offset_start", "summary_crc"),
+}
+
+
+def _record_row(rec, skip: tuple[str, ...]) -> tuple:
+    from dataclasses import fields
+
+    row: list = [type(rec).__name__]
+    for fl in fields(rec):
+        value = getattr(rec, fl.name)
+        if fl.name == "message_index_offsets":
+            value = sorted(value)  # the channels indexed, not where their index lies
+        elif fl.name in skip:
+            continue
+        if isinstance(value, dict):
+            value = sorted(value.items())
+        row.append((fl.name, value))
+    return tuple(row)
+
+
+def mcap_layout(path: Path) -> list[tuple]:
+    """The record structure of an MCAP, minus what depends on bytes the project does not control.
+
+    Two passes with the stock ``mcap`` reader, CRCs validated: the file's records as stored
+    (chunks with their compression, message times and uncompressed size; indexes, statistics,
+    summary), then every record inside the chunks (schemas, channels, metadata in full;
+    messages by channel, times, sequence and payload length). Left out: compressed bytes, the
+    offsets and CRCs that follow from them, and message payload values, which are floats that
+    a different numpy or CPU may round differently in the last bit (compare them decoded,
+    with a tolerance).
+    """
+    from mcap.stream_reader import StreamReader
+
+    out: list[tuple] = []
+    for emit_chunks in (True, False):
+        with open(path, "rb") as f:
+            for rec in StreamReader(f, emit_chunks=emit_chunks, validate_crcs=True).records:
+                kind = type(rec).__name__
+                if not emit_chunks and kind in _COMPRESSION_DEPENDENT:
+                    continue  # already seen in the first pass
+                skip = _COMPRESSION_DEPENDENT.get(kind, ())
+                if kind == "Message":
+                    out.append((kind, rec.channel_id, rec.log_time, rec.publish_time, rec.sequence, len(rec.data)))
+                else:
+                    out.append(_record_row(rec, skip))
+    return out
+
+
+def assert_close_trial(a: Trial, b: Trial, *, atol: float = 1e-9) -> None:
+    """Equal trials up to float rounding: metadata, labels, times and NaN patterns exact."""
+    assert a.info == b.info
+    am, bm = a.markers, b.markers
+    assert am.labels == bm.labels and am.rate_hz == bm.rate_hz
+    np.testing.assert_allclose(am.positions, bm.positions, rtol=0, atol=atol)  # NaN where NaN
+    for f in ("frame", "device_time_ns", "log_time_ns"):
+        assert np.array_equal(getattr(am, f), getattr(bm, f)), f
+    assert set(a.wheels) == set(b.wheels)
+    for side in a.wheels:
+        aw, bw = a.wheels[side], b.wheels[side]
+        assert aw.rate_hz == bw.rate_hz
+        for f in ("sample", "device_time_ns", "log_time_ns", "channels"):
+            assert np.array_equal(getattr(aw, f), getattr(bw, f)), (side, f)
+        for f in ("forces", "moments", "angle_rad"):
+            np.testing.assert_allclose(getattr(aw, f), getattr(bw, f), rtol=0, atol=atol, err_msg=f"{side} {f}")
+
+
+def assert_same_bytes(a: bytes, b: bytes, what: object = "") -> None:
+    """Byte equality with a short message (pytest would otherwise diff megabytes under CI=true)."""
+    if a == b:
+        return
+    first = next((i for i, (x, y) in enumerate(zip(a, b, strict=False)) if x != y), min(len(a), len(b)))
+    raise AssertionError(f"{what}: {len(a)} vs {len(b)} bytes, first difference at byte {first}")

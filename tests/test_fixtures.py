@@ -1,12 +1,26 @@
-"""The committed simulated fixtures regenerate byte-identically and stay small."""
+"""The committed simulated fixtures regenerate identically and stay small.
+
+"Identically" means every record in the same order and chunk layout, metadata and integer
+streams exact, floats within 1e-9 (m, N, N m, rad, degrees). Not compared: the compressed bytes,
+which depend on the installed zstd release (``zstandard`` 0.26 compresses differently from the
+release the fixtures were made with), and the last bit of floats that come from numpy's
+vectorised ``sin``/``cos`` and BLAS, which differ between numpy builds and CPUs (the simulated
+SmartWheel forces differ by up to 1e-13 N between numpy 2.x releases). The project controls
+neither.
+"""
 
 from __future__ import annotations
 
 import importlib.util
+from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pyarrow.parquet as pq
 import pytest
+
+from pipeline.io import read_trial, write_trial
+from tests.mcap_helpers import assert_close_trial, mcap_layout
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "fixtures" / "make_fixtures.py"
@@ -37,23 +51,46 @@ def test_fixture_cohort_is_committed_and_small(fixtures_dir):
     assert "make_fixtures.py" in readme and "P02_sprint2.mcap" in readme
 
 
-def test_regeneration_is_byte_identical(regenerated, fixtures_dir):
+def test_regeneration_has_identical_content(regenerated, fixtures_dir):
     out, files = regenerated
     assert len(files) == 8
     for f in files:
         rel = f.relative_to(out)
         committed = fixtures_dir / "sim" / rel
-        if f.suffix == ".parquet" and f.read_bytes() != committed.read_bytes():
-            # a different pyarrow may encode differently: then the decoded data must agree
+        if f.suffix == ".parquet":
             a, b = pq.read_table(f), pq.read_table(committed)
-            assert a.equals(b) and a.schema.metadata == b.schema.metadata, rel
-            continue
-        assert f.read_bytes() == committed.read_bytes(), rel
+            assert a.schema.equals(b.schema, check_metadata=True), rel
+            for name in a.column_names:
+                x, y = a[name].to_numpy(zero_copy_only=False), b[name].to_numpy(zero_copy_only=False)
+                if x.dtype.kind == "f":
+                    np.testing.assert_allclose(x, y, rtol=0, atol=1e-9, err_msg=f"{rel} {name}")
+                else:
+                    assert np.array_equal(x, y), (rel, name)
+        else:
+            assert mcap_layout(f) == mcap_layout(committed), rel
+            assert_close_trial(read_trial(f), read_trial(committed))
+
+
+def test_content_comparison_is_not_vacuous(regenerated, tmp_path):
+    """A moved coordinate, a dropped frame and another chunk size are each a difference."""
+    out, files = regenerated
+    src = next(f for f in files if f.suffix == ".mcap")
+    trial = read_trial(src)
+    assert mcap_layout(src) == mcap_layout(src)
+    write_trial(tmp_path / "small_chunks.mcap", trial, chunk_size=64 * 1024)
+    assert mcap_layout(tmp_path / "small_chunks.mcap") != mcap_layout(src)
+    trial.markers.positions[5, 0, 0] += 1e-6
+    with pytest.raises(AssertionError):
+        assert_close_trial(trial, read_trial(src))
+    short = replace(trial, markers=replace(trial.markers, positions=trial.markers.positions[:-1],
+                                           frame=trial.markers.frame[:-1],
+                                           device_time_ns=trial.markers.device_time_ns[:-1],
+                                           log_time_ns=trial.markers.log_time_ns[:-1]))
+    write_trial(tmp_path / "short.mcap", short)
+    assert mcap_layout(tmp_path / "short.mcap") != mcap_layout(src)
 
 
 def test_fixtures_read_back_as_described(fixtures_dir):
-    from pipeline.io import read_trial
-
     left = read_trial(fixtures_dir / "sim" / "P02" / "P02_sprint2.mcap")
     assert left.info.participant == "P02" and left.info.side == "left"
     assert sorted(left.wheels) == ["left"] and "AcromionL" in left.markers.labels

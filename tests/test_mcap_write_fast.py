@@ -24,7 +24,7 @@ import pipeline.io.mcap_read as mr
 import pipeline.io.mcap_write as mw
 from pipeline.io import MarkerStream, Trial, WheelStream, read_trial, write_trial
 from pipeline.io.mcap_write import _write_trial_stock
-from tests.mcap_helpers import assert_same_trial, make_trial
+from tests.mcap_helpers import assert_same_bytes, assert_same_trial, make_trial
 
 
 def _shuffled_logs(seed: int = 3) -> Trial:
@@ -72,7 +72,7 @@ def test_same_bytes_as_the_stock_writer_at_level_3(tmp_path, case, chunk_size):
     fast, stock = tmp_path / "fast.mcap", tmp_path / "stock.mcap"
     write_trial(fast, trial, chunk_size=chunk_size, level=3)
     _write_trial_stock(stock, trial, chunk_size=chunk_size)
-    assert fast.read_bytes() == stock.read_bytes()
+    assert_same_bytes(fast.read_bytes(), stock.read_bytes(), case)
 
 
 def _data_end(data: bytes) -> tuple[int, int]:
@@ -159,7 +159,7 @@ def test_deterministic_and_atomic(tmp_path, monkeypatch):
     a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
     write_trial(a, trial, chunk_size=8192)
     write_trial(b, replace(trial), chunk_size=8192)
-    assert a.read_bytes() == b.read_bytes()
+    assert_same_bytes(a.read_bytes(), b.read_bytes(), "rewrite")
     before = a.read_bytes()
 
     def boom(*args, **kwargs):
@@ -168,7 +168,7 @@ def test_deterministic_and_atomic(tmp_path, monkeypatch):
     monkeypatch.setattr(mw.zstandard.ZstdCompressor, "compress", boom, raising=False)
     with pytest.raises((RuntimeError, TypeError)):
         write_trial(a, make_trial(n=50, m=2), chunk_size=8192)
-    assert a.read_bytes() == before  # the old file is untouched
+    assert_same_bytes(a.read_bytes(), before, "after a failed write")  # the old file is untouched
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.mcap", "b.mcap"]  # no temp left
 
 
