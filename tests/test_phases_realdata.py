@@ -7,7 +7,8 @@ The expected pushes are established independently of :mod:`pipeline.stages.phase
 - ``scipy.signal.find_peaks`` on |F|: every clear force peak lies in a push and vice versa;
 - facts read off the signal by eye (README of the data and a plot): the wheel is still until
   about 9.7 s, the 13.6 N transient at 3.16-3.20 s is not a push; 12 propulsive pushes from
-  9.71 s to 25.95 s, then 2 braking ones (negative Mz) at 26.7-28.1 s and 30.4-31.1 s.
+  9.71 s to 25.95 s, then 2 braking ones (negative Mz) at 26.7-28.1 s and 30.4-31.1 s:
+  14 contacts, 12 pushes and 2 braking contacts.
 """
 
 from __future__ import annotations
@@ -75,6 +76,7 @@ def test_pushes_match_what_the_signal_shows(propulsion):
     assert p.start_s[0] == pytest.approx(9.71, abs=0.01)  # the wheel is still before
     assert not ((p.start_s < 3.3) & (p.end_s > 3.1)).any()  # the 13.6 N transient
     assert p.braking.tolist() == [False] * 12 + [True, True]
+    assert p.kind.tolist() == ["push"] * 12 + ["braking"] * 2
     np.testing.assert_allclose(p.start_s[-2:], [26.73, 30.41], atol=0.01)
     np.testing.assert_allclose(p.end_s[-2:], [28.06, 31.07], atol=0.01)
     assert p.end_s[11] == pytest.approx(25.95, abs=0.01)
@@ -99,11 +101,18 @@ def test_cycles_on_a_120_hz_marker_clock(propulsion):
     mt = np.arange(0.0, t[-1], 1 / 120)
     ph = build_phases(detect_pushes(t, forces, moments), mt, "left")
     ct = ph.cycles_table().to_pandas()
-    assert (ct.phase == "push").sum() == 14 and (ct.phase == "recovery").sum() == 13
+    assert (ct.phase == "push").sum() == 12 and (ct.phase == "recovery").sum() == 12
+    assert ct[ct.phase == "contact"].kind.tolist() == ["braking", "braking"]
+    assert ct[ct.phase == "contact"].cycle.isna().all()
     inc = ct[ct.included]
-    # pushes 1-2 transitional, 13-14 braking (with their recoveries): cycles 3-12 remain
+    # pushes 1-2 transitional; the recovery after push 12 ends in the braking stop at
+    # 26.73 s: incomplete; the two braking contacts are not pushes
     assert sorted(set(inc.cycle)) == list(range(3, 13))
-    assert len(inc) == 10 + 10  # 10 pushes and their 10 recoveries
+    assert len(inc) == 10 + 9  # 10 pushes and 9 complete recoveries
+    rec12 = ct[(ct.cycle == 12) & (ct.phase == "recovery")].iloc[0]
+    assert rec12.end_s == pytest.approx(26.73, abs=0.01)
+    assert rec12.excluded_reason.startswith("incomplete recovery: no push follows, it ends at "
+                                            "the braking contact at 26.7")
 
 
 def test_offset_removal_on_recoveries_matches_the_baseline_recording(shared_data):

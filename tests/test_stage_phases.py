@@ -11,6 +11,7 @@ import math
 from types import SimpleNamespace
 
 import numpy as np
+import pandas as pd
 import pyarrow as pa
 import pytest
 
@@ -104,17 +105,25 @@ def test_frame_labels_match_true_boundaries_within_one_frame():
     assert len(mismatched) <= 2 * len(ts)
 
 
-def test_last_recovery_is_not_a_cycle_and_numbering_starts_at_one():
+def test_last_recovery_is_incomplete_and_numbering_starts_at_one():
     starts, durations, amplitudes = regular(n=5)
     t, f, m, _, ts, te = half_sine_trial(starts, durations, amplitudes)
-    ph = build_phases(detect_pushes(t, f, m), np.arange(0, 30, FRAME), "right")
+    mt = np.arange(0, 30, FRAME)
+    ph = build_phases(detect_pushes(t, f, m), mt, "right")
     ct = ph.cycles_table().to_pandas()
-    assert ct["phase"].tolist() == ["push", "recovery"] * 4 + ["push"]
-    assert ct["cycle"].tolist() == [1, 1, 2, 2, 3, 3, 4, 4, 5]
+    assert ct["phase"].tolist() == ["push", "recovery"] * 5
+    assert ct["kind"].tolist() == ct["phase"].tolist()
+    assert ct["cycle"].tolist() == [1, 1, 2, 2, 3, 3, 4, 4, 5, 5]
     rec = ct[ct.phase == "recovery"]
-    np.testing.assert_allclose(rec["start_s"], te[:-1], atol=1 / FS)
-    np.testing.assert_allclose(rec["end_s"], ts[1:], atol=1 / FS)
+    np.testing.assert_allclose(rec["start_s"], te, atol=1 / FS)
+    np.testing.assert_allclose(rec["end_s"][:-1], ts[1:], atol=1 / FS)
     np.testing.assert_allclose(ct["duration_s"], ct["end_s"] - ct["start_s"], rtol=0, atol=0)
+    # the recovery after the last push runs to the end of the recording (the markers end at
+    # 29.992 s, before the wheel's last sample at 29.996 s) and is excluded; push 5 counts
+    last = rec.iloc[-1]
+    assert last.end_s == mt[-1] and not last.included
+    assert last.excluded_reason == "incomplete recovery: no push follows, it ends at the end of the recording"
+    assert ct.iloc[-2].included
     # frames after the end of the last push have no phase
     after = ph.marker_time_s >= te[-1] + 1 / FS
     assert all(x is None for x in ph.frame_phase[after])
@@ -129,20 +138,21 @@ def test_pushes_one_and_two_excluded_with_reason():
     first = df[df.cycle <= 2]
     assert not first["included"].any()
     assert first["excluded_reason"].str.contains("transitional").all()
-    rest = df[df.cycle > 2]
+    rest = df[df.cycle > 2].iloc[:-1]  # the last row: the incomplete recovery
     assert rest["included"].all() and rest["excluded_reason"].isna().all()
     # exclude_first_pushes=0 keeps them
     ct0 = build_phases(detect_pushes(t, f, m), np.arange(0, 30, FRAME), "right",
                        PhaseParams(exclude_first_pushes=0)).cycles_table()
-    assert all(ct0.column("included").to_pylist())
+    assert ct0.column("included").to_pylist() == [True] * 11 + [False]
 
 
-def test_braking_push_flagged_and_excluded():
+def test_braking_contact_is_not_a_push_and_interrupts_its_recovery():
     starts, durations, amplitudes = regular(n=6)
     signs = [1, 1, 1, -1, 1, 1]
     t, f, m, _, _, _ = half_sine_trial(starts, durations, amplitudes, mz_sign=signs)
     p = detect_pushes(t, f, m)
     assert p.braking.tolist() == [s < 0 for s in signs]
+    assert p.kind.tolist() == ["push"] * 3 + ["braking"] + ["push"] * 2 and p.n_pushes == 5
     # mean of Mz = 0.25 A sin(pi (t - s) / d) over the detected window [ts, te], closed form
     _, _, _, _, ts, te = half_sine_trial(starts, durations, amplitudes)
     ph_s, ph_e = np.pi * (ts - starts) / durations, np.pi * (te - starts) / durations
@@ -150,13 +160,22 @@ def test_braking_push_flagged_and_excluded():
                 / (te - ts) * np.array(signs))
     np.testing.assert_allclose(p.mean_mz_nm, expected, rtol=0.01)
     df = build_phases(p, np.arange(0, 30, FRAME), "right").cycles_table().to_pandas()
-    push4 = df[(df.cycle == 4) & (df.phase == "push")].iloc[0]
-    assert push4.braking and not push4.included and "braking" in push4.excluded_reason
-    assert not df[(df.cycle == 4) & (df.phase == "recovery")].iloc[0].included
-    assert not df[df.phase == "recovery"]["braking"].any()
-    keep = build_phases(p, np.arange(0, 30, FRAME), "right", PhaseParams(exclude_braking=False))
-    row = keep.cycles_table().to_pandas().query("cycle == 4 and phase == 'push'").iloc[0]
-    assert row.braking and row.included
+    # rows: push 1, rec 1, push 2, rec 2, push 3, rec 3, the braking contact, push 4, ...
+    assert df.phase.tolist() == ["push", "recovery"] * 3 + ["contact"] + ["push", "recovery"] * 2
+    brake = df.iloc[6]
+    assert brake.kind == "braking" and brake.braking and pd.isna(brake.cycle)
+    assert not brake.included and brake.excluded_reason.startswith("braking, not a push")
+    assert brake.start_s == p.start_s[3] and brake.end_s == p.end_s[3]
+    # recovery 3 runs from push 3 to the next push (the 5th contact) across the braking
+    rec3 = df[(df.cycle == 3) & (df.phase == "recovery")].iloc[0]
+    assert rec3.start_s == p.end_s[2] and rec3.end_s == p.start_s[4]
+    assert not rec3.included and rec3.excluded_reason.startswith("interrupted: contact(s) during")
+    assert df[(df.cycle == 4)].included.tolist() == [True, True]
+    assert not df[df.phase != "contact"]["braking"].any()
+    # the braking contact is not counted: exclude_first_pushes=3 excludes up to the 4th contact
+    df3 = build_phases(p, np.arange(0, 30, FRAME), "right",
+                       PhaseParams(exclude_first_pushes=3)).cycles_table().to_pandas()
+    assert df3.query("phase == 'push'").included.tolist() == [False] * 3 + [True, True]
 
 
 def test_short_blips_and_low_peaks_are_not_pushes():
@@ -510,7 +529,7 @@ def test_detect_pushes_recovery_terms_match_build_phases():
     starts, durations, amplitudes = regular(n=6)
     t, f, m, _, _, _ = half_sine_trial(starts, durations, amplitudes)
     p = detect_pushes(t, f, m)
-    assert p.recovery_peak_force_n.shape == (5,) and p.recovery_mean_mz_nm.shape == (5,)
+    assert p.recovery_peak_force_n.shape == (6,) and p.recovery_mean_mz_nm.shape == (6,)
     mt = np.arange(0, 30, FRAME)
     fast = build_phases(p, mt, "right").cycles_table()
     slow = build_phases(replace(p, recovery_peak_force_n=None, recovery_mean_mz_nm=None), mt,

@@ -1,35 +1,60 @@
-"""Phases stage: pushes and recoveries from the SmartWheel forces, mapped to marker frames.
+"""Phases stage: contacts on the pushrim, classified; pushes and recoveries on marker frames.
 
-A *push* starts when the total pushrim force ``|F|`` rises above ``start_threshold_n``
-(5 N) and ends when it falls below ``end_threshold_n`` (2 N) (hysteresis); pushes separated
-by less than ``min_phase_s`` (0.1 s) are merged, pushes shorter than that are dropped, and a
-push must peak at ``min_peak_force_n`` (25 N) or more (the values of Kinetics Toolkit's
-SmartWheel tutorial). ``criterion="moment"`` uses ``|Mz|`` and the ``*_nm`` thresholds instead.
-Boundaries are found at the native wheel rate, with the threshold crossing located between
-samples by linear interpolation, on the marker clock (the sync stage's ``time_s``).
+A *contact* starts when the total pushrim force ``|F|`` rises above ``start_threshold_n``
+and ends when it falls below ``end_threshold_n`` (hysteresis); contacts separated by less
+than ``min_phase_s`` are merged, and a contact must peak at ``min_peak_force_n`` or more
+(the values of Kinetics Toolkit's SmartWheel tutorial; every default is in
+:class:`PhaseParams` and printed by ``ttpipe config``). ``criterion="moment"`` uses ``|Mz|``
+and the ``*_nm`` thresholds instead. Boundaries are found at the native wheel rate, with the
+threshold crossing located between samples by linear interpolation, on the marker clock (the
+sync stage's ``time_s``). Contacts cut by the start or the end of the wheel recording are
+dropped.
 
-Pushes are numbered from 1 in each sprint (trial). Cycle ``n`` is push ``n`` followed by
-recovery ``n``, from the end of push ``n`` to the start of push ``n + 1``; the recovery after
-the last push is incomplete and is not a cycle. A marker frame belongs to a phase if its time
-is in ``[start_s, end_s)``.
+Each contact is then classified (:data:`KINDS`), in this order:
+
+- ``tap``: shorter than ``min_phase_s``, or shorter than ``tap_max_duration_s`` with a peak
+  ``|F|`` below ``tap_max_force_n`` (a synchronisation tap, a touch): too short and light to
+  propel the chair, whatever its Mz;
+- ``push``: mean Mz above ``propulsive_mz_nm`` (propulsive);
+- ``braking``: mean Mz below ``-propulsive_mz_nm``;
+- ``other``: the rest, mean Mz within ``±propulsive_mz_nm`` (a hand resting on or holding
+  the rim: it neither propels nor brakes), or NaN.
+
+Only pushes are numbered, from 1 in each sprint (trial), so ``exclude_first_pushes`` counts
+the athlete's propulsive pushes whatever touched the rim before. Cycle ``n`` is push ``n``
+followed by recovery ``n``, from the end of push ``n`` to the start of push ``n + 1``. The
+recovery after the last push ends at the next contact (a braking stop, say) or at the end of
+the recording (the wheel's or the markers', whichever ends first): it is a row of cycle ``n``
+excluded as ``incomplete recovery`` (the push itself counts). Contacts that are not pushes are rows of their own (phase ``"contact"``, no
+cycle), never included. A marker frame belongs to a push or a complete recovery if its time
+is in ``[start_s, end_s)``; frames of contacts, before the first push and after the end of
+the last push have no phase.
 
 Exclusions (each recorded in ``excluded_reason``; several are joined with ``"; "``):
 
-- cycles ``n <= exclude_first_pushes`` (2): transitional (Chénier et al., pushes 1 and 2);
-- braking pushes (mean Mz < 0 N m) and their recovery, when ``exclude_braking`` (default);
+- cycles ``n <= exclude_first_pushes``: transitional (Chénier et al., pushes 1 and 2);
+- every contact that is not a push (the reason names its kind);
+- a recovery during which a contact that is not a push occurs (``interrupted``), and the
+  recovery after the last push (``incomplete recovery``);
+- phases overlapping a saturated stretch of the wheel (``max_constant_s``);
 - phases not entirely inside the marker recording, or containing no marker frame;
 - phases whose fraction of frames with missing angles exceeds ``max_missing_fraction``
-  (0.2: more than a fifth of the phase's frames without angles makes its min/max unreliable).
+  (more than a fifth of the phase's frames without angles makes its min/max unreliable).
 
 Offsets: with ``offset_removal="recovery"`` the offsets of the six channels (a + b sin θ +
 c cos θ of the wheel angle, Chénier et al. 2017, :mod:`pipeline.offsets`) are fitted on the
-recovery samples and removed, then the pushes re-detected and the fit redone on the new
-recoveries, ``offset_iterations`` times or until the pushes no longer change. The first
-recoveries come from the ``|Mz|`` criterion on the raw signals, because force offsets of a few
-newtons can keep ``|F|`` above the thresholds all through the recoveries (on the real
-``pushrimkinetics_offsets_propulsion.csv`` a fit seeded with ``|F|`` diverges); samples within
-:data:`RECOVERY_MARGIN_S` of a push are left out. With ``"baseline"`` a model fitted on a
-baseline recording (the wheel turned by hand) is passed in.
+samples outside every contact and removed, then the contacts re-detected and the fit redone,
+``offset_iterations`` times or until the contacts no longer change. The first contacts come
+from the ``|Mz|`` criterion on the raw signals, because force offsets of a few newtons can
+keep ``|F|`` above the thresholds all through the recoveries (on the real
+``pushrimkinetics_offsets_propulsion.csv`` a fit seeded with ``|F|`` diverges); samples
+within :data:`RECOVERY_MARGIN_S` of a contact are left out. With ``"baseline"`` a model
+fitted on a baseline recording (the wheel turned by hand, nobody touching the rim) is
+passed in: :func:`trial_baseline` gives the trial's own (stored by ``ttpipe ingest``) or the
+one ``baseline`` names.
+
+The stage needs no angle: :func:`run` works from the sync stage's result alone (the angles
+only add the missing-angle exclusion, :func:`run_from_angles`).
 
 Examples
 --------
@@ -39,15 +64,19 @@ Examples
 >>> forces = np.column_stack([f, np.zeros_like(t), np.zeros_like(t)])
 >>> moments = np.column_stack([np.zeros_like(t), np.zeros_like(t), f * 0.25])
 >>> p = detect_pushes(t, forces, moments)
->>> len(p), round(float(p.start_s[0]), 3), bool(p.braking[0])
-(1, 1.013, False)
+>>> len(p), round(float(p.start_s[0]), 3), p.kind.tolist()
+(1, 1.013, ['push'])
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
 import math
+import os
 import weakref
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal
 
@@ -59,57 +88,74 @@ from pipeline.offsets import OffsetModel, fit_offsets
 from pipeline.signal import runs
 
 __all__ = [
+    "KINDS",
     "PARAMETER_DOCS",
     "PhaseParams",
     "Phases",
     "Pushes",
     "assign_phases",
+    "baseline_digest",
     "build_phases",
+    "classify_contacts",
     "cycles_schema",
     "detect_pushes",
+    "fit_baseline",
     "label_angles",
     "labels_of",
     "phase_labels",
     "missing_from_angles",
+    "read_baseline",
     "run",
     "run_from_angles",
+    "trial_baseline",
 ]
 
 PUSH = "push"
 RECOVERY = "recovery"
+#: ``phase`` of the rows of contacts that are not pushes.
+CONTACT = "contact"
+#: Kinds of pushrim contact, as :func:`detect_pushes` classifies them (module docstring).
+KINDS = ("push", "tap", "braking", "other")
 
-#: Documentation of every :class:`PhaseParams` field: meaning, unit and default.
-PARAMETER_DOCS: dict[str, str] = {
-    "criterion": "signal that delimits pushes: 'force' (total force |F|) or 'moment' (|Mz|); "
-    "default 'force'",
-    "start_threshold_n": "|F| above which a push starts (N); default 5.0",
-    "end_threshold_n": "|F| below which a push ends (N); default 2.0",
-    "min_peak_force_n": "smallest peak |F| of a push (N); default 25.0",
-    "start_threshold_nm": "|Mz| above which a push starts, criterion 'moment' (N m); default 1.5",
-    "end_threshold_nm": "|Mz| below which a push ends, criterion 'moment' (N m); default 0.5",
-    "min_peak_moment_nm": "smallest peak |Mz| of a push, criterion 'moment' (N m); default 5.0",
-    "min_phase_s": "shortest push and shortest recovery (s): shorter pushes are dropped, pushes "
-    "separated by a shorter recovery are merged; default 0.1",
+# meaning and unit of every PhaseParams field; PARAMETER_DOCS appends the dataclass default
+_DOCS: dict[str, str] = {
+    "criterion": "signal that delimits contacts: 'force' (total force |F|) or 'moment' (|Mz|)",
+    "start_threshold_n": "|F| above which a contact starts (N)",
+    "end_threshold_n": "|F| below which a contact ends (N)",
+    "min_peak_force_n": "smallest peak |F| of a contact (N); lower excursions are ignored",
+    "start_threshold_nm": "|Mz| above which a contact starts, criterion 'moment' (N m)",
+    "end_threshold_nm": "|Mz| below which a contact ends, criterion 'moment' (N m)",
+    "min_peak_moment_nm": "smallest peak |Mz| of a contact, criterion 'moment' (N m)",
+    "min_phase_s": "shortest push and shortest recovery (s): contacts separated by a shorter "
+    "gap are merged, shorter contacts are taps",
+    "propulsive_mz_nm": "a contact is a push when its mean Mz is above this, braking when below "
+    "minus this, 'other' in between (a hand resting on the rim) (N m)",
+    "tap_max_duration_s": "a contact shorter than this (s) whose peak |F| is below "
+    "tap_max_force_n is a tap (e.g. a synchronisation tap), never a push",
+    "tap_max_force_n": "peak |F| below which a contact shorter than tap_max_duration_s is a "
+    "tap (N)",
     "exclude_first_pushes": "cycles (push + recovery) 1..k of each sprint excluded as "
-    "transitional (count); default 2",
-    "exclude_braking": "exclude pushes with negative mean Mz (braking) and their recovery "
-    "(bool); default True",
+    "transitional; pushes are counted, not contacts (count)",
     "max_missing_fraction": "largest fraction (0-1) of a phase's marker frames with missing "
-    "angles before the phase is excluded; default 0.2",
+    "angles before the phase is excluded",
     "offset_removal": "SmartWheel offset removal before thresholding: 'none', 'recovery' (fit "
-    "on the trial's recoveries, iterated) or 'baseline' (a model fitted on a baseline "
-    "recording); default 'none'",
+    "outside the trial's contacts, iterated) or 'baseline' (a model fitted on a baseline "
+    "recording: the trial's own from ttpipe ingest, else the file 'baseline' names)",
     "offset_iterations": "detect / fit-on-recoveries / re-detect rounds for offset_removal "
-    "'recovery' (count); default 3",
+    "'recovery' (count)",
     "max_constant_s": "a stretch longer than this (s) where Fx, Fy, Fz and Mz all repeat the "
     "same value while |F| >= start_threshold_n is taken as SmartWheel saturation: phases "
-    "overlapping it are excluded ('wheel saturated'); default 0.1",
+    "overlapping it are excluded ('wheel saturated')",
+    "baseline": "baseline recording for offset_removal 'baseline' when the trial carries none "
+    "of its own: a SmartWheel export (CSV) or a trial MCAP (the wheel of the trial's side, "
+    "else its only wheel), the wheel turned by hand with nobody touching the rim (path, "
+    "relative to the working directory; its content digest is part of the cache key)",
 }
 
 
 @dataclass(frozen=True)
 class PhaseParams:
-    """Parameters of push/recovery detection (see :data:`PARAMETER_DOCS` for each field)."""
+    """Parameters of contact detection and classification (see :data:`PARAMETER_DOCS`)."""
 
     criterion: Literal["force", "moment"] = "force"
     start_threshold_n: float = 5.0
@@ -119,12 +165,15 @@ class PhaseParams:
     end_threshold_nm: float = 0.5
     min_peak_moment_nm: float = 5.0
     min_phase_s: float = 0.1
+    propulsive_mz_nm: float = 1.0
+    tap_max_duration_s: float = 0.15
+    tap_max_force_n: float = 60.0
     exclude_first_pushes: int = 2
-    exclude_braking: bool = True
     max_missing_fraction: float = 0.2
     offset_removal: Literal["none", "recovery", "baseline"] = "none"
     offset_iterations: int = 3
     max_constant_s: float = 0.1
+    baseline: str | None = None
 
     def __post_init__(self) -> None:
         def bad(name: str, problem: str) -> ConfigError:
@@ -144,7 +193,8 @@ class PhaseParams:
             a, b = getattr(self, lo), getattr(self, hi)
             if not (math.isfinite(a) and math.isfinite(b) and 0 <= a <= b):
                 raise bad(lo, f"must satisfy 0 <= {lo} ({a}) <= {hi} ({b})")
-        for name in ("min_peak_force_n", "min_peak_moment_nm", "min_phase_s", "max_constant_s"):
+        for name in ("min_peak_force_n", "min_peak_moment_nm", "min_phase_s", "max_constant_s",
+                     "propulsive_mz_nm", "tap_max_duration_s", "tap_max_force_n"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise bad(name, f"must be a finite number >= 0, got {v!r}")
@@ -154,6 +204,8 @@ class PhaseParams:
             raise bad("exclude_first_pushes", f"must be an integer >= 0, got {self.exclude_first_pushes}")
         if int(self.offset_iterations) != self.offset_iterations or self.offset_iterations < 1:
             raise bad("offset_iterations", f"must be an integer >= 1, got {self.offset_iterations}")
+        if self.baseline is not None and not (isinstance(self.baseline, str) and self.baseline.strip()):
+            raise bad("baseline", f"must be a path or none, got {self.baseline!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (JSON-serialisable)."""
@@ -169,6 +221,17 @@ class PhaseParams:
         return cls(**d)
 
 
+def _default_text(value: Any) -> str:
+    return "none" if value is None else repr(value)
+
+
+#: Documentation of every :class:`PhaseParams` field: meaning, unit and default (the default
+#: taken from the dataclass, its one source).
+PARAMETER_DOCS: dict[str, str] = {
+    f.name: f"{_DOCS[f.name]}; default {_default_text(f.default)}" for f in fields(PhaseParams)
+}
+
+
 # --------------------------------------------------------------------------------------------
 # Detection on the wheel samples
 # --------------------------------------------------------------------------------------------
@@ -176,20 +239,21 @@ class PhaseParams:
 
 @dataclass(frozen=True, eq=False)
 class Pushes:
-    """Pushes detected on one wheel, on the clock of the ``time_s`` given.
+    """Contacts detected on one wheel, pushes and the others, on the clock of the ``time_s``
+    given (C contacts, P of them pushes).
 
     Attributes
     ----------
     start_s, end_s
-        (P,) push start and end (s), sub-sample (threshold crossing interpolated).
+        (C,) contact start and end (s), sub-sample (threshold crossing interpolated).
     start_index, end_index
-        (P,) first sample of the push and first sample after it (native wheel samples).
+        (C,) first sample of the contact and first sample after it (native wheel samples).
     peak_force_n
-        (P,) peak total force |F| during the push (N, after offset removal).
+        (C,) peak total force |F| during the contact (N, after offset removal).
     mean_mz_nm
-        (P,) mean propulsive moment Mz during the push (N m, after offset removal).
+        (C,) mean propulsive moment Mz during the contact (N m, after offset removal).
     braking
-        (P,) True where ``mean_mz_nm < 0``.
+        (C,) True for the braking contacts (``kind == "braking"``).
     offsets
         The offset model removed before detection, if any.
     forces, moments
@@ -198,9 +262,17 @@ class Pushes:
         (K, 2) [start_s, end_s] of stretches where the raw Fx, Fy, Fz and Mz stay exactly
         constant for more than ``max_constant_s`` at a force above the start threshold.
     recovery_peak_force_n, recovery_mean_mz_nm
-        (P - 1,) the same over each recovery, from the end of a push to the start of the next
+        (P,) the same over the recovery after each push, from its end to the start of the
+        next push (for the last push: of the next contact, or the last wheel sample)
         (N, N m), as :func:`build_phases` reports them; None when not computed (it then
         computes them from ``forces`` and ``moments``).
+    kind
+        (C,) str, one of :data:`KINDS` (module docstring); None: ``"braking"`` where
+        ``braking``, else ``"push"`` (contacts classified elsewhere).
+    end_of_record_s
+        Time of the last wheel sample (s): where the recovery after the last push ends when
+        no contact follows it; NaN when unknown (:func:`build_phases` then ends it at the
+        last marker frame).
     """
 
     start_s: np.ndarray
@@ -216,9 +288,29 @@ class Pushes:
     saturated: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     recovery_peak_force_n: np.ndarray | None = field(default=None, repr=False)
     recovery_mean_mz_nm: np.ndarray | None = field(default=None, repr=False)
+    kind: np.ndarray | None = None
+    end_of_record_s: float = math.nan
+
+    def __post_init__(self) -> None:
+        if self.kind is None:
+            kind = np.where(np.asarray(self.braking, dtype=bool), "braking", PUSH)
+        else:
+            kind = np.asarray(self.kind, dtype=str)
+        if kind.shape != np.shape(self.start_s):
+            raise ShapeError(f"Pushes.kind must have shape {np.shape(self.start_s)}, got {kind.shape}")
+        object.__setattr__(self, "kind", kind)
 
     def __len__(self) -> int:
         return int(self.start_s.shape[0])
+
+    @property
+    def is_push(self) -> np.ndarray:
+        """(C,) True for the (propulsive) pushes."""
+        return self.kind == PUSH  # type: ignore[operator]
+
+    @property
+    def n_pushes(self) -> int:
+        return int(np.count_nonzero(self.is_push))
 
 
 def _hysteresis(signal: np.ndarray, hi: float, lo: float) -> np.ndarray:
@@ -301,9 +393,9 @@ def _detect_once(
     params: PhaseParams,
     total: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(start_s, end_s, start_index, end_index, peak) of the pushes on signals already
-    corrected (``total``: ``|forces|`` when already computed); ``peak`` is that of the
-    criterion's signal (|F| or |Mz|)."""
+    """(start_s, end_s, start_index, end_index, peak) of the contacts on signals already
+    corrected (``total``: ``|forces|`` when already computed), of any duration; ``peak`` is
+    that of the criterion's signal (|F| or |Mz|)."""
     if params.criterion == "force":
         sig = _norm3(forces) if total is None else total
         hi, lo, min_peak = params.start_threshold_n, params.end_threshold_n, params.min_peak_force_n
@@ -314,7 +406,7 @@ def _detect_once(
     d = np.diff(state.astype(np.int8), prepend=np.int8(0), append=np.int8(0))
     si = np.flatnonzero(d == 1)
     ei = np.flatnonzero(d == -1)
-    # pushes cut by the start or the end of the recording are incomplete: dropped
+    # contacts cut by the start or the end of the recording are incomplete: dropped
     keep = (si > 0) & (ei < sig.shape[0])
     si, ei = si[keep], ei[keep]
     if si.size == 0:
@@ -322,26 +414,24 @@ def _detect_once(
         return e, e, si.astype(np.int64), ei.astype(np.int64), e
     ts = _crossing(t, sig, si, hi)
     te = _crossing(t, sig, ei, lo)
-    # merge pushes separated by a recovery shorter than min_phase_s
+    # merge contacts separated by a gap shorter than min_phase_s
     new_group = np.concatenate([[True], (ts[1:] - te[:-1]) >= params.min_phase_s])
     first = np.flatnonzero(new_group)
     last = np.concatenate([first[1:] - 1, [si.size - 1]])
     ts, si = ts[first], si[first]
     te, ei = te[last], ei[last]
-    # drop pushes shorter than min_phase_s, then pushes that do not peak high enough
-    ok = (te - ts) >= params.min_phase_s
-    ts, te, si, ei = ts[ok], te[ok], si[ok], ei[ok]
+    # drop the excursions that do not peak high enough (short contacts stay: taps)
     peak = _interval_max(sig, si, ei)
     ok = np.nan_to_num(peak, nan=-np.inf) >= min_peak
     return ts[ok], te[ok], si[ok].astype(np.int64), ei[ok].astype(np.int64), peak[ok]
 
 
-#: Samples within this margin (s) of a push are left out of the offset fit on recoveries.
+#: Samples within this margin (s) of a contact are left out of the offset fit on recoveries.
 RECOVERY_MARGIN_S = 0.05
 
 
 def _recovery_mask(n: int, si: np.ndarray, ei: np.ndarray, pad: int) -> np.ndarray:
-    """(n,) True outside every push widened by ``pad`` samples on each side."""
+    """(n,) True outside every contact widened by ``pad`` samples on each side."""
     return ~_inside_mask(n, np.maximum(si - pad, 0), np.minimum(ei + pad, n))
 
 
@@ -350,6 +440,37 @@ def _inside_mask(n: int, si: np.ndarray, ei: np.ndarray) -> np.ndarray:
     np.add.at(inside, si, 1)
     np.add.at(inside, ei, -1)
     return np.cumsum(inside)[:n] > 0
+
+
+def classify_contacts(
+    duration_s: np.ndarray, peak_force_n: np.ndarray, mean_mz_nm: np.ndarray,
+    params: PhaseParams | None = None,
+) -> np.ndarray:
+    """(C,) kind of each contact (:data:`KINDS`) from its duration (s), peak |F| (N) and mean
+    Mz (N m), by the rules of the module docstring (NaN Mz: ``"other"``)."""
+    params = params or PhaseParams()
+    dur = np.asarray(duration_s, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        tap = (dur < params.min_phase_s) | (
+            (dur < params.tap_max_duration_s) & (np.asarray(peak_force_n) < params.tap_max_force_n))
+        mz = np.asarray(mean_mz_nm, dtype=np.float64)
+        kind = np.where(mz > params.propulsive_mz_nm, PUSH,
+                        np.where(mz < -params.propulsive_mz_nm, "braking", "other"))
+    return np.where(tap, "tap", kind)
+
+
+def _recovery_samples(kind: np.ndarray, si: np.ndarray, ei: np.ndarray, n: int
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(push contact indices, recovery first samples, recovery end samples) of the recovery
+    after each push: from its end to the start of the next push, the last one to the start
+    of the next contact or the end of the samples ``n``."""
+    pi = np.flatnonzero(kind == PUSH)
+    if pi.size == 0:
+        e = np.zeros(0, np.int64)
+        return pi, e, e
+    after_last = int(pi[-1]) + 1
+    last_end = si[after_last] if after_last < si.size else n
+    return pi, ei[pi], np.append(si[pi[1:]], last_end).astype(np.int64)
 
 
 def detect_pushes(
@@ -361,7 +482,7 @@ def detect_pushes(
     angle_rad: np.ndarray | None = None,
     baseline: OffsetModel | None = None,
 ) -> Pushes:
-    """Detect the pushes of one wheel.
+    """Detect and classify the pushrim contacts of one wheel (module docstring).
 
     Parameters
     ----------
@@ -382,7 +503,7 @@ def detect_pushes(
     Returns
     -------
     Pushes
-        Sorted, non-overlapping pushes.
+        Sorted, non-overlapping contacts with their ``kind``; ``is_push`` selects the pushes.
     """
     params = params or PhaseParams()
     t = np.ascontiguousarray(time_s, dtype=np.float64)
@@ -426,19 +547,17 @@ def detect_pushes(
         fc, mc = corrected[:, :3], corrected[:, 3:]
     total = _norm3(fc)
     ts, te, si, ei, peak = _detect_once(t, fc, mc, params, total)
-    p = si.size
-    rs, re_ = ei[:-1], si[1:]  # the recoveries between the pushes
     if params.criterion != "force":  # the detection peaks are those of |Mz|
         peak = _interval_max(total, si, ei)
+    mean_mz = _interval_mean(mc[:, 2], si, ei)
+    kind = classify_contacts(te - ts, peak, mean_mz, params)
+    _, rs, re_ = _recovery_samples(kind, si, ei, n)
     rec_peak = _interval_max(total, rs, re_)
-    # one cumulative sum of Mz for the pushes and the recoveries
-    mz = _interval_mean(mc[:, 2], np.concatenate([si, rs]), np.concatenate([ei, re_]))
-    mean_mz, rec_mz = mz[:p], mz[p:]
-    with np.errstate(invalid="ignore"):
-        braking = mean_mz < 0
+    rec_mz = _interval_mean(mc[:, 2], rs, re_)
     raw_total = total if params.offset_removal == "none" else _norm3(f)
-    return Pushes(ts, te, si, ei, peak, mean_mz, braking, model, fc, mc,
-                  _saturated_stretches(t, f, m, raw_total, params), rec_peak, rec_mz)
+    return Pushes(ts, te, si, ei, peak, mean_mz, kind == "braking", model, fc, mc,
+                  _saturated_stretches(t, f, m, raw_total, params), rec_peak, rec_mz, kind,
+                  float(t[-1]) if n else math.nan)
 
 
 def _saturated_stretches(
@@ -476,8 +595,9 @@ def cycles_schema() -> pa.Schema:
     """Arrow schema of :meth:`Phases.cycles_table` (the ``cycles`` table without id columns)."""
     return pa.schema(
         [
-            pa.field("cycle", pa.int32(), False),
+            pa.field("cycle", pa.int32()),
             pa.field("phase", pa.string(), False),
+            pa.field("kind", pa.string(), False),
             pa.field("start_s", pa.float64(), False),
             pa.field("end_s", pa.float64(), False),
             pa.field("duration_s", pa.float64(), False),
@@ -552,7 +672,8 @@ def _last_bound(t: np.ndarray, bounds: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class Phases:
-    """Pushes and recoveries of one trial side, and their marker-frame labels.
+    """Pushes, recoveries and the other contacts of one trial side, and the marker-frame
+    labels.
 
     Attributes
     ----------
@@ -561,20 +682,24 @@ class Phases:
     marker_time_s
         (N,) marker frame times (s, marker clock from the first frame).
     cycle, phase
-        (R,) int32 cycle number (from 1) and ``"push"``/``"recovery"`` of each phase row, in
-        time order (push 1, recovery 1, push 2, ...).
+        (R,) int32 cycle number (from 1; 0 for a contact that is not a push: no cycle) and
+        ``"push"``/``"recovery"``/``"contact"`` of each row, in time order (push 1,
+        recovery 1, push 2, ..., the other contacts where they occur).
     start_s, end_s
         (R,) phase boundaries (s, marker clock).
     peak_force_n, mean_mz_nm
         (R,) peak |F| (N) and mean Mz (N m) over the phase's wheel samples.
     braking
-        (R,) True for pushes with negative mean Mz (always False for recoveries).
+        (R,) True for the braking contacts (always False for pushes and recoveries).
     excluded_reason
         (R,) why each phase is excluded, ``None`` when included.
     reason
         Why there are no phases at all (e.g. no wheel on that side), else ``None``.
     params
         The parameters used.
+    kind
+        (R,) ``"push"``, ``"recovery"`` or the contact's kind (``"tap"``, ``"braking"``,
+        ``"other"``, :data:`KINDS`); empty: each row's ``phase`` (rows without contacts).
     frame_phase, frame_cycle, frame_included
         (N,) per marker frame: phase name or ``None``; cycle or -1; included (False outside
         phases). Derived from the rows.
@@ -592,6 +717,7 @@ class Phases:
     excluded_reason: tuple[str | None, ...]
     reason: str | None = None
     params: PhaseParams = field(default_factory=PhaseParams)
+    kind: tuple[str, ...] = ()
     frame_phase: np.ndarray = field(init=False, repr=False)
     frame_cycle: np.ndarray = field(init=False, repr=False)
     frame_included: np.ndarray = field(init=False, repr=False)
@@ -605,22 +731,29 @@ class Phases:
         set_(self, "braking", np.ascontiguousarray(self.braking, dtype=bool))
         set_(self, "phase", tuple(self.phase))
         set_(self, "excluded_reason", tuple(self.excluded_reason))
+        if not self.kind:
+            if CONTACT in self.phase:
+                raise ShapeError("Phases.kind must name the kind of every 'contact' row")
+            set_(self, "kind", self.phase)
+        set_(self, "kind", tuple(self.kind))
         r = self.cycle.shape[0]
         for name in ("start_s", "end_s", "peak_force_n", "mean_mz_nm", "braking"):
             if getattr(self, name).shape != (r,):
                 raise ShapeError(f"Phases.{name} must have shape ({r},)")
-        if len(self.phase) != r or len(self.excluded_reason) != r:
-            raise ShapeError("Phases.phase and excluded_reason must have one entry per row")
+        if len(self.phase) != r or len(self.excluded_reason) != r or len(self.kind) != r:
+            raise ShapeError("Phases.phase, kind and excluded_reason must have one entry per row")
         is_push = np.array([p == PUSH for p in self.phase], dtype=bool)
         push_rows = np.flatnonzero(is_push)
         code, cyc, k = _assign(self.marker_time_s, self.start_s[push_rows], self.end_s[push_rows])
         names = np.array([None, PUSH, RECOVERY], dtype=object)
         frame_phase = names[code]
-        # included flag of each (cycle, phase): rows are push n at 2n-2, recovery n at 2n-1
+        # included flag of each (cycle, phase) of the cycle rows: push n has key 2n-2,
+        # recovery n key 2n-1 (the contacts without cycle are never included)
         included_rows = np.array([x is None for x in self.excluded_reason], dtype=bool)
         lookup = np.zeros(2 * max(len(push_rows), 1) + 1, dtype=bool)
-        row_key = 2 * (self.cycle.astype(np.int64) - 1) + np.where(is_push, 0, 1)
-        lookup[row_key] = included_rows
+        numbered = np.flatnonzero(self.cycle > 0)
+        row_key = 2 * (self.cycle[numbered].astype(np.int64) - 1) + np.where(is_push[numbered], 0, 1)
+        lookup[row_key] = included_rows[numbered]
         # the key 2 (cycle - 1) + (phase is recovery) of a frame is its phase row k
         frame_included = np.where(code > 0, lookup[np.clip(k, 0, lookup.shape[0] - 1)], False)
         set_(self, "frame_phase", frame_phase)
@@ -649,12 +782,14 @@ class Phases:
         return np.array([x is None for x in self.excluded_reason], dtype=bool)
 
     def cycles_table(self) -> pa.Table:
-        """The ``cycles`` table, one row per phase, without the id columns (the runner
-        prepends participant, session, trial, sprint, side)."""
+        """The ``cycles`` table, one row per phase or contact (cycle null for the contacts
+        that are not pushes), without the id columns (the runner prepends participant,
+        session, trial, sprint, side)."""
         return pa.table(
             {
-                "cycle": pa.array(self.cycle, pa.int32()),
+                "cycle": pa.array(self.cycle, pa.int32(), mask=self.cycle <= 0),
                 "phase": pa.array(list(self.phase), pa.string()),
+                "kind": pa.array(list(self.kind), pa.string()),
                 "start_s": pa.array(self.start_s, pa.float64()),
                 "end_s": pa.array(self.end_s, pa.float64()),
                 "duration_s": pa.array(self.end_s - self.start_s, pa.float64()),
@@ -680,6 +815,7 @@ class Phases:
             "mean_mz_nm": self.mean_mz_nm.tolist(),
             "braking": self.braking.tolist(),
             "excluded_reason": list(self.excluded_reason),
+            "kind": list(self.kind),
         }
         meta = {"side": self.side, "reason": self.reason, "params": self.params.to_dict(), "rows": rows}
         cyc = self.frame_cycle
@@ -715,6 +851,7 @@ class Phases:
             excluded_reason=tuple(rows["excluded_reason"]),
             reason=meta["reason"],
             params=PhaseParams.from_dict(meta["params"]),
+            kind=tuple(rows["kind"]),
         )
 
     @classmethod
@@ -742,6 +879,23 @@ def _missing_fraction(
     return nfr, frac
 
 
+def _contact_reason(kind: str, dur: float, peak: float, mz: float, params: PhaseParams) -> str:
+    """Why a contact of ``kind`` (not a push) is not one, from its duration (s), peak |F|
+    (N) and mean Mz (N m)."""
+    pz = params.propulsive_mz_nm
+    if kind == "tap":
+        if dur < params.min_phase_s:
+            return f"tap, not a push: {dur:.3f} s < min_phase_s {params.min_phase_s} s"
+        return (f"tap, not a push: {dur:.3f} s < tap_max_duration_s {params.tap_max_duration_s} s "
+                f"and peak {peak:.1f} N < tap_max_force_n {params.tap_max_force_n} N")
+    if kind == "braking":
+        return f"braking, not a push: mean Mz {mz:.2f} N m < -propulsive_mz_nm ({-pz} N m)"
+    if not math.isfinite(mz):
+        return "other, not a push: mean Mz unknown (no finite Mz sample)"
+    return (f"other, not a push: mean Mz {mz:.2f} N m within ±propulsive_mz_nm ({pz} N m), "
+            "neither propelling nor braking (e.g. a hand resting on the rim)")
+
+
 def build_phases(
     pushes: Pushes,
     marker_time_s: np.ndarray,
@@ -749,7 +903,11 @@ def build_phases(
     params: PhaseParams | None = None,
     angles_missing: np.ndarray | None = None,
 ) -> Phases:
-    """Turn detected pushes into phase rows with exclusions, labelled on the marker frames.
+    """Turn detected contacts into phase rows with exclusions, labelled on the marker frames.
+
+    Rows in time order: each push ``n`` followed by its recovery ``n`` (cycle ``n``), and a
+    row for each contact that is not a push (phase ``"contact"``, cycle 0: none). See the
+    module docstring for the recoveries and the exclusions.
 
     ``angles_missing`` is (N,) bool (frame without angles) or float (fraction of the frame's
     angles that are missing, 0-1). Recovery rows get their peak |F| and mean Mz from the
@@ -762,52 +920,98 @@ def build_phases(
         missing = np.asarray(angles_missing, dtype=np.float64)
         if missing.shape != mt.shape:
             raise ShapeError(f"angles_missing must have shape {mt.shape}, got {missing.shape}")
-    p = len(pushes)
-    r = max(2 * p - 1, 0)
-    cycle = (np.arange(r) // 2 + 1).astype(np.int32)
-    is_push = np.arange(r) % 2 == 0
-    bounds = np.empty(2 * p)
-    bounds[0::2] = pushes.start_s
-    bounds[1::2] = pushes.end_s
-    start = bounds[:r]
-    end = bounds[1 : r + 1]
+    kind_c = np.asarray(pushes.kind)
+    n_contacts = len(pushes)
+    is_push_c = kind_c == PUSH
+    pi = np.flatnonzero(is_push_c)
+    p = pi.size
+    # row layout: one row per contact, plus the recovery row right after each push
+    per = np.where(is_push_c, 2, 1)
+    first_row = np.cumsum(per) - per
+    r = int(per.sum())
+    push_rows = first_row[pi]
+    rec_rows = push_rows + 1
+    contact_rows = first_row[~is_push_c]
+    start = np.empty(r)
+    end = np.empty(r)
     peak = np.full(r, np.nan)
     mz = np.full(r, np.nan)
-    peak[is_push] = pushes.peak_force_n
-    mz[is_push] = pushes.mean_mz_nm
+    cycle = np.zeros(r, dtype=np.int32)
+    start[first_row] = pushes.start_s
+    end[first_row] = pushes.end_s
+    peak[first_row] = pushes.peak_force_n
+    mz[first_row] = pushes.mean_mz_nm
+    numbers = np.arange(1, p + 1, dtype=np.int32)
+    cycle[push_rows] = numbers
+    cycle[rec_rows] = numbers
+    # recovery n: from the end of push n to the start of push n + 1; the last one to the next
+    # contact or the end of the recording (the wheel's or the markers', whichever is first)
+    follows = int(pi[-1]) + 1 if p else n_contacts
+    if follows < n_contacts:
+        last_end = float(pushes.start_s[follows])
+    else:
+        ends = [x for x in (pushes.end_of_record_s, mt[-1] if mt.size else math.nan) if math.isfinite(x)]
+        last_end = float(max(min(ends), pushes.end_s[pi[-1]])) if p and ends else math.nan
+    if p:
+        start[rec_rows] = pushes.end_s[pi]
+        end[rec_rows] = np.append(pushes.start_s[pi[1:]], last_end)
     known = (pushes.recovery_peak_force_n, pushes.recovery_mean_mz_nm)
-    if r > 1 and all(k is not None and np.shape(k) == (p - 1,) for k in known):
-        peak[~is_push], mz[~is_push] = known  # computed by detect_pushes (same signals)
-    elif r > 1 and pushes.forces is not None and pushes.moments is not None:
-        rs = pushes.end_index[:-1]
-        re_ = pushes.start_index[1:]
-        peak[~is_push] = _interval_max(_norm3(np.asarray(pushes.forces)), rs, re_)
-        mz[~is_push] = _interval_mean(np.asarray(pushes.moments)[:, 2], rs, re_)
-    braking = np.zeros(r, dtype=bool)
-    braking[is_push] = pushes.braking
-    cycle_braking = np.repeat(pushes.braking, 2)[:r]
+    if p and all(k is not None and np.shape(k) == (p,) for k in known):
+        peak[rec_rows], mz[rec_rows] = known  # computed by detect_pushes (same signals)
+    elif p and pushes.forces is not None and pushes.moments is not None:
+        forces = np.asarray(pushes.forces)
+        _, rs, re_ = _recovery_samples(kind_c, pushes.start_index, pushes.end_index, forces.shape[0])
+        peak[rec_rows] = _interval_max(_norm3(forces), rs, re_)
+        mz[rec_rows] = _interval_mean(np.asarray(pushes.moments)[:, 2], rs, re_)
+    phase = np.full(r, CONTACT, dtype=object)
+    phase[push_rows] = PUSH
+    phase[rec_rows] = RECOVERY
+    kind = phase.copy()
+    kind[contact_rows] = kind_c[~is_push_c]
+    braking = kind == "braking"
     nfr, frac = _missing_fraction(mt, missing, start, end)
     t_lo = mt[0] if mt.size else np.inf
     t_hi = mt[-1] if mt.size else -np.inf
     # the end bound is the last frame plus the median frame step (>= 0 for frames in order),
     # needed only when some phase ends after the last frame
-    if mt.size > 1 and end.size and not (end.max() <= mt[-1] and bool(np.all(mt[1:] >= mt[:-1]))):
+    if mt.size > 1 and end.size and not (np.nanmax(end) <= mt[-1] and bool(np.all(mt[1:] >= mt[:-1]))):
         t_hi = mt[-1] + np.median(np.diff(mt))
-    reasons: list[str | None] = []
+    # what interrupts each recovery: the contacts strictly between push n and push n + 1
+    interrupts: dict[int, list[int]] = {}
+    for j in np.flatnonzero(np.diff(pi) > 1).tolist():
+        interrupts[j] = list(range(int(pi[j]) + 1, int(pi[j + 1])))
+    sat = pushes.saturated
     k = int(params.exclude_first_pushes)
+    reasons: list[str | None] = [None] * r
+    contact_of_row = np.full(r, -1, dtype=np.int64)
+    contact_of_row[first_row] = np.arange(n_contacts)
     for i in range(r):
+        if phase[i] == CONTACT:
+            c = int(contact_of_row[i])
+            reasons[i] = _contact_reason(str(kind[i]), float(pushes.end_s[c] - pushes.start_s[c]),
+                                         float(peak[i]), float(mz[i]), params)
+            continue
         why: list[str] = []
-        if cycle[i] <= k:
+        n = int(cycle[i])
+        if n <= k:
             why.append(f"transitional: among the first {k} pushes (exclude_first_pushes)")
-        if params.exclude_braking and cycle_braking[i]:
-            why.append("braking: push with mean Mz < 0" if is_push[i] else "braking cycle: push with mean Mz < 0")
-        sat = pushes.saturated
-        if sat.shape[0] and np.any((sat[:, 0] < end[i]) & (sat[:, 1] > start[i])):
-            j = int(np.flatnonzero((sat[:, 0] < end[i]) & (sat[:, 1] > start[i]))[0])
-            why.append(
-                f"wheel saturated: forces constant from {sat[j, 0]:.3f} s to {sat[j, 1]:.3f} s "
-                f"(> max_constant_s {params.max_constant_s} s)"
-            )
+        if phase[i] == RECOVERY:
+            if n == p:
+                nxt = (f"the {kind_c[follows]} contact at {pushes.start_s[follows]:.3f} s"
+                       if follows < n_contacts else "the end of the recording")
+                why.append(f"incomplete recovery: no push follows, it ends at {nxt}")
+            elif n - 1 in interrupts:
+                hits = ", ".join(f"{kind_c[c]} at {pushes.start_s[c]:.3f}-{pushes.end_s[c]:.3f} s"
+                                 for c in interrupts[n - 1])
+                why.append(f"interrupted: contact(s) during the recovery ({hits})")
+        if sat.shape[0]:
+            hit = np.flatnonzero((sat[:, 0] < end[i]) & (sat[:, 1] > start[i]))
+            if hit.size:
+                j = int(hit[0])
+                why.append(
+                    f"wheel saturated: forces constant from {sat[j, 0]:.3f} s to {sat[j, 1]:.3f} s "
+                    f"(> max_constant_s {params.max_constant_s} s)"
+                )
         if start[i] < t_lo or end[i] > t_hi:
             why.append("not entirely inside the marker recording")
         elif nfr[i] == 0:
@@ -817,9 +1021,9 @@ def build_phases(
                 f"missing angles: {frac[i]:.0%} of {int(nfr[i])} frames > max_missing_fraction "
                 f"{params.max_missing_fraction:.0%}"
             )
-        reasons.append("; ".join(why) if why else None)
-    phase = tuple(PUSH if x else RECOVERY for x in is_push)
-    return Phases(side, mt, cycle, phase, start, end, peak, mz, braking, tuple(reasons), None, params)
+        reasons[i] = "; ".join(why) if why else None
+    return Phases(side, mt, cycle, tuple(phase.tolist()), start, end, peak, mz, braking,
+                  tuple(reasons), None, params, tuple(kind.tolist()))
 
 
 def run(
@@ -831,7 +1035,7 @@ def run(
     *,
     baseline: OffsetModel | None = None,
 ) -> Phases:
-    """Phases of one trial side from the sync stage's result.
+    """Phases of one trial side from the sync stage's result (no angle needed).
 
     Parameters
     ----------
@@ -844,16 +1048,18 @@ def run(
     marker_time_s
         (N,) marker frame times (s); default ``sync.marker_time_s``.
     angles_missing
-        (N,) bool or fraction of missing angles per marker frame (see :func:`build_phases`).
+        (N,) bool or fraction of missing angles per marker frame (see :func:`build_phases`);
+        None (a trial without angles): no missing-angle exclusion.
     params
         Detection parameters.
     baseline
-        Offset model for ``offset_removal="baseline"``.
+        Offset model for ``offset_removal="baseline"`` (:func:`trial_baseline`).
 
     Returns
     -------
     Phases
-        With no rows and a ``reason`` when the side has no wheel (no exception).
+        With no rows and a ``reason`` when the side has no wheel, or when
+        ``offset_removal="baseline"`` and no baseline is given (no exception).
     """
     params = params or PhaseParams()
     mt = np.asarray(sync.marker_time_s if marker_time_s is None else marker_time_s, dtype=np.float64)
@@ -864,10 +1070,151 @@ def run(
         return Phases.unavailable(side, mt, f"no SmartWheel on the {side} side (wheels: {have})", params)
     if np.asarray(wheel.time_s).size == 0:
         return Phases.unavailable(side, mt, f"the {side} SmartWheel has no samples", params)
+    if params.offset_removal == "baseline" and baseline is None:
+        return Phases.unavailable(
+            side, mt, f"offset_removal 'baseline' but no baseline recording for the {side} "
+            f"SmartWheel: ingest one with the trial ({BASELINE_KEY.format(side=side)}) or name "
+            "one in [phases] baseline", params)
     pushes = detect_pushes(
         wheel.time_s, wheel.forces, wheel.moments, params, angle_rad=wheel.angle_rad, baseline=baseline
     )
     return build_phases(pushes, mt, side, params, angles_missing)
+
+
+#: Trial metadata key (``TrialInfo.extra``) of the baseline offset model of a side's
+#: SmartWheel, written by ``ttpipe ingest`` (:meth:`pipeline.offsets.OffsetModel.to_json`).
+BASELINE_KEY = "smartwheel_baseline_{side}"
+#: Channels of a baseline model, in order: Fx Fy Fz (N), Mx My Mz (N m).
+BASELINE_CHANNELS = 6
+
+
+def fit_baseline(wheel: Any, source: str = "<baseline>") -> OffsetModel:
+    """The offset model of a baseline recording's wheel stream (``angle_rad`` (S,) rad,
+    ``forces`` and ``moments`` (S, 3), N and N m): every finite sample, the six channels.
+
+    Raises
+    ------
+    DataQualityError
+        Fewer than 3 samples with a finite angle and six finite channels (e.g. a binary
+        SmartWheel file without calibration: no forces).
+    """
+    from pipeline.errors import DataQualityError
+
+    values = np.concatenate([np.asarray(wheel.forces, dtype=np.float64),
+                             np.asarray(wheel.moments, dtype=np.float64)], axis=1)
+    model = fit_offsets(np.asarray(wheel.angle_rad, dtype=np.float64), values)
+    if model.n_samples < 3:
+        raise DataQualityError(source, "forces", f"a baseline recording needs forces, moments and "
+                               f"angles: {model.n_samples} usable sample(s)")
+    return model
+
+
+@functools.lru_cache(maxsize=8)
+def _baseline_file(path: str, size: int, mtime_ns: int, side: str) -> tuple[str, OffsetModel]:
+    """(SHA-256, model) of a baseline file, memoised on its identity (path, size, mtime)."""
+    from pipeline.errors import MissingChannelError
+    from pipeline.io import read_trial
+    from pipeline.io.smartwheel import read_smartwheel
+
+    digest = _file_sha256(path)
+    if path.lower().endswith(".mcap"):
+        wheels = read_trial(path).wheels
+        wheel = wheels.get(side) or (next(iter(wheels.values())) if len(wheels) == 1 else None)
+        if wheel is None:
+            raise MissingChannelError(path, f"/smartwheel/{side}")
+    else:
+        wheel = read_smartwheel(path, side)
+    return digest, fit_baseline(wheel, path)
+
+
+def _file_sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(1 << 20):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _baseline_identity(path: str) -> tuple[str, int, int]:
+    from pipeline.errors import InputError
+
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        raise InputError(path, None, f"cannot read the baseline recording ({exc.strerror or exc})") from None
+    return os.path.abspath(path), int(st.st_size), int(st.st_mtime_ns)
+
+
+def read_baseline(path: str | os.PathLike[str], side: str = "right") -> tuple[str, OffsetModel]:
+    """(content SHA-256, offset model) of a baseline recording: a SmartWheel export (any
+    format :func:`pipeline.io.smartwheel.read_smartwheel` reads with forces) or a trial MCAP
+    (the wheel of ``side``, else its only wheel). Memoised per process on the file's path,
+    size and modification time.
+
+    Raises
+    ------
+    InputError
+        The file cannot be read, has no such wheel or no usable sample (subclasses say which).
+    """
+    return _baseline_file(*_baseline_identity(os.fspath(path)), side)
+
+
+def baseline_digest(params: PhaseParams) -> str | None:
+    """SHA-256 of the file ``params.baseline`` names when ``offset_removal="baseline"`` (for
+    the phases cache key: the stage result depends on its content), else None.
+
+    Raises
+    ------
+    ConfigError
+        ``phases.baseline`` names a file that cannot be read.
+    """
+    from pipeline.errors import InputError
+
+    if params.offset_removal != "baseline" or not params.baseline:
+        return None
+    try:
+        return _baseline_sha256(*_baseline_identity(params.baseline))
+    except (InputError, OSError) as exc:
+        raise ConfigError("phases.baseline", str(exc)) from None
+
+
+@functools.lru_cache(maxsize=8)
+def _baseline_sha256(path: str, size: int, mtime_ns: int) -> str:
+    return _file_sha256(path)
+
+
+def trial_baseline(
+    extra: Mapping[str, str], side: str, params: PhaseParams, source: str = "<trial>"
+) -> OffsetModel | None:
+    """The offset model ``offset_removal="baseline"`` uses for one trial side: the trial's own
+    (``extra[BASELINE_KEY]``, stored by ``ttpipe ingest``), else that of the recording
+    ``params.baseline`` names (:func:`read_baseline`); None when offset removal is not
+    ``"baseline"`` or neither exists (:func:`run` then gives no phases, saying why).
+
+    ``extra`` is the trial metadata (``TrialInfo.extra``); ``source`` the trial's file, for
+    error messages.
+
+    Raises
+    ------
+    MetadataError
+        The trial's baseline record is not an offset model of the six channels.
+    InputError
+        The ``params.baseline`` file cannot be used (see :func:`read_baseline`).
+    """
+    if params.offset_removal != "baseline":
+        return None
+    key = BASELINE_KEY.format(side=side)
+    raw = extra.get(key)
+    if raw is not None:
+        from pipeline.errors import MetadataError
+
+        try:
+            return OffsetModel.from_json(raw, channels=BASELINE_CHANNELS)
+        except ValueError as exc:
+            raise MetadataError(source, key, str(exc)) from None
+    if params.baseline:
+        return read_baseline(params.baseline, side)[1]
+    return None
 
 
 ANGLE_COLUMNS = ("plane_of_elevation_deg", "elevation_deg", "internal_rotation_deg")
