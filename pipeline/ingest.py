@@ -83,6 +83,7 @@ __all__ = [
 MANIFEST_COLUMNS = (
     "c3d", "static", "smartwheel_left", "smartwheel_right", "mapping",
     "participant", "session", "trial", "sprint", "side",
+    "smartwheel_left_baseline", "smartwheel_right_baseline",
 )
 _MAPPING_KEYS = {"landmarks", "clusters", "wheels", "trunk"}
 _UNSAFE = re.compile(r"[\x00-\x1f\x7f/\\:]")
@@ -308,6 +309,8 @@ def ingest_trial(
     side: str | None = None,
     wheel_rate_hz: float = 240.0,
     strict: bool = False,
+    smartwheel_left_baseline: str | os.PathLike[str] | None = None,
+    smartwheel_right_baseline: str | os.PathLike[str] | None = None,
 ) -> IngestResult:
     """Convert one trial's files into an MCAP at ``out`` (written atomically).
 
@@ -330,6 +333,12 @@ def ingest_trial(
     strict
         Raise :class:`MappingError` if the mapping cannot provide what the trunk definition
         and the ISB humerus frame need (by default this is a note: it may be completed later).
+    smartwheel_left_baseline, smartwheel_right_baseline
+        Baseline recording of that SmartWheel (the wheel turned by hand, nobody touching the
+        rim; same format rules as the wheel's file): its offset model (six channels, fitted
+        by :func:`pipeline.stages.phases.fit_baseline`) is stored in the trial metadata key
+        ``smartwheel_baseline_<side>`` with the file's name and SHA-256, for ``[phases]
+        offset_removal = "baseline"``.
 
     Raises
     ------
@@ -400,6 +409,11 @@ def ingest_trial(
         elif cal is not None:
             notes.append(f"smartwheel {s}: forces computed from the channels "
                          f"({cal.model} calibration)")
+    for s, f, fb in (("left", smartwheel_left, smartwheel_left_baseline),
+                     ("right", smartwheel_right, smartwheel_right_baseline)):
+        if fb is not None:
+            extra.update(_baseline_record(s, f, fb, (mfile.calibration or {}).get(s) if mfile else None,
+                                          wheel_rate_hz, notes))
     if defaulted:
         extra["defaulted"] = ",".join(defaulted)
         notes.insert(0, "defaulted: " + ", ".join(
@@ -424,6 +438,25 @@ def ingest_trial(
     out.parent.mkdir(parents=True, exist_ok=True)
     write_trial(out, Trial(info, markers, wheels, source=str(c3d), notes=tuple(notes)))
     return IngestResult(out, info, tuple(notes))
+
+
+def _baseline_record(side: str, wheel_file: str | os.PathLike[str] | None,
+                     baseline: str | os.PathLike[str], cal: SmartWheelCalibration | None,
+                     rate_hz: float, notes: list[str]) -> dict[str, str]:
+    """The metadata entry of a SmartWheel's baseline recording (its fitted offset model)."""
+    from pipeline.cache import file_digest
+    from pipeline.stages.phases import BASELINE_KEY, fit_baseline
+
+    if wheel_file is None:
+        raise ConfigError(f"smartwheel_{side}_baseline",
+                          f"a baseline recording needs the {side} SmartWheel file (smartwheel_{side})")
+    path = Path(baseline)
+    fmt = detect_format(path)
+    model = fit_baseline(read_smartwheel(path, side, rate_hz=rate_hz, calibration=cal, fmt=fmt), str(path))
+    notes.append(f"smartwheel {side}: baseline {path.name}: offsets fitted on {model.n_samples} "
+                 f"samples (RMS residual Fx Fy Fz {', '.join(f'{x:.2f}' for x in model.rms_residual[:3])} N)")
+    return {BASELINE_KEY.format(side=side): model.to_json(source=f"{path.name} ({fmt})",
+                                                          sha256=file_digest(path))}
 
 
 def _row_value(row: Mapping[str, str | None], key: str) -> str | None:
@@ -488,6 +521,8 @@ def ingest_manifest(
                 mapping=mp, participant=_row_value(row, "participant"),
                 session=_row_value(row, "session"), trial=_row_value(row, "trial"),
                 sprint=_row_value(row, "sprint"), side=_row_value(row, "side"), strict=strict,
+                smartwheel_left_baseline=path_of(row, "smartwheel_left_baseline"),
+                smartwheel_right_baseline=path_of(row, "smartwheel_right_baseline"),
             )
             results.append(replace(res, row=line))
         except TtpipeError as exc:

@@ -10,6 +10,9 @@ and fit ``a, b, c`` by linear least squares on samples where nobody touches the 
 *baseline* recording (the wheel turned by hand) or the *recoveries* of the propulsion trial
 itself. The fitted offset is then subtracted from every sample.
 
+A fitted model travels as a small JSON record (:meth:`OffsetModel.to_json`,
+:meth:`OffsetModel.from_json`): ``ttpipe ingest`` stores a trial's baseline so in the MCAP.
+
 Pure numpy; knows nothing of trials or files.
 
 Examples
@@ -26,7 +29,10 @@ True
 
 from __future__ import annotations
 
+import json
+import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -69,6 +75,38 @@ class OffsetModel:
     def remove(self, angle_rad: np.ndarray, values: np.ndarray) -> np.ndarray:
         """(S, K) ``values`` minus the offsets at ``angle_rad`` (NaN stays NaN)."""
         return remove_offsets(angle_rad, values, self)
+
+    def to_json(self, **provenance: Any) -> str:
+        """The model as a JSON object: ``coefficients`` (3 rows of K numbers: a, b, c),
+        ``n_samples``, ``rms_residual`` (K numbers, null for NaN) and any ``provenance`` keys
+        (e.g. ``source``, ``sha256``). Floats keep their exact value (shortest repr)."""
+        rms = [None if not math.isfinite(x) else x for x in self.rms_residual.tolist()]
+        return json.dumps({**provenance, "coefficients": self.coefficients.tolist(),
+                           "n_samples": int(self.n_samples), "rms_residual": rms}, sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str, channels: int | None = None) -> OffsetModel:
+        """Inverse of :meth:`to_json` (provenance keys ignored); ``channels``: the K required.
+
+        Raises
+        ------
+        ValueError
+            Not such a JSON object, or coefficients that are not 3 rows of K finite numbers.
+        """
+        try:
+            d = json.loads(text)
+            coef = np.array(d["coefficients"], dtype=np.float64)
+            n = int(d["n_samples"])
+            rms = np.array([np.nan if x is None else x for x in d["rms_residual"]], dtype=np.float64)
+        except (TypeError, KeyError, ValueError) as exc:
+            raise ValueError(f"not an offset model record ({type(exc).__name__}: {exc})") from None
+        k = coef.shape[1] if coef.ndim == 2 else -1
+        if coef.ndim != 2 or coef.shape[0] != 3 or not np.isfinite(coef).all() or rms.shape != (k,):
+            raise ValueError(f"coefficients must be 3 rows of finite numbers, one per channel, "
+                             f"got shape {coef.shape}")
+        if channels is not None and k != channels:
+            raise ValueError(f"the model has {k} channel(s), {channels} expected")
+        return cls(np.ascontiguousarray(coef), n, rms)
 
 
 def _as_2d(values: np.ndarray, n: int) -> np.ndarray:

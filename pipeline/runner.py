@@ -234,7 +234,12 @@ def trial_keys(digest: str, config: Config, mapping: dict[str, Any] | None) -> d
     k["landmarks"] = stage_key("landmarks", V["landmarks"], config.params("landmarks"), [k["load"]])
     k["frames"] = stage_key("frames", V["frames"], config.params("frames"), [k["landmarks"]])
     k["angles"] = stage_key("angles", V["angles"], config.params("angles"), [k["frames"], k["landmarks"]])
-    k["phases"] = stage_key("phases", V["phases"], config.params("phases"), [k["sync"], k["angles"]])
+    # a baseline recording named in [phases] enters by its content digest
+    from pipeline.stages.phases import baseline_digest
+
+    bd = baseline_digest(config.params("phases"))
+    k["phases"] = stage_key("phases", V["phases"], config.params("phases"),
+                            [k["sync"], k["angles"], *([bd] if bd else [])])
     k["trial_stats"] = stage_key("trial_stats", V["stats"], config.params("stats"), [k["phases"], k["angles"]])
     k["outputs"] = stage_key("outputs", __version__, {}, [k["sync"], k["landmarks"], k["trial_stats"]])
     return k

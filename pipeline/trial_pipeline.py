@@ -262,9 +262,9 @@ class TrialPipeline:
 
         def compute():
             info = self.info()[0]
-            return phases.run_from_angles(
-                self.sync(), info.side, self.angles(), self.config.params("phases")
-            )
+            params = self.config.params("phases")
+            baseline = phases.trial_baseline(info.extra, info.side, params, self.task.source)
+            return phases.run_from_angles(self.sync(), info.side, self.angles(), params, baseline=baseline)
 
         return self._cached("phases", compute, lambda v: v.to_table(), phases.Phases.from_table)
 
