@@ -16,6 +16,7 @@ from pipeline.simulate.markers import RIGHT_LABELS, mapping_for, mirror_labels, 
 from pipeline.simulate.params import (
     ParticipantParams,
     TrialParams,
+    contact_rng,
     participant_params,
     rng_streams,
     trial_params,
@@ -56,6 +57,13 @@ class SimulatedTrial:
         """(P, 2) true [start_s, end_s] of the complete pushes (marker clock, from frame 0)."""
         return np.array(json.loads(self.truth.schema.metadata[b"pushes"]), dtype=np.float64).reshape(-1, 2)
 
+    @property
+    def contacts(self) -> list[tuple[float, float, str]]:
+        """True (start_s, end_s, kind) of the contacts that are not pushes (``taps``,
+        ``stop``), marker clock from frame 0; empty when none was simulated."""
+        raw = self.truth.schema.metadata.get(b"contacts")
+        return [(float(a), float(b), str(k)) for a, b, k in json.loads(raw)] if raw else []
+
 
 def _mirror_y(pos: np.ndarray, y0: float) -> np.ndarray:
     out = pos.copy()
@@ -76,6 +84,8 @@ def simulate_trial(
     force_offset_n: float = 1.0,
     marker_rate_hz: float = 120.0,
     wheel_rate_hz: float = 240.0,
+    taps: int = 0,
+    stop: bool = False,
 ) -> SimulatedTrial:
     """Simulate one 9-m sprint (or repeated sprints) of the paper's Experiment 2.
 
@@ -107,6 +117,13 @@ def simulate_trial(
         Amplitude (N) of the wheel-angle dependent force offsets; 0 disables them.
     marker_rate_hz, wheel_rate_hz
         Sampling rates (Hz).
+    taps
+        Synchronisation taps on the pushrim before each sprint (0, 1 or 2; short, light,
+        mean Mz near 0; see :mod:`pipeline.simulate.timeline`). Off by default.
+    stop
+        A braking contact (Mz < 0) after the last push of each sprint, slowing the chair.
+        Off by default. Neither changes the pushes, the angles or any other draw;
+        ``.contacts`` lists them.
 
     Returns
     -------
@@ -132,11 +149,14 @@ def simulate_trial(
         raise ConfigError("simulate.duration_s", f"must be a positive number, got {duration_s!r}")
     if not (marker_rate_hz > 0 and wheel_rate_hz > 0):
         raise ConfigError("simulate.rates", "sampling rates must be positive")
+    if isinstance(taps, bool) or int(taps) != taps or not 0 <= taps <= 2:
+        raise ConfigError("simulate.taps", f"must be 0, 1 or 2, got {taps!r}")
     sprint = int(sprint)
     pp = participant_params(participant, seed)
     tp = trial_params(participant, sprint, seed)
     rngs = rng_streams(participant, sprint, seed)
-    tl = build_timeline(pp, tp, rngs["cycles"], duration_s)
+    tl = build_timeline(pp, tp, rngs["cycles"], duration_s, taps=int(taps), stop=bool(stop),
+                        contact_rng=contact_rng(participant, sprint, seed) if taps or stop else None)
 
     # marker frames: device clock starts at tp.marker_start_s (absolute, s)
     if duration_s is None:
@@ -215,6 +235,12 @@ def simulate_trial(
         "occlusion": json.dumps(occlusion),
         "force_offset_n": json.dumps(float(force_offset_n)),
     }
+    if taps or stop:  # (absent by default: the fixtures' truth stays as it was)
+        meta["taps"] = json.dumps(int(taps))
+        meta["stop"] = json.dumps(bool(stop))
+        inside = (tl.contact_start_s >= 0.0) & (tl.contact_end_s <= t[-1])
+        meta["contacts"] = json.dumps([[float(a), float(b), k] for a, b, k, ok in zip(
+            tl.contact_start_s, tl.contact_end_s, tl.contact_kind, inside, strict=True) if ok])
     truth = truth_table(
         frames,
         t,

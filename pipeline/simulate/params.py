@@ -7,6 +7,8 @@ left-side trial is exactly the mirror image of the right-side trial with the sam
 * :func:`participant_params` depends on ``(seed, participant)`` only: the same person keeps
   the same anthropometrics and marker clusters across sprints.
 * :func:`trial_params` depends on ``(seed, participant, sprint)``.
+* :func:`contact_rng`, the taps and braking stops (off by default), has its own seed
+  sequence, so that asking for them changes no other draw.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ __all__ = [
     "WHEEL_RADIUS_M",
     "ParticipantParams",
     "TrialParams",
+    "contact_rng",
     "participant_params",
     "rng_streams",
     "trial_params",
@@ -38,6 +41,7 @@ ROLES = ("primary", "secondary")
 
 _SALT_PARTICIPANT = 0x5EED_0001
 _SALT_TRIAL = 0x5EED_0002
+_SALT_CONTACTS = 0x5EED_0003
 
 
 def _pid(participant: str) -> int:
@@ -262,3 +266,9 @@ def rng_streams(participant: str, sprint: int, seed: int) -> dict[str, np.random
     ss = np.random.SeedSequence([_SALT_TRIAL, seed, _pid(participant), int(sprint)])
     names = ("trial", "cycles", "noise", "occlusion", "wheel", "timing")
     return {n: np.random.default_rng(c) for n, c in zip(names, ss.spawn(len(names)), strict=True)}
+
+
+def contact_rng(participant: str, sprint: int, seed: int) -> np.random.Generator:
+    """Generator of one trial's taps and braking stops (independent of every other stream)."""
+    return np.random.default_rng(
+        np.random.SeedSequence([_SALT_CONTACTS, seed, _pid(participant), int(sprint)]))

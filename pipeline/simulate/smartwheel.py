@@ -14,7 +14,8 @@ the 5 N start and 2 N end thresholds are crossed within 1 ms of the true instant
 ``Fx = c |F|`` (c rising from ``tangential_fraction - 0.05`` to ``+ 0.05`` through the push),
 lateral ``Fz = 0.15 |F|``, radial ``Fy = -sqrt(1 - c^2 - 0.15^2) |F|``; propulsive moment
 ``Mz = 0.27 m x Fx`` (positive for propulsion on either side); ``Mx = 0.03 Fy``,
-``My = -0.03 Fx``. Optional offsets (``force_offset_n``) are sines of the wheel angle, as a
+``My = -0.03 Fx``. Contacts that are not pushes (taps, braking; ``Timeline.contact_*``) have
+the same ``|F|`` profile and a constant tangential fraction of their own. Optional offsets (``force_offset_n``) are sines of the wheel angle, as a
 mis-zeroed wheel gives. Noise: 0.3 N per force component (|noise| ~ 0.5 N), 0.03 N m per
 moment. Raw channels: ``rint(2048 + [F, M] @ SMARTWHEEL_CALIBRATION.T)`` clipped to 0..4095.
 """
@@ -32,7 +33,7 @@ from pipeline.simulate.params import (
 )
 from pipeline.simulate.timeline import Timeline
 
-__all__ = ["SMARTWHEEL_CALIBRATION", "force_profile", "simulate_wheel"]
+__all__ = ["SMARTWHEEL_CALIBRATION", "contact_profile", "force_profile", "simulate_wheel"]
 
 #: Fixed linear calibration, counts per N (columns Fx, Fy, Fz) and per N m (Mx, My, Mz),
 #: rows = raw channels 1..6. Raw = rint(2048 + C @ [Fx, Fy, Fz, Mx, My, Mz]), 12-bit.
@@ -64,6 +65,20 @@ def force_profile(tl: Timeline, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     with np.errstate(invalid="ignore"):
         g = np.sin(np.pi * np.where(inside, s, 0.0) ** _GAMMA).clip(0.0, None) ** _Q
     return np.where(inside, tl.push_peak_n[idx] * g, 0.0), s
+
+
+def contact_profile(tl: Timeline, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Noise-free total force |F| (N) of the contacts that are not pushes and their
+    tangential fraction (NaN outside them) at ``t``."""
+    mag = np.zeros(t.shape)
+    frac = np.full(t.shape, np.nan)
+    for s0, s1, peak, c in zip(tl.contact_start_s, tl.contact_end_s, tl.contact_peak_n,
+                               tl.contact_tangential, strict=True):
+        inside = (t >= s0) & (t < s1)
+        s = (t[inside] - s0) / (s1 - s0)
+        mag[inside] = peak * np.sin(np.pi * s**_GAMMA).clip(0.0, None) ** _Q
+        frac[inside] = c
+    return mag, frac
 
 
 def simulate_wheel(
@@ -103,6 +118,11 @@ def simulate_wheel(
     mag, s = force_profile(tl, t)
     mag = mag * tp.wheel_gain[role]
     c = pp.tangential_fraction + 0.1 * (np.nan_to_num(s, nan=0.5) - 0.5)
+    if tl.contact_start_s.size:
+        cmag, cfrac = contact_profile(tl, t)
+        touching = ~np.isnan(cfrac)
+        mag = mag + cmag * tp.wheel_gain[role]
+        c = np.where(touching, cfrac, c)
     radial = np.sqrt(1.0 - c * c - _LATERAL**2)
     forces = np.stack([c * mag, -radial * mag, _LATERAL * mag], axis=1)
     moments = np.stack(

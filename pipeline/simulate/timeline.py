@@ -21,11 +21,25 @@ A sprint: ``still_s`` at rest, then pushes until the chair has passed 9 m (the p
 way is completed), then the arm recovers once and the chair glides. With ``duration_s``,
 sprints repeat (sprint, glide 0.5 s, brake to rest, pause, roll back, still 1 s, sprint...)
 until the duration is covered.
+
+Contacts that are not pushes (off by default; the draws come from their own generator, so
+that everything else is the same with or without them):
+
+* ``taps``: 1 or 2 synchronisation taps on the pushrim while the chair stands still before
+  each sprint: 0.05-0.12 s, peak 30-50 N, mostly radial (tangential fraction -0.2..0.15, so
+  a mean Mz near 0); the chair does not move;
+* ``stop``: after the last push of each sprint the athlete brakes with the hand on the rim
+  (tangential fraction -0.55..-0.75, peak 45-80 N, so Mz < 0). Single sprint: the glide is
+  replaced, 0.05-0.2 s after the arm's recovery, by a braking segment of 0.6-1.2 s (cut so
+  that it ends 0.05 s before the last marker frame) that slows the chair at the trial's
+  ``brake_decel`` (to rest at most), then the glide resumes; the marker recording keeps its
+  length.
+  Repeated sprints: the contact spans the existing brake to rest.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -58,6 +72,11 @@ class Timeline:
         Breakpoints of the cumulative cycle phase.
     end_s
         Time of the last marker frame (s).
+    contact_start_s, contact_end_s, contact_peak_n, contact_tangential, contact_kind
+        (C,) the contacts that are not pushes (module docstring): start and end (s), peak
+        total force (N, before the per-wheel gain), tangential fraction of the force
+        (``Fx = c |F|``; negative: braking) and kind (``"tap"`` or ``"braking"``); empty
+        unless asked for.
     """
 
     seg_t0: np.ndarray
@@ -75,6 +94,11 @@ class Timeline:
     phi_t: np.ndarray
     phi_v: np.ndarray
     end_s: float
+    contact_start_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    contact_end_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    contact_peak_n: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    contact_tangential: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    contact_kind: tuple[str, ...] = ()
 
     def _seg(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         idx = np.searchsorted(self.seg_t0, t, side="right") - 1
@@ -124,6 +148,7 @@ class _Builder:
         self.pushes: list[tuple[float, float, float, int, int]] = []
         self.phi: list[tuple[float, float]] = [(0.0, 0.0)]
         self.c = 0.0  # cumulative phase at the current time
+        self.contacts: list[tuple[float, float, float, float, str]] = []
 
     def seg(self, T: float, b1: float, b2: float, b3: float, b4: float, w: float) -> None:
         self.segs.append((self.t, self.x, b1, b2, b3, b4, w))
@@ -144,6 +169,10 @@ class _Builder:
 
     def decel(self, T: float, a: float) -> None:
         self.seg(T, self.v, -0.5 * a, 0.0, 0.0, 0.0)
+
+    def brake(self, T: float, dv: float) -> None:
+        """Speed change ``dv`` (< 0) over T with the push's smooth profile; phase unchanged."""
+        self.seg(T, self.v, dv / (2.0 * T), -dv * T / (_TWO_PI**2), 0.0, _TWO_PI / T)
 
     def arm_recovery(self, T: float) -> None:
         """Phase goes to the next integer over T (chair segments added separately)."""
@@ -183,11 +212,55 @@ def _sprint(b: _Builder, pp: ParticipantParams, rng: np.random.Generator, sprint
             return
 
 
+def _taps(b: _Builder, crng: np.random.Generator, taps: int, t0: float, still: float) -> None:
+    """``taps`` taps spread over the still phase [t0, t0 + still] (0.1 s after its start,
+    0.3 s before its end)."""
+    if taps <= 0:
+        return
+    w0, w = t0 + 0.1, still - 0.4
+    for j in range(taps):
+        d = float(crng.uniform(0.05, 0.12))
+        s = w0 + (j + 0.5) * w / taps - d / 2
+        b.contacts.append((s, s + d, float(crng.uniform(30.0, 50.0)),
+                           float(crng.uniform(-0.2, 0.15)), "tap"))
+
+
+def _braking_contact(b: _Builder, crng: np.random.Generator, t0: float, T: float) -> None:
+    b.contacts.append((t0, t0 + T, float(crng.uniform(45.0, 80.0)),
+                       -float(crng.uniform(0.55, 0.75)), "braking"))
+
+
+def _stop_in_glide(b: _Builder, tp: TrialParams, crng: np.random.Generator, recovery_end: float) -> None:
+    """Replace the glide that ends the sprint (the last segment) by glide, braking contact,
+    glide, ending at the same time (so the marker recording keeps its length)."""
+    t_g, x_g, v_g = b.segs[-1][0], b.segs[-1][1], b.segs[-1][2]
+    g_end = b.t
+    b.segs.pop()
+    b.t, b.x, b.v = t_g, x_g, v_g
+    s0 = max(recovery_end, t_g) + float(crng.uniform(0.05, 0.2))
+    T = min(float(crng.uniform(0.6, 1.2)), g_end - 0.05 - s0)
+    if s0 > t_g:
+        b.decel(s0 - t_g, GLIDE_DECEL)
+    dv = -min(max(b.v, 0.0), tp.brake_decel * T)
+    b.brake(T, dv)
+    if b.v < 1e-9:  # at rest (up to the rounding of sin(2 pi))
+        b.v = 0.0
+    _braking_contact(b, crng, s0, T)
+    if b.v > 0:
+        b.decel(g_end - b.t, GLIDE_DECEL)
+    else:
+        b.still(g_end - b.t)
+
+
 def build_timeline(
     pp: ParticipantParams,
     tp: TrialParams,
     rng: np.random.Generator,
     duration_s: float | None = None,
+    *,
+    taps: int = 0,
+    stop: bool = False,
+    contact_rng: np.random.Generator | None = None,
 ) -> Timeline:
     """Build the trial timeline.
 
@@ -200,27 +273,51 @@ def build_timeline(
     duration_s
         None: one sprint (still, sprint, glide). Otherwise repeated sprints until at least
         this many seconds of marker frames are covered; the trial is cut at ``duration_s``.
+    taps, stop
+        Taps before each sprint (0-2) and a braking stop after it (module docstring).
+    contact_rng
+        Generator of the taps and stops (required when either is asked for).
     """
+    if (taps or stop) and contact_rng is None:
+        raise ValueError("taps and stop need contact_rng")
+    crng = contact_rng
     b = _Builder()
     b.still(tp.still_s)
+    still = tp.still_s
     sprint = 1
     if duration_s is None:
+        if taps:
+            _taps(b, crng, taps, b.t - still, still)  # type: ignore[arg-type]
         _sprint(b, pp, rng, sprint, tp.glide_s)
         end = b.t
-        # keep gliding past the end so that the SmartWheel (which stops later) sees motion
-        b.decel(5.0, GLIDE_DECEL)
+        if stop:
+            _stop_in_glide(b, tp, crng, b.phi[-1][0])  # type: ignore[arg-type]
+            # the SmartWheel (which stops later) sees the chair slow down or stand
+            if b.v > 0:
+                b.decel(5.0, GLIDE_DECEL)
+            else:
+                b.still(5.0)
+        else:
+            # keep gliding past the end so that the SmartWheel (which stops later) sees motion
+            b.decel(5.0, GLIDE_DECEL)
     else:
         while True:
+            if taps:
+                _taps(b, crng, taps, b.t - still, still)  # type: ignore[arg-type]
             _sprint(b, pp, rng, sprint, 0.5)
             if b.t >= duration_s + 5.0:
                 break
-            b.decel(max(b.v, 0.0) / tp.brake_decel, tp.brake_decel)
+            t_brake, T = b.t, max(b.v, 0.0) / tp.brake_decel
+            b.decel(T, tp.brake_decel)
+            if stop and T >= 0.2:
+                _braking_contact(b, crng, t_brake, T)  # type: ignore[arg-type]
             b.still(0.5)
             dist = b.x
             T = max(2.0, dist / 2.0)
             b.seg(T, -dist / T, 0.0, 0.0, dist / _TWO_PI, _TWO_PI / T)
             b.x = 0.0  # exact: back on the start line
             b.still(1.0)
+            still = 1.0
             sprint += 1
             if b.t >= duration_s + 5.0:
                 break
@@ -232,6 +329,7 @@ def build_timeline(
     # drop duplicate breakpoints (np.interp needs non-decreasing t; keep the last value)
     keep = np.r_[np.diff(phi[:, 0]) > 0, True]
     phi = phi[keep]
+    contacts = np.array([c[:4] for c in b.contacts], dtype=np.float64).reshape(-1, 4)
     return Timeline(
         seg_t0=segs[:, 0].copy(),
         seg_x0=segs[:, 1].copy(),
@@ -248,4 +346,9 @@ def build_timeline(
         phi_t=phi[:, 0].copy(),
         phi_v=phi[:, 1].copy(),
         end_s=end,
+        contact_start_s=contacts[:, 0].copy(),
+        contact_end_s=contacts[:, 1].copy(),
+        contact_peak_n=contacts[:, 2].copy(),
+        contact_tangential=contacts[:, 3].copy(),
+        contact_kind=tuple(c[4] for c in b.contacts),
     )
