@@ -13,6 +13,8 @@ The expected pushes are established independently of :mod:`pipeline.stages.phase
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from scipy.signal import find_peaks
@@ -134,3 +136,94 @@ def test_offset_removal_on_recoveries_matches_the_baseline_recording(shared_data
                                atol=0.5)
     # without offset removal the ~9 N offsets merge pushes: the count is wrong
     assert len(detect_pushes(t, forces, moments)) < 20
+
+
+def test_offsets_recordings_keep_their_pushes_now_with_kinds(shared_data):
+    t, forces, moments, theta = _load(shared_data / "pushrimkinetics_offsets_propulsion.csv", ",")
+    tb, fb, mb, thb = _load(shared_data / "pushrimkinetics_offsets_baseline.csv", ",")
+    baseline = fit_offsets(thb, np.concatenate([fb, mb], axis=1))
+    for p in (detect_pushes(t, forces, moments, PhaseParams(offset_removal="recovery"), angle_rad=theta),
+              detect_pushes(t, forces, moments, PhaseParams(offset_removal="baseline"),
+                            angle_rad=theta, baseline=baseline)):
+        assert p.kind.tolist() == ["push"] * 26
+        # the weakest, the last one (0.33 s, 27 N), keeps a mean Mz well above 1 N m
+        assert p.mean_mz_nm.min() > 1.5
+    # nothing on the baseline recording itself (wheel turned by hand) is a contact once its
+    # offsets are removed
+    assert len(detect_pushes(tb, fb, mb, PhaseParams(offset_removal="baseline"), angle_rad=thb,
+                             baseline=baseline)) == 0
+
+
+def _csv_model(path):
+    """Offset model fitted here on the CSV's own columns (angle from the encoder count,
+    column 2, 4096 per revolution), by numpy least squares."""
+    d = np.genfromtxt(path, delimiter=",")[:, :24]
+    theta = d[:, 2] * 2 * np.pi / 4096
+    a = np.column_stack([np.ones_like(theta), np.sin(theta), np.cos(theta)])
+    coef, *_ = np.linalg.lstsq(a, d[:, 18:24], rcond=None)
+    return theta, d[:, 18:24], coef
+
+
+def test_read_baseline_fits_the_recording_and_removes_its_offsets(shared_data):
+    import hashlib
+
+    from pipeline.stages.phases import baseline_digest, read_baseline
+
+    path = shared_data / "pushrimkinetics_offsets_baseline.csv"
+    digest, model = read_baseline(path, "left")
+    assert digest == hashlib.sha256(path.read_bytes()).hexdigest()
+    assert baseline_digest(PhaseParams(offset_removal="baseline", baseline=str(path))) == digest
+    theta, values, coef = _csv_model(path)
+    np.testing.assert_allclose(model.coefficients, coef, rtol=1e-9, atol=1e-9)
+    # offsets removed, |F| during the hand-turned rotation goes from 9 N (median; 15 N at
+    # most, above the 5 N start threshold) to the noise: ~1 N, below the start threshold
+    raw = np.sqrt((values[:, :3] ** 2).sum(axis=1))
+    res = model.remove(theta, values)
+    clean = np.sqrt((res[:, :3] ** 2).sum(axis=1))
+    assert raw.max() > 15.0 and np.median(raw) > 8.0
+    assert clean.max() < 3.5 and np.median(clean) < np.median(raw) / 7
+    assert np.percentile(clean, 99) < 2.5
+
+
+def test_ingest_stores_the_trials_baseline_and_the_stage_uses_it(shared_data, tmp_path):
+    from types import SimpleNamespace
+
+    from pipeline.ingest import ingest_manifest
+    from pipeline.io import read_trial
+    from pipeline.offsets import OffsetModel
+    from pipeline.stages.phases import read_baseline, run, trial_baseline
+    from tests.test_ingest import _trial_files
+
+    c3d, _ = _trial_files(tmp_path)
+    man = tmp_path / "trials.csv"
+    rel = "../" * len(tmp_path.parts)  # shared data by a path relative to the manifest
+    prop = f"{rel}{str(shared_data / 'pushrimkinetics_offsets_propulsion.csv').lstrip('/')}"
+    base = f"{rel}{str(shared_data / 'pushrimkinetics_offsets_baseline.csv').lstrip('/')}"
+    man.write_text("c3d,smartwheel_right,smartwheel_right_baseline,participant,trial\n"
+                   f"{c3d.name},{prop},{base},P1,a\n"
+                   f"{c3d.name},,{base},P2,b\n")
+    res = ingest_manifest(man, tmp_path / "out")
+    assert res[0].ok, res[0].error
+    assert not res[1].ok and "smartwheel_right_baseline" in res[1].error
+    assert any("baseline pushrimkinetics_offsets_baseline.csv: offsets fitted on 6562 samples"
+               in n for n in res[0].notes)
+    trial = read_trial(res[0].path)
+    record = json.loads(trial.info.extra["smartwheel_baseline_right"])
+    path = shared_data / "pushrimkinetics_offsets_baseline.csv"
+    digest, model = read_baseline(path, "right")
+    assert record["sha256"] == digest
+    assert record["source"] == "pushrimkinetics_offsets_baseline.csv (csv-comma)"
+    stored = trial_baseline(trial.info.extra, "right", PhaseParams(offset_removal="baseline"))
+    np.testing.assert_array_equal(stored.coefficients, model.coefficients)
+    assert isinstance(stored, OffsetModel) and stored.n_samples == 6562
+    # the stage with the trial's baseline finds the 26 pushes that the recovery fit finds
+    w = trial.wheels["right"]
+    t = w.device_time_ns / 1e9
+    sync = SimpleNamespace(marker_time_s=np.arange(0.0, t[-1], 1 / 120), wheels={
+        "right": SimpleNamespace(side="right", time_s=t, forces=w.forces, moments=w.moments,
+                                 angle_rad=w.angle_rad)})
+    pb = run(sync, "right", params=PhaseParams(offset_removal="baseline"), baseline=stored)
+    pr = run(sync, "right", params=PhaseParams(offset_removal="recovery"))
+    assert pb.n_pushes == pr.n_pushes == 26
+    push = np.array(pb.phase) == "push"
+    assert np.abs(pb.start_s[push] - pr.start_s[push]).max() < 0.02

@@ -417,3 +417,120 @@ def test_cli_simulate_writes_and_prints(tmp_path, capsys):
     assert read_truth(out / "P01" / "P01_sprint1.truth.parquet").num_rows == 360
     assert main(["simulate", str(out), "--participants", "0"]) == 2
     assert "participants" in capsys.readouterr().err
+
+
+# -- taps before the sprint and a braking stop after it ---------------------------------------
+
+
+def _wheel_time(sim):
+    """Wheel sample times on the marker clock from frame 0, by the TRUE clock model."""
+    meta, w = sim.truth.schema.metadata, sim.trial.wheels[sim.trial.info.side]
+    offset = json.loads(meta[b"wheel_clock_offset_s"])
+    drift = json.loads(meta[b"wheel_clock_drift_ppm"])
+    return offset + w.device_time_ns / 1e9 * (1 + drift * 1e-6) - sim.trial.markers.device_time_ns[0] / 1e9
+
+
+@pytest.fixture(scope="module")
+def with_contacts():
+    """The same noisy, occluded trial without and with two taps and a stop."""
+    return (simulate_trial("P03", 1, "right", 21),
+            simulate_trial("P03", 1, "right", 21, taps=2, stop=True))
+
+
+def test_taps_and_stop_leave_pushes_angles_and_noise_unchanged(with_contacts):
+    bare, full = with_contacts
+    assert full.trial.markers.positions.shape == bare.trial.markers.positions.shape
+    np.testing.assert_array_equal(full.pushes, bare.pushes)
+    for name in ("plane_of_elevation_deg", "elevation_deg", "tt_internal_rotation_deg",
+                 "phase", "cycle"):
+        assert full.truth.column(name).equals(bare.truth.column(name)), name
+    kinds = [k for _, _, k in full.contacts]
+    assert kinds == ["tap", "tap", "braking"] and bare.contacts == []
+    stop = full.contacts[-1][0]
+    # markers: identical (noise and occlusions too) until the stop slows the chair
+    t = full.trial.markers.time_s()
+    before = t < stop
+    np.testing.assert_array_equal(full.trial.markers.positions[before],
+                                  bare.trial.markers.positions[before])
+    np.testing.assert_array_equal(np.isnan(full.trial.markers.positions),
+                                  np.isnan(bare.trial.markers.positions))
+    # wheel: identical outside the contacts (same noise draws), and before the stop
+    tw = _wheel_time(full)
+    wf, wb = full.trial.wheels["right"], bare.trial.wheels["right"]
+    outside = np.ones(tw.size, bool)
+    for a, b, _ in full.contacts:
+        outside &= ~((tw >= a) & (tw < b))
+    np.testing.assert_array_equal(wf.forces[outside & (tw < stop)], wb.forces[outside & (tw < stop)])
+    np.testing.assert_array_equal(wf.angle_rad[tw < stop], wb.angle_rad[tw < stop])
+
+
+def test_taps_are_short_light_and_do_not_move_the_chair():
+    sim = _clean("P05", 2, "right", 4, taps=2, force_offset_n=0.0)
+    w, tw = sim.trial.wheels["right"], _wheel_time(sim)
+    taps = [(a, b) for a, b, k in sim.contacts if k == "tap"]
+    assert len(taps) == 2 and sim.truth.schema.metadata[b"taps"] == b"2"
+    first_push = sim.pushes[0, 0]
+    gain = sim.trial_params.wheel_gain["primary"]
+    for (a, b), peak, c in zip(taps, sim.timeline.contact_peak_n, sim.timeline.contact_tangential,
+                               strict=True):
+        assert 0.05 <= b - a <= 0.12 and 0.1 <= a and b < first_push - 0.25
+        inside = (tw >= a) & (tw < b)
+        s = (tw[inside] - a) / (b - a)
+        # the documented profile, noise-free: |F| = gain peak sin(pi s^0.8)^0.6
+        np.testing.assert_allclose(w.total_force[inside],
+                                   gain * peak * np.sin(np.pi * s**0.8) ** 0.6, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(w.forces[inside, 0], c * w.total_force[inside], atol=1e-9)
+        np.testing.assert_allclose(w.moments[inside, 2], 0.27 * w.forces[inside, 0], atol=1e-12)
+        assert 30 * 0.92 <= w.total_force[inside].max() <= 50 * 1.08
+        assert -0.2 <= c <= 0.15  # mostly radial: |mean Mz| <= 0.27 m x 0.2 x mean |F|
+    x = sim.truth.column("chair_displacement_m").to_numpy()
+    assert np.ptp(x[sim.trial.markers.time_s() < first_push]) == 0.0
+
+
+def test_the_stop_brakes_the_chair_with_a_negative_moment():
+    sim = _clean("P06", 1, "right", 8, stop=True, force_offset_n=0.0)
+    (a, b, kind), = sim.contacts
+    assert kind == "braking"
+    t = sim.trial.markers.time_s()
+    assert sim.pushes[-1, 1] + 0.2 < a and b <= t[-1] - 0.05 + 1e-12
+    # the marker recording keeps its length
+    assert t.size == _clean("P06", 1, "right", 8, force_offset_n=0.0).trial.markers.time_s().size
+    w, tw = sim.trial.wheels["right"], _wheel_time(sim)
+    inside = (tw > a + 0.02) & (tw < b - 0.02)
+    assert np.all(w.moments[inside, 2] < 0) and np.all(w.forces[inside, 0] < 0)
+    # the chair slows at the trial's brake deceleration, or stops
+    v = sim.timeline.speed(np.array([a, b]))
+    expected = max(v[0] - sim.trial_params.brake_decel * (b - a), 0.0)
+    assert v[1] == pytest.approx(expected, abs=1e-9)
+    assert v[0] > 2.0
+
+
+def test_repeated_sprints_get_taps_and_stops_between_them():
+    sim = simulate_trial("P01", 1, "right", 0, duration_s=40.0, taps=1, stop=True)
+    kinds = [k for _, _, k in sim.contacts]
+    n_sprints = int(sim.timeline.push_sprint.max())
+    assert n_sprints >= 2 and kinds.count("tap") >= n_sprints - 1 and "braking" in kinds
+    starts = sim.pushes[:, 0][np.r_[True, np.diff(sim.timeline.push_sprint[:len(sim.pushes)]) > 0]]
+    for a, _, k in sim.contacts:
+        if k == "tap":  # each tap comes before a sprint's first push, in the still phase
+            assert np.any((starts - a > 0.25) & (starts - a < 1.2))
+    with pytest.raises(ConfigError, match="simulate.taps"):
+        simulate_trial("P01", 1, "right", 0, taps=3)
+
+
+def test_simulated_baseline_records_the_trial_wheels_offsets():
+    from pipeline.offsets import fit_offsets
+    from pipeline.simulate import simulate_baseline
+
+    base = simulate_baseline("P02", 3, 7, force_offset_n=6.0, noise=False)
+    trial = _clean("P02", 3, "right", 7, force_offset_n=6.0).trial.wheels["right"]
+    nofs = _clean("P02", 3, "right", 7, force_offset_n=0.0).trial.wheels["right"]
+    model = fit_offsets(base.angle_rad, np.concatenate([base.forces, base.moments], axis=1))
+    # the baseline's model gives the offsets the trial's wheel carries, at its own angles
+    predicted = model.evaluate(trial.angle_rad)
+    np.testing.assert_allclose(predicted[:, :3], trial.forces - nofs.forces, atol=1e-9)
+    np.testing.assert_allclose(predicted[:, 5], trial.moments[:, 2] - nofs.moments[:, 2], atol=1e-9)
+    assert np.abs(base.total_force).max() > 5.0  # the offsets exceed the 5 N start threshold
+    noisy = simulate_baseline("P02", 3, 7, force_offset_n=6.0)
+    assert noisy.forces.std() > base.forces.std() * 0.99
+    assert np.array_equal(simulate_baseline("P02", 3, 7, force_offset_n=6.0).forces, noisy.forces)

@@ -570,3 +570,227 @@ def test_label_angles_strings_and_kept_labels():
     assert out.column("phase").to_pylist() == [names[c] for c in code]
     assert out.column("cycle").to_pylist() == [c if c > 0 else None for c in cyc.tolist()]
     assert labels_of(angles) is None and labels_of(out.slice(1)) is None
+
+
+# ---- contacts that are not pushes --------------------------------------------------------
+
+
+def contact_record(segments, total_s=20.0):
+    """Wheel samples with half-sine contacts ``(start, duration, amplitude, mz_per_n)``:
+    |F| = A sin(pi (t - t0) / T) split 0.8 / -0.6 over Fx / Fy, Mz = mz_per_n |F|. Returns
+    t, forces, moments and, per contact, the closed-form 5 N / 2 N crossings and mean Mz
+    over them."""
+    t = np.arange(0.0, total_s, 1.0 / FS)
+    f = np.zeros_like(t)
+    ratio = np.zeros_like(t)
+    ts, te, mz = [], [], []
+    for s, d, a, r in segments:
+        m = (t >= s) & (t <= s + d)
+        f[m] = a * np.sin(np.pi * (t[m] - s) / d)
+        ratio[m] = r
+        p0, p1 = math.asin(5.0 / a), math.pi - math.asin(2.0 / a)
+        ts.append(s + d / np.pi * p0)
+        te.append(s + d / np.pi * p1)
+        # mean of r A sin(pi (t - s) / d) over [ts, te]
+        mz.append(r * a * d / np.pi * (math.cos(p0) - math.cos(p1)) / (te[-1] - ts[-1]))
+    forces = np.column_stack([0.8 * f, -0.6 * f, np.zeros_like(f)])
+    moments = np.column_stack([np.zeros_like(f), np.zeros_like(f), ratio * f])
+    return t, forces, moments, np.array(ts), np.array(te), np.array(mz)
+
+
+#: A hand resting on the rim (long, 30 N, Mz 1 % of |F|), a sync tap (0.12 s, 40 N, Mz 25 %
+#: of |F|: as propulsive in shape as a push), six pushes, and a braking stop (1.2 s, Mz < 0).
+REST = (1.0, 2.5, 30.0, 0.01)
+TAP = (4.2, 0.12, 40.0, 0.25)
+PUSHES = [(5.0 + 1.3 * k, 0.5, a, 0.25) for k, a in enumerate([90, 80, 70, 75, 65, 85])]
+STOP = (PUSHES[-1][0] + 0.5 + 0.6, 1.2, 60.0, -0.25)
+
+
+def test_a_tap_a_resting_hand_and_a_stop_are_recognised_and_not_counted():
+    t, f, m, ts, te, mz = contact_record([REST, TAP, *PUSHES, STOP])
+    p = detect_pushes(t, f, m)
+    assert p.kind.tolist() == ["other", "tap"] + ["push"] * 6 + ["braking"]
+    np.testing.assert_allclose(p.start_s, ts, atol=1 / FS)
+    np.testing.assert_allclose(p.end_s, te, atol=1 / FS)
+    np.testing.assert_allclose(p.mean_mz_nm, mz, rtol=0.01)
+    # the closed forms put each on the documented side of its threshold
+    assert abs(mz[0]) < 1.0 and te[1] - ts[1] < 0.15 and mz[1] > 1.0 and mz[-1] < -1.0
+    mt = np.arange(0.0, 20.0, FRAME)
+    ct = build_phases(p, mt, "right").cycles_table().to_pandas()
+    assert ct.phase.tolist() == ["contact", "contact"] + ["push", "recovery"] * 6 + ["contact"]
+    assert ct.kind.tolist() == ["other", "tap"] + ["push", "recovery"] * 6 + ["braking"]
+    assert ct.cycle.tolist()[2:-1] == [1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6]
+    contacts = ct[ct.phase == "contact"]
+    assert contacts.cycle.isna().all() and not contacts.included.any()
+    assert contacts.braking.tolist() == [False, False, True]
+    reasons = contacts.excluded_reason.tolist()
+    assert reasons[0].startswith("other, not a push: mean Mz 0.")
+    dur = float(p.end_s[1] - p.start_s[1])
+    assert abs(dur - (te[1] - ts[1])) < 1 / FS
+    assert reasons[1] == (f"tap, not a push: {dur:.3f} s < tap_max_duration_s 0.15 s and peak "
+                          "40.0 N < tap_max_force_n 60.0 N")
+    assert reasons[2].startswith("braking, not a push: mean Mz -")
+    # the first two PUSHES are transitional, whatever touched the rim before; the recovery
+    # after push 6 ends where the stop starts and is incomplete; push 6 counts
+    cyc = ct[ct.phase != "contact"]
+    assert cyc.included.tolist() == [False] * 4 + [True] * 7 + [False]
+    last = cyc.iloc[-1]
+    assert last.end_s == p.start_s[-1]
+    assert last.excluded_reason == ("incomplete recovery: no push follows, it ends at the braking "
+                                    f"contact at {p.start_s[-1]:.3f} s")
+
+
+def test_numbering_and_cycles_do_not_depend_on_the_contacts_around_the_sprint():
+    mt = np.arange(0.0, 20.0, FRAME)
+    t, f, m, *_ = contact_record(PUSHES)
+    bare = build_phases(detect_pushes(t, f, m), mt, "right")
+    t, f, m, *_ = contact_record([REST, TAP, *PUSHES, STOP])
+    full = build_phases(detect_pushes(t, f, m), mt, "right")
+    rows = [i for i, ph in enumerate(full.phase) if ph != "contact"]
+    for name in ("cycle", "start_s", "end_s", "peak_force_n", "included"):
+        np.testing.assert_array_equal(getattr(full, name)[rows][:-1], getattr(bare, name)[:-1])
+    # means are differences of one cumulative sum over the record: equal to rounding
+    np.testing.assert_allclose(full.mean_mz_nm[rows][:-1], bare.mean_mz_nm[:-1], rtol=1e-12)
+    assert full.start_s[rows][-1] == bare.start_s[-1]  # the last recovery starts alike
+    assert [full.excluded_reason[i] for i in rows][:-1] == list(bare.excluded_reason[:-1])
+    # frame labels identical: the contacts are outside every push and complete recovery
+    for name in ("frame_cycle", "frame_included"):
+        np.testing.assert_array_equal(getattr(full, name), getattr(bare, name))
+    assert list(full.frame_phase) == list(bare.frame_phase)
+
+
+def test_classification_thresholds_are_parameters():
+    t, f, m, *_ = contact_record([REST, TAP, *PUSHES, STOP])
+    # a 30 N tap limit: the 40 N tap is a push (it becomes push 1)
+    p = detect_pushes(t, f, m, PhaseParams(tap_max_force_n=30.0))
+    assert p.kind.tolist()[:3] == ["other", "push", "push"]
+    # a 0.1 s duration limit: also a push
+    assert detect_pushes(t, f, m, PhaseParams(tap_max_duration_s=0.1)).kind[1] == "push"
+    # propulsive_mz_nm = 0 (any positive mean Mz propels): the resting hand is a push
+    assert detect_pushes(t, f, m, PhaseParams(propulsive_mz_nm=0.0)).kind[0] == "push"
+    # a stricter propulsive moment: the weaker pushes (mean Mz ~11 N m) become "other"
+    strict = detect_pushes(t, f, m, PhaseParams(propulsive_mz_nm=12.0))
+    np.testing.assert_array_equal(strict.kind[2:8] == "push", strict.mean_mz_nm[2:8] > 12.0)
+    # a contact shorter than min_phase_s is a tap whatever its peak
+    t2, f2, m2, *_ = contact_record([(2.0, 0.06, 150.0, 0.25)], total_s=4.0)
+    assert detect_pushes(t2, f2, m2).kind.tolist() == ["tap"]
+
+
+def test_classify_contacts_rules():
+    from pipeline.stages.phases import classify_contacts
+
+    dur = np.array([0.05, 0.12, 0.12, 0.5, 0.5, 0.5, 2.0, 0.5])
+    peak = np.array([200.0, 40.0, 80.0, 40.0, 40.0, 40.0, 30.0, 40.0])
+    mz = np.array([9.0, 9.0, 9.0, 1.5, -1.5, 0.5, -0.2, np.nan])
+    assert classify_contacts(dur, peak, mz).tolist() == [
+        "tap", "tap", "push", "push", "braking", "other", "other", "other"]
+
+
+def test_contacts_round_trip_through_arrow_and_label_no_frame():
+    t, f, m, *_ = contact_record([REST, TAP, *PUSHES, STOP])
+    theta = 2 * np.pi * 0.5 * t
+    sync = SimpleNamespace(marker_time_s=np.arange(0.0, 20.0, FRAME), wheels={
+        "right": SimpleNamespace(side="right", time_s=t, forces=f, moments=m, angle_rad=theta)})
+    ph = run(sync, "right")
+    back = Phases.from_table(ph.to_table())
+    assert back.kind == ph.kind and back.phase == ph.phase
+    np.testing.assert_array_equal(back.cycle, ph.cycle)
+    assert back.cycles_table().equals(ph.cycles_table())
+    # the frames of the contacts have no phase, cycle or inclusion
+    mt = ph.marker_time_s
+    for i in np.flatnonzero(np.array(ph.phase) == "contact"):
+        inside = (mt >= ph.start_s[i]) & (mt < ph.end_s[i])
+        assert inside.any() and all(x is None for x in ph.frame_phase[inside])
+        assert (ph.frame_cycle[inside] == -1).all() and not ph.frame_included[inside].any()
+    angles = pa.table({"time_s": np.repeat(mt, 2), "method": ["yxy", "tt"] * mt.size,
+                       "elevation_deg": np.zeros(2 * mt.size)})
+    lab = label_angles(angles, ph)
+    np.testing.assert_array_equal(lab.column("included").to_numpy()[0::2], ph.frame_included)
+    assert lab.column("cycle").to_pandas()[0::2].fillna(-1).astype(int).tolist() == ph.frame_cycle.tolist()
+
+
+def test_phases_run_without_angles_from_the_wheel_alone():
+    """Entry point of a trial without shoulder angles: run(sync, side)."""
+    t, f, m, *_ = contact_record([TAP, *PUSHES, STOP])
+    sync = SimpleNamespace(marker_time_s=np.arange(0.0, 20.0, FRAME), wheels={
+        "left": SimpleNamespace(side="left", time_s=t, forces=f, moments=m, angle_rad=t)})
+    ph = run(sync, "left")
+    assert ph.available and ph.n_pushes == 6
+    assert ph.cycles_table().column("kind").to_pylist()[0] == "tap"
+
+
+def test_baseline_removal_without_a_baseline_gives_no_phases_and_says_why():
+    from pipeline.stages.phases import trial_baseline
+
+    t, f, m, *_ = contact_record(PUSHES)
+    sync = SimpleNamespace(marker_time_s=np.arange(0.0, 20.0, FRAME), wheels={
+        "right": SimpleNamespace(side="right", time_s=t, forces=f, moments=m, angle_rad=t)})
+    params = PhaseParams(offset_removal="baseline")
+    assert trial_baseline({}, "right", params) is None
+    ph = run(sync, "right", params=params)
+    assert not ph.available
+    assert "no baseline recording for the right SmartWheel" in ph.reason
+    assert "smartwheel_baseline_right" in ph.reason and "[phases] baseline" in ph.reason
+    assert trial_baseline({}, "right", PhaseParams()) is None  # not asked for
+
+
+def test_a_trial_baseline_record_is_used_and_a_bad_one_named():
+    from pipeline.errors import MetadataError
+    from pipeline.stages.phases import trial_baseline
+
+    theta = np.linspace(0, 8 * np.pi, 2000)
+    v = np.column_stack([2 + 3 * np.sin(theta), 3 * np.cos(theta), 1.5 + 0 * theta,
+                         0 * theta, 0 * theta, 0.2 * np.sin(theta)])
+    model = fit_offsets(theta, v)
+    extra = {"smartwheel_baseline_left": model.to_json(source="b.csv", sha256="0" * 64)}
+    got = trial_baseline(extra, "left", PhaseParams(offset_removal="baseline"))
+    np.testing.assert_array_equal(got.coefficients, model.coefficients)
+    # the right wheel has none: the config's file would be next, here none
+    assert trial_baseline(extra, "right", PhaseParams(offset_removal="baseline")) is None
+    bad = {"smartwheel_baseline_left": '{"coefficients": [[1, 2]], "n_samples": 3, "rms_residual": [0, 0]}'}
+    with pytest.raises(MetadataError, match="smartwheel_baseline_left"):
+        trial_baseline(bad, "left", PhaseParams(offset_removal="baseline"), "t.mcap")
+    short = {"smartwheel_baseline_left": fit_offsets(theta, v[:, :3]).to_json()}
+    with pytest.raises(MetadataError, match="6 expected"):
+        trial_baseline(short, "left", PhaseParams(offset_removal="baseline"), "t.mcap")
+
+
+def test_config_baseline_file_digest_and_errors(tmp_path):
+    import hashlib
+
+    from pipeline.stages.phases import baseline_digest, read_baseline
+
+    assert baseline_digest(PhaseParams()) is None
+    missing = PhaseParams(offset_removal="baseline", baseline=str(tmp_path / "nope.csv"))
+    with pytest.raises(ConfigError, match="phases.baseline"):
+        baseline_digest(missing)
+    # a SmartWheel CSV without a single usable sample (all NaN forces)
+    path = tmp_path / "b.csv"
+    path.write_text("".join(";".join([str(i)] * 18 + ["nan"] * 6 + ["0"]) + "\n" for i in range(10)))
+    params = PhaseParams(offset_removal="baseline", baseline=str(path))
+    assert baseline_digest(params) == hashlib.sha256(path.read_bytes()).hexdigest()
+    from pipeline.errors import DataQualityError
+
+    with pytest.raises(DataQualityError, match="baseline recording needs forces"):
+        read_baseline(path, "right")
+    with pytest.raises(ConfigError, match="phases.baseline"):
+        PhaseParams(baseline="  ")
+
+
+def test_exclude_braking_is_no_longer_a_parameter():
+    from pipeline.config import Config
+
+    with pytest.raises(ConfigError, match="phases.exclude_braking: unknown parameter"):
+        Config.from_mapping({"phases": {"exclude_braking": False}})
+    cfg = Config.from_mapping({"phases": {"propulsive_mz_nm": 0.5, "tap_max_force_n": 40,
+                                          "baseline": "none"}})
+    assert cfg.phases.propulsive_mz_nm == 0.5 and cfg.phases.baseline is None
+
+
+def test_parameter_docs_give_the_dataclass_defaults():
+    from dataclasses import fields
+
+    for f_ in fields(PhaseParams):
+        doc = PARAMETER_DOCS[f_.name]
+        shown = "none" if f_.default is None else repr(f_.default)
+        assert doc.endswith(f"; default {shown}"), f_.name

@@ -36,7 +36,7 @@ from pipeline.simulate.output import (
     write_truth,
 )
 from pipeline.simulate.params import WHEEL_RADIUS_M
-from pipeline.simulate.smartwheel import SMARTWHEEL_CALIBRATION
+from pipeline.simulate.smartwheel import SMARTWHEEL_CALIBRATION, simulate_baseline
 from pipeline.simulate.truth import SIMULATOR_VERSION
 
 __all__ = [
@@ -46,6 +46,7 @@ __all__ = [
     "WHEEL_RADIUS_M",
     "SimulatedTrial",
     "read_truth",
+    "simulate_baseline",
     "simulate_cohort",
     "simulate_trial",
     "trial_paths",

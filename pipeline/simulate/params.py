@@ -23,6 +23,7 @@ __all__ = [
     "WHEEL_RADIUS_M",
     "ParticipantParams",
     "TrialParams",
+    "baseline_rng",
     "contact_rng",
     "participant_params",
     "rng_streams",
@@ -42,6 +43,7 @@ ROLES = ("primary", "secondary")
 _SALT_PARTICIPANT = 0x5EED_0001
 _SALT_TRIAL = 0x5EED_0002
 _SALT_CONTACTS = 0x5EED_0003
+_SALT_BASELINE = 0x5EED_0004
 
 
 def _pid(participant: str) -> int:
@@ -272,3 +274,9 @@ def contact_rng(participant: str, sprint: int, seed: int) -> np.random.Generator
     """Generator of one trial's taps and braking stops (independent of every other stream)."""
     return np.random.default_rng(
         np.random.SeedSequence([_SALT_CONTACTS, seed, _pid(participant), int(sprint)]))
+
+
+def baseline_rng(participant: str, sprint: int, seed: int, role: str) -> np.random.Generator:
+    """Noise generator of the simulated baseline recording of one trial's wheel (``role``)."""
+    return np.random.default_rng(np.random.SeedSequence(
+        [_SALT_BASELINE, seed, _pid(participant), int(sprint), ROLES.index(role)]))

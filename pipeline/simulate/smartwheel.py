@@ -27,13 +27,17 @@ import numpy as np
 from pipeline.io.trial import WheelStream
 from pipeline.simulate.params import (
     PUSHRIM_RADIUS_M,
+    ROLES,
     WHEEL_RADIUS_M,
     ParticipantParams,
     TrialParams,
+    baseline_rng,
+    trial_params,
 )
 from pipeline.simulate.timeline import Timeline
 
-__all__ = ["SMARTWHEEL_CALIBRATION", "contact_profile", "force_profile", "simulate_wheel"]
+__all__ = ["SMARTWHEEL_CALIBRATION", "contact_profile", "force_profile", "simulate_baseline",
+           "simulate_wheel"]
 
 #: Fixed linear calibration, counts per N (columns Fx, Fy, Fz) and per N m (Mx, My, Mz),
 #: rows = raw channels 1..6. Raw = rint(2048 + C @ [Fx, Fy, Fz, Mx, My, Mz]), 12-bit.
@@ -79,6 +83,58 @@ def contact_profile(tl: Timeline, t: np.ndarray) -> tuple[np.ndarray, np.ndarray
         mag[inside] = peak * np.sin(np.pi * s**_GAMMA).clip(0.0, None) ** _Q
         frac[inside] = c
     return mag, frac
+
+
+def _add_offsets(forces: np.ndarray, moments: np.ndarray, angle: np.ndarray, ph: np.ndarray,
+                 a: float) -> None:
+    """Add the wheel-angle dependent offsets of amplitude ``a`` (N) in place."""
+    forces[:, 0] += a * np.sin(angle + ph[0])
+    forces[:, 1] += a * np.cos(angle + ph[1])
+    forces[:, 2] += 0.5 * a * np.sin(angle + ph[2])
+    moments[:, 2] += 0.05 * a * np.sin(angle + ph[3])
+
+
+def _raw_channels(forces: np.ndarray, moments: np.ndarray) -> np.ndarray:
+    raw = 2048.0 + np.concatenate([forces, moments], axis=1) @ SMARTWHEEL_CALIBRATION.T
+    return np.clip(np.rint(raw), 0.0, 4095.0)
+
+
+def simulate_baseline(
+    participant: str,
+    sprint: int,
+    seed: int,
+    side: str = "right",
+    role: str = "primary",
+    *,
+    duration_s: float = 20.0,
+    force_offset_n: float = 1.0,
+    rate_hz: float = 240.0,
+    noise: bool = True,
+) -> WheelStream:
+    """A baseline recording of the SmartWheel of a simulated trial: nobody touches the rim
+    while the wheel is turned by hand (0.4 rev/s from the trial's start angle), so it records
+    the trial wheel's offsets (the same ``force_offset_n`` sines of the wheel angle as
+    :func:`simulate_wheel` with the same ``participant``, ``sprint``, ``seed`` and ``role``)
+    plus noise (its own seeded generator). Device clock from 0."""
+    if role not in ROLES:
+        raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+    tp = trial_params(participant, sprint, seed)
+    side_i = ROLES.index(role)
+    n = int(round(duration_s * rate_hz))
+    j = np.arange(n, dtype=np.int64)
+    dev_ns = np.rint(j * (1e9 / rate_hz)).astype(np.int64)
+    angle = tp.wheel_angle0_rad + side_i * 1.0 + 2.0 * np.pi * 0.4 * (dev_ns / 1e9)
+    forces = np.zeros((n, 3))
+    moments = np.zeros((n, 3))
+    if force_offset_n:
+        _add_offsets(forces, moments, angle, tp.offset_phases[side_i], force_offset_n)
+    if noise:
+        rng = baseline_rng(participant, sprint, seed, role)
+        forces += rng.normal(0.0, FORCE_NOISE_N, forces.shape)
+        moments += rng.normal(0.0, MOMENT_NOISE_NM, moments.shape)
+    return WheelStream(side=side, sample=j, device_time_ns=dev_ns, log_time_ns=dev_ns.copy(),
+                       forces=forces, moments=moments, angle_rad=angle,
+                       channels=_raw_channels(forces, moments), rate_hz=rate_hz)
 
 
 def simulate_wheel(
@@ -131,17 +187,11 @@ def simulate_wheel(
     side_i = 0 if role == "primary" else 1
     angle = tp.wheel_angle0_rad + side_i * 1.0 + tl.displacement(t) / WHEEL_RADIUS_M
     if force_offset_n:
-        ph = tp.offset_phases[side_i]
-        a = force_offset_n
-        forces[:, 0] += a * np.sin(angle + ph[0])
-        forces[:, 1] += a * np.cos(angle + ph[1])
-        forces[:, 2] += 0.5 * a * np.sin(angle + ph[2])
-        moments[:, 2] += 0.05 * a * np.sin(angle + ph[3])
+        _add_offsets(forces, moments, angle, tp.offset_phases[side_i], force_offset_n)
     if noise:
         forces += rng.normal(0.0, FORCE_NOISE_N, forces.shape)
         moments += rng.normal(0.0, MOMENT_NOISE_NM, moments.shape)
-    raw = 2048.0 + np.concatenate([forces, moments], axis=1) @ SMARTWHEEL_CALIBRATION.T
-    channels = np.clip(np.rint(raw), 0.0, 4095.0)
+    channels = _raw_channels(forces, moments)
     latency = np.rint(timing_rng.normal(3e6, 1e6, n)).astype(np.int64)
     log_ns = tp.recorder_epoch_ns + np.rint(t_marker * 1e9).astype(np.int64) + latency
     log_ns = np.maximum.accumulate(log_ns)
