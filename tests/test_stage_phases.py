@@ -794,3 +794,20 @@ def test_parameter_docs_give_the_dataclass_defaults():
         doc = PARAMETER_DOCS[f_.name]
         shown = "none" if f_.default is None else repr(f_.default)
         assert doc.endswith(f"; default {shown}"), f_.name
+
+
+def test_readme_phases_section_states_the_dataclass_defaults():
+    """The README's numbers for the phases parameters are PhaseParams' defaults (one source)."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    section = text.split("### Pushes, contacts and cycles", 1)[1].split("\n### ", 1)[0]
+    stated = re.findall(r"`(\w+)` = (-?\d+(?:\.\d+)?)", section)
+    defaults = PhaseParams()
+    assert {name for name, _ in stated} >= {
+        "start_threshold_n", "end_threshold_n", "min_phase_s", "min_peak_force_n",
+        "tap_max_duration_s", "tap_max_force_n", "propulsive_mz_nm", "exclude_first_pushes",
+        "max_missing_fraction"}
+    for name, value in stated:
+        assert float(value) == getattr(defaults, name), name

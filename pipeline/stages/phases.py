@@ -373,15 +373,28 @@ def _interval_max(values: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> n
     return peak
 
 
-def _interval_mean(values: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+def _mean_prefix(values: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """Cumulative sum of the finite ``values`` from 0 and, if some are not finite, the
+    cumulative count of the finite ones (None: all finite), for :func:`_interval_mean`."""
+    finite = np.isfinite(values)
+    if finite.all():
+        return np.concatenate([[0.0], np.cumsum(values)]), None
+    return (np.concatenate([[0.0], np.cumsum(np.where(finite, values, 0.0))]),
+            np.concatenate([[0], np.cumsum(finite)]))
+
+
+def _interval_mean(
+    values: np.ndarray, starts: np.ndarray, ends: np.ndarray,
+    prefix: tuple[np.ndarray, np.ndarray | None] | None = None,
+) -> np.ndarray:
     """Mean of ``values`` over each ``[start, end)`` sample range, NaN-aware (differences of
     one cumulative sum over the whole signal, so a range's mean does not depend on the
-    others); empty or all-NaN ranges give NaN."""
+    others; ``prefix``: :func:`_mean_prefix` of ``values`` when already computed); empty or
+    all-NaN ranges give NaN."""
     if starts.size == 0:
         return np.zeros(0)
-    finite = np.isfinite(values)
-    cnt = _finite_counts(finite, starts, ends)
-    csum = np.concatenate([[0.0], np.cumsum(values if finite.all() else np.where(finite, values, 0.0))])
+    csum, ccnt = _mean_prefix(values) if prefix is None else prefix
+    cnt = ends - starts if ccnt is None else ccnt[ends] - ccnt[starts]
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(cnt > 0, (csum[ends] - csum[starts]) / np.maximum(cnt, 1), np.nan)
 
@@ -549,11 +562,12 @@ def detect_pushes(
     ts, te, si, ei, peak = _detect_once(t, fc, mc, params, total)
     if params.criterion != "force":  # the detection peaks are those of |Mz|
         peak = _interval_max(total, si, ei)
-    mean_mz = _interval_mean(mc[:, 2], si, ei)
+    mz_prefix = _mean_prefix(mc[:, 2])  # one cumulative sum for contacts and recoveries
+    mean_mz = _interval_mean(mc[:, 2], si, ei, mz_prefix)
     kind = classify_contacts(te - ts, peak, mean_mz, params)
     _, rs, re_ = _recovery_samples(kind, si, ei, n)
     rec_peak = _interval_max(total, rs, re_)
-    rec_mz = _interval_mean(mc[:, 2], rs, re_)
+    rec_mz = _interval_mean(mc[:, 2], rs, re_, mz_prefix)
     raw_total = total if params.offset_removal == "none" else _norm3(f)
     return Pushes(ts, te, si, ei, peak, mean_mz, kind == "braking", model, fc, mc,
                   _saturated_stretches(t, f, m, raw_total, params), rec_peak, rec_mz, kind,
@@ -963,12 +977,17 @@ def build_phases(
         _, rs, re_ = _recovery_samples(kind_c, pushes.start_index, pushes.end_index, forces.shape[0])
         peak[rec_rows] = _interval_max(_norm3(forces), rs, re_)
         mz[rec_rows] = _interval_mean(np.asarray(pushes.moments)[:, 2], rs, re_)
-    phase = np.full(r, CONTACT, dtype=object)
-    phase[push_rows] = PUSH
-    phase[rec_rows] = RECOVERY
-    kind = phase.copy()
-    kind[contact_rows] = kind_c[~is_push_c]
-    braking = kind == "braking"
+    # phase and kind of each row (few rows: Python lists)
+    phase = [PUSH, RECOVERY] * p if p == n_contacts else [CONTACT] * r
+    kind = list(phase)
+    if p != n_contacts:
+        for i in push_rows.tolist():
+            phase[i] = kind[i] = PUSH
+            phase[i + 1] = kind[i + 1] = RECOVERY
+        for i, k_ in zip(contact_rows.tolist(), kind_c[~is_push_c].tolist(), strict=True):
+            kind[i] = k_
+    braking = np.zeros(r, dtype=bool)
+    braking[contact_rows] = kind_c[~is_push_c] == "braking"
     nfr, frac = _missing_fraction(mt, missing, start, end)
     t_lo = mt[0] if mt.size else np.inf
     t_hi = mt[-1] if mt.size else -np.inf
@@ -978,52 +997,65 @@ def build_phases(
         t_hi = mt[-1] + np.median(np.diff(mt))
     # what interrupts each recovery: the contacts strictly between push n and push n + 1
     interrupts: dict[int, list[int]] = {}
-    for j in np.flatnonzero(np.diff(pi) > 1).tolist():
-        interrupts[j] = list(range(int(pi[j]) + 1, int(pi[j + 1])))
+    if p != n_contacts:
+        for j in np.flatnonzero(np.diff(pi) > 1).tolist():
+            interrupts[j] = list(range(int(pi[j]) + 1, int(pi[j + 1])))
     sat = pushes.saturated
     k = int(params.exclude_first_pushes)
+    is_contact = cycle == 0
+    # the conditions of every row at once; strings are built only for the excluded rows
+    transitional = ~is_contact & (cycle <= k)
+    if sat.shape[0]:
+        overlap = (sat[:, 0][None, :] < end[:, None]) & (sat[:, 1][None, :] > start[:, None])
+        saturated = overlap.any(axis=1)
+    else:
+        saturated = np.zeros(r, dtype=bool)
+    with np.errstate(invalid="ignore"):
+        outside = (start < t_lo) | (end > t_hi)
+        too_missing = ~outside & (nfr > 0) & (frac > params.max_missing_fraction)
+    no_frame = ~outside & (nfr == 0)
+    last_rec = rec_rows[-1] if p else -1
+    interrupted_rows = {int(rec_rows[j]): js for j, js in interrupts.items()}
+    flagged = is_contact | transitional | saturated | outside | no_frame | too_missing
     reasons: list[str | None] = [None] * r
     contact_of_row = np.full(r, -1, dtype=np.int64)
     contact_of_row[first_row] = np.arange(n_contacts)
-    for i in range(r):
-        if phase[i] == CONTACT:
+    flagged[[*interrupted_rows, *([last_rec] if p else [])]] = True
+    for i in np.flatnonzero(flagged).tolist():
+        if is_contact[i]:
             c = int(contact_of_row[i])
-            reasons[i] = _contact_reason(str(kind[i]), float(pushes.end_s[c] - pushes.start_s[c]),
+            reasons[i] = _contact_reason(kind[i], float(pushes.end_s[c] - pushes.start_s[c]),
                                          float(peak[i]), float(mz[i]), params)
             continue
         why: list[str] = []
-        n = int(cycle[i])
-        if n <= k:
+        if transitional[i]:
             why.append(f"transitional: among the first {k} pushes (exclude_first_pushes)")
-        if phase[i] == RECOVERY:
-            if n == p:
-                nxt = (f"the {kind_c[follows]} contact at {pushes.start_s[follows]:.3f} s"
-                       if follows < n_contacts else "the end of the recording")
-                why.append(f"incomplete recovery: no push follows, it ends at {nxt}")
-            elif n - 1 in interrupts:
-                hits = ", ".join(f"{kind_c[c]} at {pushes.start_s[c]:.3f}-{pushes.end_s[c]:.3f} s"
-                                 for c in interrupts[n - 1])
-                why.append(f"interrupted: contact(s) during the recovery ({hits})")
-        if sat.shape[0]:
-            hit = np.flatnonzero((sat[:, 0] < end[i]) & (sat[:, 1] > start[i]))
-            if hit.size:
-                j = int(hit[0])
-                why.append(
-                    f"wheel saturated: forces constant from {sat[j, 0]:.3f} s to {sat[j, 1]:.3f} s "
-                    f"(> max_constant_s {params.max_constant_s} s)"
-                )
-        if start[i] < t_lo or end[i] > t_hi:
+        if i == last_rec:
+            nxt = (f"the {kind_c[follows]} contact at {pushes.start_s[follows]:.3f} s"
+                   if follows < n_contacts else "the end of the recording")
+            why.append(f"incomplete recovery: no push follows, it ends at {nxt}")
+        elif i in interrupted_rows:
+            hits = ", ".join(f"{kind_c[c]} at {pushes.start_s[c]:.3f}-{pushes.end_s[c]:.3f} s"
+                             for c in interrupted_rows[i])
+            why.append(f"interrupted: contact(s) during the recovery ({hits})")
+        if saturated[i]:
+            j = int(np.flatnonzero(overlap[i])[0])
+            why.append(
+                f"wheel saturated: forces constant from {sat[j, 0]:.3f} s to {sat[j, 1]:.3f} s "
+                f"(> max_constant_s {params.max_constant_s} s)"
+            )
+        if outside[i]:
             why.append("not entirely inside the marker recording")
-        elif nfr[i] == 0:
+        elif no_frame[i]:
             why.append("no marker frame in the phase")
-        elif frac[i] > params.max_missing_fraction:
+        elif too_missing[i]:
             why.append(
                 f"missing angles: {frac[i]:.0%} of {int(nfr[i])} frames > max_missing_fraction "
                 f"{params.max_missing_fraction:.0%}"
             )
         reasons[i] = "; ".join(why) if why else None
-    return Phases(side, mt, cycle, tuple(phase.tolist()), start, end, peak, mz, braking,
-                  tuple(reasons), None, params, tuple(kind.tolist()))
+    return Phases(side, mt, cycle, tuple(phase), start, end, peak, mz, braking,
+                  tuple(reasons), None, params, tuple(kind))
 
 
 def run(
