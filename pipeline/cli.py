@@ -18,6 +18,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("simulate", "simulate", "simulate a wheelchair-sprint cohort as MCAP files + ground truth"),
     ("ingest", "ingest", "convert C3D and SmartWheel files into a trial MCAP"),
     ("inspect", "inspect", "summarise an MCAP recording: topics, rates, occlusion, gaps"),
+    ("view", "view", "write a trial as an MCAP for Foxglove: 3-D markers, frames, angles, phases"),
     ("config", "config", "print the effective configuration (TOML)"),
     ("cache", "cache", "cache housekeeping: stats and gc"),
     ("gimbal-lock-demo", "demo", "Experiment 1: rotation with the arm at the side (Fig. 3)"),

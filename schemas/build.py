@@ -1,9 +1,9 @@
-"""Compile schemas/*.proto into the shipped FileDescriptorSet ``schemas/ttpipe.fds``.
+"""Compile schemas/*.proto into the shipped FileDescriptorSets ``schemas/*.fds``.
 
 Run from the repository root after editing a ``.proto`` file::
 
-    .venv/bin/python schemas/build.py          # rewrite schemas/ttpipe.fds
-    .venv/bin/python schemas/build.py --check  # exit 1 if the shipped file is stale
+    .venv/bin/python schemas/build.py          # rewrite every shipped .fds
+    .venv/bin/python schemas/build.py --check  # exit 1 if a shipped file is stale
 
 Needs grpcio-tools (a dev dependency); the pipeline itself never runs protoc.
 """
@@ -18,16 +18,22 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 PROTOS = ("ttpipe.proto",)
 OUTPUT = HERE / "ttpipe.fds"
+#: Every shipped descriptor set and the .proto files compiled into it: the recordings'
+#: (ttpipe.fds) and the view files' (ttpipe_view.fds), apart so that either can change alone.
+TARGETS: dict[Path, tuple[str, ...]] = {
+    OUTPUT: PROTOS,
+    HERE / "ttpipe_view.fds": ("ttpipe_view.proto",),
+}
 
 
-def compile_descriptor_set(directory: Path = HERE) -> bytes:
-    """Serialized FileDescriptorSet of :data:`PROTOS`, compiled by grpcio-tools' protoc."""
+def compile_descriptor_set(directory: Path = HERE, protos: tuple[str, ...] = PROTOS) -> bytes:
+    """Serialized FileDescriptorSet of ``protos``, compiled by grpcio-tools' protoc."""
     from grpc_tools import protoc
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out.fds"
         rc = protoc.main(
-            ["protoc", f"--proto_path={directory}", f"--descriptor_set_out={out}", *PROTOS]
+            ["protoc", f"--proto_path={directory}", f"--descriptor_set_out={out}", *protos]
         )
         if rc != 0:
             raise RuntimeError(f"protoc failed with exit code {rc}")
@@ -36,16 +42,19 @@ def compile_descriptor_set(directory: Path = HERE) -> bytes:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--check", action="store_true", help="only check the shipped file")
+    parser.add_argument("--check", action="store_true", help="only check the shipped files")
     args = parser.parse_args(argv)
-    data = compile_descriptor_set()
-    if args.check:
-        ok = OUTPUT.is_file() and OUTPUT.read_bytes() == data
-        print(f"{OUTPUT}: {'up to date' if ok else 'STALE, run schemas/build.py'}")
-        return 0 if ok else 1
-    OUTPUT.write_bytes(data)
-    print(f"wrote {OUTPUT} ({len(data)} bytes)")
-    return 0
+    stale = 0
+    for output, protos in TARGETS.items():
+        data = compile_descriptor_set(HERE, protos)
+        if args.check:
+            ok = output.is_file() and output.read_bytes() == data
+            stale += not ok
+            print(f"{output}: {'up to date' if ok else 'STALE, run schemas/build.py'}")
+        else:
+            output.write_bytes(data)
+            print(f"wrote {output} ({len(data)} bytes)")
+    return 1 if stale else 0
 
 
 if __name__ == "__main__":

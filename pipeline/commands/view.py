@@ -1,0 +1,65 @@
+"""``ttpipe view TRIAL.mcap... --out OUT [--results RUN_OUT] [--layout]``: Foxglove view files.
+
+Each recording gives ``OUT/<name>.view.mcap`` (the recording is only read). Without
+``--results`` the stages are computed for that trial with the cache (``--cache-dir``, default
+``OUT/.cache``); with it, the tables of that run are read. A recording that fails does not stop
+the others (exit code 1, the reason on stderr).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("files", nargs="+", metavar="TRIAL.mcap", help="trial recordings")
+    parser.add_argument("--out", required=True, metavar="OUT", help="folder of the .view.mcap files")
+    parser.add_argument("--results", metavar="RUN_OUT",
+                        help="show the results of `ttpipe run --out RUN_OUT` instead of computing them")
+    parser.add_argument("--layout", action="store_true",
+                        help="also write OUT/ttpipe.foxglove-layout.json (import it once in Foxglove)")
+    parser.add_argument("--config", metavar="TOML", help="configuration file (see `ttpipe config`)")
+    parser.add_argument("--mapping", metavar="TOML", help="marker mapping overriding each file's")
+    parser.add_argument("--cache-dir", metavar="DIR", help="stage cache (default OUT/.cache)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from pipeline.config import Config
+    from pipeline.errors import ConfigError, TtpipeError
+    from pipeline.mapping import MarkerMapping
+    from pipeline.view import read_results, trial_results, write_layout, write_view
+
+    config = Config.load(args.config)
+    mapping = MarkerMapping.from_toml(args.mapping).to_dict() if args.mapping else None
+    out = Path(args.out)
+    targets: dict[Path, Path] = {}
+    for name in args.files:
+        src = Path(name)
+        if not src.is_file():
+            raise ConfigError("TRIAL", f"{src}: no such file")
+        target = out / f"{src.name.removesuffix('.mcap')}.view.mcap"
+        if target in targets:
+            raise ConfigError("TRIAL", f"{src} and {targets[target]} would both be viewed as {target}")
+        targets[target] = src
+    if args.results and not Path(args.results).is_dir():
+        raise ConfigError("--results", f"{args.results}: no such folder")
+    out.mkdir(parents=True, exist_ok=True)
+    cache_dir = Path(args.cache_dir) if args.cache_dir else out / ".cache"
+    failed = 0
+    for target, src in targets.items():
+        try:
+            if args.results:
+                results = read_results(src, args.results, config, mapping)
+            else:
+                results = trial_results(src, config, cache_dir, mapping)
+            print(write_view(results, target).format())
+        except TtpipeError as exc:
+            failed += 1
+            msg = str(exc)
+            print(f"FAILED {msg}" if msg.startswith(str(src)) else f"FAILED {src}: {msg}", file=sys.stderr)
+    if args.layout:
+        print(f"wrote {write_layout(out)} (Foxglove: Layouts > Import from file...)")
+    return 1 if failed else 0

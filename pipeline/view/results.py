@@ -1,0 +1,374 @@
+"""What the view shows of one trial: its recording and its stage results.
+
+Two sources, one record (:class:`TrialResults`):
+
+- :func:`trial_results`: the stages computed for that trial alone, through the cache (a
+  second view of the same trial, or a trial already run with the same cache, recomputes
+  nothing);
+- :func:`read_results`: the output folder of a ``ttpipe run``, read through ``pyarrow.dataset``
+  over the hive-partitioned table folders and filtered on the trial's ids (participant,
+  session, trial), never by file names, so any partition layout of the tables serves. What a
+  run does not keep (the frames; the landmarks when that table is absent) is recomputed from
+  the recording with the run's parameters (from the tables' provenance).
+
+Either way a trial that lacks a part (no SmartWheel, no humerus, no landmarks at all) gives
+what it can, and ``notes`` says what is missing and why.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.dataset as ds
+
+from pipeline.config import Config
+from pipeline.errors import ConfigError, InputError, MappingError, TtpipeError
+from pipeline.io import read_trial
+from pipeline.io.trial import Trial, WheelStream
+from pipeline.kinematics.frames import trunk_frame, wheelchair_frame
+from pipeline.mapping import LANDMARKS, MarkerMapping
+from pipeline.stages import frames as frames_stage
+from pipeline.stages import landmarks as landmarks_stage
+from pipeline.stages.frames import REFERENCE_FRAMES, Frames
+from pipeline.stages.landmarks import MISSING, STATUS, Landmarks
+
+__all__ = ["TrialResults", "read_results", "trial_results", "wheel_time_s"]
+
+
+@dataclass(frozen=True, eq=False)
+class TrialResults:
+    """One trial's recording and results, as the view needs them.
+
+    Attributes
+    ----------
+    trial
+        The recording (raw markers in the lab frame as recorded, SmartWheel streams).
+    mapping
+        Its marker mapping (landmark labels, clusters).
+    landmarks
+        Output of the landmarks stage (mirrored to the right side for left trials), or None.
+    frames
+        Output of the frames stage, or None; where no humerus could be built at all, a
+        :class:`~pipeline.stages.frames.Frames` whose humerus arrays are NaN.
+    angles
+        The angles output table of the trial (one row per frame and method, with ``phase``,
+        ``cycle``, ``included`` and, when the results have it, ``qc_ok``), or None.
+    cycles
+        The cycles output table of the trial (one row per push or recovery), or None.
+    wheel_clocks
+        Per SmartWheel side, ``(offset_s, drift_ppm)`` of the sync stage's clock model
+        ``t_marker = offset_s + t_wheel (1 + drift_ppm 1e-6)`` (absolute device times, s).
+    notes
+        What could not be shown, and why.
+    origin
+        Where the results came from (``"computed"`` or the run folder).
+    """
+
+    trial: Trial
+    mapping: MarkerMapping
+    landmarks: Landmarks | None
+    frames: Frames | None
+    angles: pa.Table | None
+    cycles: pa.Table | None
+    wheel_clocks: dict[str, tuple[float, float]]
+    notes: tuple[str, ...] = ()
+    origin: str = "computed"
+
+
+def wheel_time_s(trial: Trial, wheel: WheelStream, offset_s: float, drift_ppm: float) -> np.ndarray:
+    """(S,) times of a wheel's samples on the marker clock, s from the first marker frame.
+
+    The sync stage's clock model ``t_marker = offset_s + t_wheel (1 + drift_ppm 1e-6)`` on
+    absolute device times, evaluated relative to the first wheel sample and the first marker
+    frame (integer nanosecond differences first, so large absolute clocks lose no precision).
+    """
+    d = float(drift_ppm) * 1e-6
+    tm0 = int(trial.markers.device_time_ns[0]) if trial.markers.n_frames else 0
+    tw0 = int(wheel.device_time_ns[0]) if wheel.n_samples else 0
+    c = float(offset_s) + (tw0 - tm0) * 1e-9 + d * tw0 * 1e-9
+    return c + (wheel.device_time_ns - tw0) * 1e-9 * (1.0 + d)
+
+
+def _mapping(trial: Trial, mapping: dict[str, Any] | None) -> MarkerMapping:
+    return MarkerMapping.from_dict(mapping if mapping is not None else trial.info.mapping, trial.source)
+
+
+def _reference_only(landmarks: Landmarks, trunk: str) -> Frames:
+    """The trunk (or wheelchair) frame alone, as the frames stage builds it; humerus NaN."""
+    g = landmarks.get
+    if trunk == "paper":
+        r, o = trunk_frame(g("c7"), g("t12"), g("wheel_centre_right") - g("wheel_centre_left"))
+    else:
+        r, o = wheelchair_frame(
+            g("wheelchair_rear_right"), g("wheelchair_rear_left"), g("wheelchair_front")
+        )
+    n = landmarks.n_frames
+    nan3, nan33 = np.full((n, 3), np.nan), np.full((n, 3, 3), np.nan)
+    return Frames(
+        trunk_rotation=np.ascontiguousarray(r), trunk_origin=o, humerus_rotation=nan33,
+        humerus_origin=nan3, relative=nan33, fallback=np.zeros(n, bool),
+        reference_frame=REFERENCE_FRAMES[trunk], trunk=trunk, frame=landmarks.frame,
+        time_s=landmarks.time_s, source=landmarks.source,
+    )
+
+
+def _landmarks_or_none(trial: Trial, mm: MarkerMapping, config: Config, notes: list[str]) -> Landmarks | None:
+    """The landmarks stage on the recording (no cache), or None with a note."""
+    try:
+        return landmarks_stage.run(trial, mm, config.params("landmarks"))
+    except InputError as exc:
+        notes.append(f"no landmarks: {exc}")
+        return None
+
+
+def _frames_or_reference(
+    landmarks: Landmarks, trunk: str, iad: float, params: Any, notes: list[str]
+) -> Frames | None:
+    try:
+        return frames_stage.run(landmarks, trunk, iad, params)
+    except InputError as exc:
+        notes.append(f"no humerus frame, so no angles: {exc}")
+    try:
+        ref = _reference_only(landmarks, trunk)
+    except TtpipeError as exc:
+        notes.append(f"no {REFERENCE_FRAMES.get(trunk, trunk)} frame either: {exc}")
+        return None
+    if not np.isfinite(ref.trunk_rotation).all(axis=(1, 2)).any():
+        notes.append(f"no {ref.reference_frame} frame in any frame (its landmarks are missing)")
+        return None
+    return ref
+
+
+# ---------------------------------------------------------------------------------- compute
+def trial_results(
+    path: str | Path,
+    config: Config,
+    cache_dir: str | Path,
+    mapping: dict[str, Any] | None = None,
+) -> TrialResults:
+    """The stages of one trial computed with the cache, as :class:`TrialResults`.
+
+    The one place the view runs the pipeline: the runner's per-trial machinery
+    (:class:`~pipeline.trial_pipeline.TrialPipeline` on a
+    :class:`~pipeline.runner.TrialTask`), so the results and cache entries are those of
+    ``ttpipe run`` with the same ``config`` and ``cache_dir``. Nothing is written but cache
+    entries.
+
+    Parameters
+    ----------
+    path
+        The trial MCAP.
+    config
+        Effective configuration (as for ``ttpipe run``).
+    cache_dir
+        Stage cache folder (shared with runs is fine: same keys, same entries).
+    mapping
+        Marker mapping (JSON-compatible dict) replacing the file's, as ``ttpipe run --mapping``.
+
+    Raises
+    ------
+    TtpipeError
+        The recording cannot be read (the reader's errors, naming file and channel).
+    """
+    from pipeline.cache import file_digest
+    from pipeline.runner import TrialOutcome, TrialTask
+    from pipeline.trial_pipeline import TrialPipeline
+
+    src = str(Path(path).resolve())
+    task = TrialTask(src, file_digest(src), config, str(cache_dir), str(cache_dir), mapping)
+    pipe = TrialPipeline(task, TrialOutcome(src, "ok"))
+    trial = pipe.trial()
+    notes: list[str] = list(trial.notes)
+    mm = _mapping(trial, None)  # the trial's (load already applied an override)
+    lm: Landmarks | None = None
+    try:
+        pipe.mapping()  # one MappingError listing every landmark the frames would need
+    except MappingError as exc:
+        # the stages refuse such a trial; the landmarks the mapping has can still be shown
+        notes.append(f"incomplete mapping: {exc}")
+        lm = _landmarks_or_none(trial, mm, config, notes)
+    else:
+        try:
+            lm = pipe.landmarks()
+        except InputError as exc:
+            notes.append(f"no landmarks: {exc}")
+    frames = angles = cycles = None
+    if lm is not None:
+        try:
+            frames = pipe.frames()
+            angles = pipe.angles()
+        except InputError:
+            frames = _frames_or_reference(
+                lm, mm.trunk, trial.info.inter_acromial_distance_m, config.params("frames"), notes
+            )
+    clocks: dict[str, tuple[float, float]] = {}
+    sync = None
+    if trial.wheels:
+        try:
+            sync = pipe.sync()
+            clocks = {s: (w.offset_s, w.drift_ppm) for s, w in sync.wheels.items()}
+        except InputError as exc:
+            notes.append(f"SmartWheel not synchronised, not shown: {exc}")
+    else:
+        notes.append("no SmartWheel in the recording: no forces, no phases")
+    if angles is not None:
+        ph = None
+        if sync is not None:
+            try:
+                ph = pipe.phases()
+            except InputError as exc:
+                notes.append(f"no phases: {exc}")
+        if ph is not None:
+            if ph.unavailable_reason and trial.wheels:
+                notes.append(f"no phases: {ph.unavailable_reason}")
+            angles = pipe.labelled_angles()
+            cycles = ph.cycles_table()
+    for n in pipe.outcome.notes:
+        if n not in notes:
+            notes.append(n)
+    return TrialResults(trial, mm, lm, frames, angles, cycles, clocks, tuple(notes), "computed")
+
+
+# ------------------------------------------------------------------------------ run folder
+_PARTITIONING = ds.partitioning(pa.schema([("participant", pa.string())]), flavor="hive")
+
+
+def _in_file(info: Any) -> pc.Expression:
+    """The trial's rows within one file (participant is the partition, not a column)."""
+    return (pc.field("session") == str(info.session)) & (pc.field("trial") == str(info.trial))
+
+
+def _read_table(run_out: Path, name: str, info: Any) -> tuple[pa.Table, dict[str, Any]] | None:
+    """The rows of table ``name`` of one trial and the provenance of a file holding them;
+    None if the run has no such table."""
+    root = run_out / name
+    if not root.is_dir():
+        return None
+    try:
+        dataset = ds.dataset(root, format="parquet", partitioning=_PARTITIONING)
+        flt = (pc.field("participant") == str(info.participant)) & _in_file(info)
+        table = dataset.to_table(filter=flt)
+    except (pa.ArrowException, OSError) as exc:
+        raise InputError(str(run_out), name, f"cannot read the table ({exc})") from None
+    provenance: dict[str, Any] = {}
+    if table.num_rows:
+        for frag in dataset.get_fragments(filter=flt):
+            raw = (frag.physical_schema.metadata or {}).get(b"ttpipe")
+            if raw and frag.count_rows(filter=_in_file(info)):
+                try:
+                    provenance = json.loads(raw)
+                except ValueError:
+                    provenance = {}
+                break
+    return table, provenance
+
+
+def _landmarks_from_rows(rows: pa.Table, trial: Trial) -> Landmarks:
+    """A :class:`Landmarks` from the trial's rows of the landmarks output table."""
+    lm_col = rows.column("landmark").cast(pa.string())
+    present = set(pc.unique(lm_col).to_pylist())
+    names = tuple(n for n in LANDMARKS if n in present)
+    frame = rows.column("frame").to_numpy()
+    frames = np.unique(frame)
+    fi = np.searchsorted(frames, frame)
+    li = pc.index_in(lm_col, value_set=pa.array(names)).to_numpy(zero_copy_only=False)
+    si = pc.index_in(rows.column("status").cast(pa.string()), value_set=pa.array(STATUS))
+    n, nl = frames.shape[0], len(names)
+    pos = np.full((n, nl, 3), np.nan)
+    for k, c in enumerate(("x_m", "y_m", "z_m")):
+        pos[fi, li, k] = rows.column(c).to_numpy(zero_copy_only=False)
+    status = np.full((n, nl), MISSING, np.int8)
+    status[fi, li] = si.fill_null(MISSING).to_numpy(zero_copy_only=False)
+    time_s = np.empty(n)
+    time_s[fi] = rows.column("time_s").to_numpy()
+    side = trial.info.side
+    return Landmarks(names, pos, status, frames, time_s, side, side == "left", trial.source)
+
+
+def _run_config(provenance: dict[str, Any], config: Config, notes: list[str]) -> Config:
+    params = provenance.get("parameters")
+    if not isinstance(params, dict):
+        return config
+    try:
+        return Config.from_mapping(params, "run provenance")
+    except ConfigError as exc:
+        notes.append(f"the run's parameters are not this version's ({exc}); using the given configuration")
+        return config
+
+
+def read_results(
+    path: str | Path,
+    run_out: str | Path,
+    config: Config,
+    mapping: dict[str, Any] | None = None,
+) -> TrialResults:
+    """One trial's results from the output folder of a ``ttpipe run``.
+
+    Tables read (rows of this trial's participant, session and trial): ``angles`` (required),
+    ``cycles``, ``sync`` and ``landmarks`` (when the run wrote it; else the landmarks stage
+    is recomputed from the recording). The frames are always recomputed from the landmarks
+    (they are not an output table), with the run's parameters as recorded in the tables'
+    provenance (``config`` where there is none).
+
+    Raises
+    ------
+    InputError
+        ``run_out`` has no angles table or no rows of this trial (named by its ids).
+    """
+    from pipeline.cache import file_digest
+
+    run_out = Path(run_out)
+    trial = read_trial(path)
+    info = trial.info
+    who = f"participant {info.participant!r}, session {info.session!r}, trial {info.trial!r}"
+    notes: list[str] = list(trial.notes)
+    got = _read_table(run_out, "angles", info)
+    if got is None:
+        raise InputError(str(run_out), "angles", "no angles table (is this the output folder of a ttpipe run?)")
+    angles, provenance = got
+    if angles.num_rows == 0:
+        raise InputError(
+            str(run_out), "angles",
+            f"no rows of {who} ({Path(path).name}): the run failed this trial or never saw it; "
+            "view it without --results to see what can be computed",
+        )
+    sha = provenance.get("input_sha256")
+    if sha and sha != file_digest(path):
+        notes.append(f"{Path(path).name} changed since the run read it: the results may not match it")
+    config = _run_config(provenance, config, notes)
+    angles = angles.sort_by([("method", "ascending"), ("frame", "ascending")])
+    if mapping is not None:
+        trial = trial.with_info(mapping=MarkerMapping.from_dict(mapping, trial.source).to_dict())
+    mm = _mapping(trial, None)
+    lm_rows = _read_table(run_out, "landmarks", info)
+    if lm_rows is not None and lm_rows[0].num_rows:
+        lm = _landmarks_from_rows(lm_rows[0], trial)
+    else:
+        lm = _landmarks_or_none(trial, mm, config, notes)
+    frames = None
+    if lm is not None:
+        frames = _frames_or_reference(
+            lm, mm.trunk, info.inter_acromial_distance_m, config.params("frames"), notes
+        )
+    cyc = _read_table(run_out, "cycles", info)
+    cycles = cyc[0] if cyc is not None else None
+    clocks: dict[str, tuple[float, float]] = {}
+    sync = _read_table(run_out, "sync", info)
+    if sync is not None:
+        for row in sync[0].select(["wheel", "offset_s", "drift_ppm"]).to_pylist():
+            if row["wheel"] in trial.wheels and math.isfinite(row["offset_s"]):
+                clocks[row["wheel"]] = (float(row["offset_s"]), float(row["drift_ppm"]))
+    if not trial.wheels:
+        notes.append("no SmartWheel in the recording: no forces, no phases")
+    for side in sorted(set(trial.wheels) - set(clocks)):
+        notes.append(f"SmartWheel {side}: no sync row of this trial in {run_out}: not shown")
+    if trial.wheels and (cycles is None or cycles.num_rows == 0):
+        notes.append("no phases in the run's cycles table for this trial")
+    return TrialResults(trial, mm, lm, frames, angles, cycles, clocks, tuple(notes), str(run_out))
