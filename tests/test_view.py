@@ -226,6 +226,42 @@ def test_rebuilt_landmarks_are_drawn_with_their_status(views):
     assert shown > 0
 
 
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_scene_encoding_decodes_as_the_sdk_built_messages(views, side):
+    """The NumPy-patched scene bytes against the same scene built primitive by primitive
+    with the Foxglove SDK's message classes, both decoded with the published schema."""
+    from pipeline.view.geometry import geometry
+    from pipeline.view.messages import _scene_updates_sdk, scene_updates
+
+    g = geometry(views[side])
+    a, b = 0, g.n_frames
+    fast = scene_updates(g, a, b)
+    slow = _scene_updates_sdk(g, a, b)
+    assert [t for t, _ in fast] == [t for t, _ in slow]
+    rebuilt = 0
+    for (_, data), (_, msg) in zip(fast, slow, strict=True):
+        got, want = SceneUpdate.FromString(data), SceneUpdate.FromString(msg.encode())
+        assert got == want
+        rebuilt += len(entity(got, "landmarks").spheres) > 1
+    assert rebuilt > 0  # frames with a landmark rebuilt or interpolated were compared
+
+
+def test_shipped_view_descriptor_matches_protoc_compile():
+    import importlib.util
+
+    from pipeline.view.messages import view_descriptor_set
+
+    pytest.importorskip("grpc_tools")
+    spec = importlib.util.spec_from_file_location("schemas_build", ROOT / "schemas" / "build.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    compiled = mod.compile_descriptor_set(ROOT / "schemas", ("ttpipe_view.proto",))
+    assert descriptor_pb2.FileDescriptorSet.FromString(compiled) == \
+        descriptor_pb2.FileDescriptorSet.FromString(view_descriptor_set())
+    fds = descriptor_pb2.FileDescriptorSet.FromString(view_descriptor_set())
+    assert {m.name for f in fds.file for m in f.message_type} == {"ShoulderAngles", "WheelForce"}
+
+
 # ------------------------------------------------------------------------------ left side
 def _stage_results(path: Path):
     trial = read_trial(path)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import math
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,7 +41,7 @@ from foxglove.messages import (
     Vector3,
 )
 
-from pipeline.io.proto import message_class
+from pipeline.io.proto import message_class, varint
 from pipeline.stages.landmarks import INTERPOLATED, RECONSTRUCTED, STATUS
 from pipeline.view.geometry import Geometry
 from pipeline.view.results import TrialResults, wheel_time_s
@@ -106,6 +107,10 @@ def _descriptor_set() -> bytes:
     raise FileNotFoundError(f"{FDS_NAME} not found beside the package")
 
 
+#: Length prefixes of the scene's records (a few hundred distinct values per trial).
+_varint = functools.lru_cache(maxsize=4096)(varint)
+
+
 def _stamp(ns: int) -> Timestamp:
     return Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
 
@@ -136,8 +141,11 @@ def _by_frame(mask: np.ndarray, values: np.ndarray) -> tuple[list[Any], list[int
     return values[rows, cols].tolist(), cols.tolist(), starts
 
 
-def scene_updates(g: Geometry, a: int, b: int) -> list[tuple[int, SceneUpdate]]:
-    """``/scene/markers`` for frames ``a:b``: one ``SceneUpdate`` per frame, three entities.
+def _scene_updates_sdk(g: Geometry, a: int, b: int) -> list[tuple[int, SceneUpdate]]:
+    """:func:`scene_updates` built as Foxglove SDK message objects, one primitive at a time:
+    the reference of the tests and the baseline of ``benchmarks/bench_view.py``.
+
+    ``/scene/markers`` for frames ``a:b``: one ``SceneUpdate`` per frame, three entities.
 
     ``markers``: one labelled sphere per visible marker, at its recorded position, green
     for a landmark's own marker, grey for others (cluster, wheel). ``landmarks``: landmarks
@@ -211,6 +219,161 @@ def scene_updates(g: Geometry, a: int, b: int) -> list[tuple[int, SceneUpdate]]:
                         texts=l_texts),
             SceneEntity(timestamp=stamp, frame_id=LAB, id="segments", lines=lines),
         ])))
+    return out
+
+
+class _Slots:
+    """Encoded primitives of one kind of scene entity, patched and selected per frame.
+
+    Each slot is one primitive's complete field record (tag, length, body) as the Foxglove
+    SDK encodes it for a placeholder position; :meth:`bodies` writes the frames' positions
+    (float64, little-endian: the wire format of ``double``) over the placeholder bytes and
+    keeps, per frame, the slots shown, in slot order: the bytes the SDK would give for the
+    same primitives (proto3 omits a double equal to 0.0; here it is written, which decodes
+    the same).
+    """
+
+    _PLACEHOLDER = (1.0 + 2.0**-20, 2.0 + 2.0**-19, 3.0 + 2.0**-18)
+
+    def __init__(self, records: list[bytes]) -> None:
+        marks = [struct.pack("<d", v) for v in self._PLACEHOLDER]
+        lengths, cols, start = [], [], 0
+        for rec in records:
+            at = [rec.find(m) for m in marks]
+            if min(at) < 0 or any(rec.find(m, i + 1) >= 0 for m, i in zip(marks, at, strict=True)):
+                raise ValueError("placeholder position not found once in an encoded primitive")
+            cols.append([start + i for i in at])
+            lengths.append(len(rec))
+            start += len(rec)
+        self.base = np.frombuffer(b"".join(records), np.uint8)
+        self.lengths = np.array(lengths, dtype=np.intp)
+        self.cols = (np.array(cols, dtype=np.intp)[:, :, None] + np.arange(8)).reshape(-1)
+
+    @classmethod
+    def of(cls, encode: Any, count: int) -> _Slots:
+        """``count`` slots, slot ``k`` encoded by ``encode(k, x, y, z)`` -> bytes."""
+        return cls([encode(k, *cls._PLACEHOLDER) for k in range(count)])
+
+    def bodies(self, xyz: np.ndarray, keep: np.ndarray) -> tuple[bytes, list[int]]:
+        """The kept slots of every frame, with positions ``xyz`` (F, K, 3), concatenated
+        frame after frame, and the F + 1 offsets of each frame's bytes."""
+        f = xyz.shape[0]
+        buf = np.tile(self.base, (f, 1))
+        buf[:, self.cols] = np.ascontiguousarray(xyz, dtype="<f8").view(np.uint8).reshape(f, -1)
+        mask = np.repeat(keep, self.lengths, axis=1)
+        sizes = keep.astype(np.intp) @ self.lengths
+        return buf[mask].tobytes(), np.concatenate([[0], np.cumsum(sizes)]).tolist()
+
+
+@functools.cache
+def _scene_codec(labels: tuple[str, ...], own: tuple[bool, ...], names: tuple[str, ...],
+                 segments: tuple[tuple[str, int], ...]) -> dict[str, Any]:
+    """The SDK-encoded pieces of a trial's scene entities (built once per trial layout)."""
+    s = _style()
+    q = s["identity"]
+
+    def sphere(size: Vector3, colour: Color) -> Any:
+        return lambda k, x, y, z: SceneEntity(spheres=[SpherePrimitive(
+            pose=Pose(position=Vector3(x=x, y=y, z=z), orientation=q), size=size,
+            color=colour)]).encode()
+
+    def text(label_of: Any) -> Any:
+        return lambda k, x, y, z: SceneEntity(texts=[TextPrimitive(
+            pose=Pose(position=Vector3(x=x, y=y, z=z), orientation=q), billboard=True,
+            font_size=FONT_SIZE, scale_invariant=True, color=s["label"],
+            text=label_of(k))]).encode()
+
+    m = len(labels)
+    colour = [s["observed"] if o else s["marker"] for o in own]
+    markers = _Slots(
+        [sphere(s["marker_size"], colour[k])(k, *_Slots._PLACEHOLDER) for k in range(m)]
+        + [text(lambda k: labels[k])(k, *_Slots._PLACEHOLDER) for k in range(m)])
+    drawn = (RECONSTRUCTED, INTERPOLATED)
+    slots = [(j, c) for j in range(len(names)) for c in drawn]
+    l_colour = {RECONSTRUCTED: s["reconstructed"], INTERPOLATED: s["interpolated"]}
+    landmarks = _Slots(
+        [sphere(s["landmark_size"], l_colour[c])(0, *_Slots._PLACEHOLDER) for _, c in slots]
+        + [sphere(s["gh_size"], s["gh"])(0, *_Slots._PLACEHOLDER)]
+        + [text(lambda k, j=j, c=c: f"{names[j]} ({STATUS[c]})")(0, *_Slots._PLACEHOLDER)
+           for j, c in slots]
+        + [text(lambda k: "GH centre")(0, *_Slots._PLACEHOLDER)])
+    lines = {}
+    for name, n_points in segments:
+        line = LinePrimitive(type=LinePrimitiveLineType.LineList, pose=Pose(orientation=q),
+                             thickness=LINE_PX, scale_invariant=True)
+        lines[name] = (
+            line.encode(),  # fields 1-4, before the points (field 5)
+            LinePrimitive(color=s[name]).encode(),  # field 6
+            _Slots.of(lambda k, x, y, z: LinePrimitive(points=[Point3(x=x, y=y, z=z)]).encode(),
+                      n_points),
+        )
+    tag = {
+        "entity": SceneUpdate(entities=[SceneEntity(id="x")]).encode()[:1],
+        "line": SceneEntity(lines=[LinePrimitive(thickness=1.0)]).encode()[:1],
+    }
+    heads = {e: SceneEntity(frame_id=LAB, id=e).encode() for e in ("markers", "landmarks", "segments")}
+    return {"markers": markers, "landmarks": landmarks, "slots": slots, "lines": lines,
+            "tag": tag, "heads": heads}
+
+
+def scene_updates(g: Geometry, a: int, b: int) -> list[tuple[int, bytes]]:
+    """Encoded ``foxglove.SceneUpdate`` of ``/scene/markers`` for frames ``a:b``, one per
+    frame, three entities.
+
+    ``markers``: one labelled sphere per visible marker, at its recorded position, green
+    for a landmark's own marker, grey for others (cluster, wheel). ``landmarks``: landmarks
+    rebuilt from a cluster (orange) or interpolated (violet) that frame, labelled with their
+    name and status, and the GH centre (red). ``segments``: trunk, upper arm, forearm and
+    chair lines between the landmarks present that frame. Each entity replaces the previous
+    frame's (same id), so a marker that disappears leaves the scene.
+
+    The primitives are encoded by the Foxglove SDK once per trial (:class:`_Slots`); per
+    block, NumPy writes the positions and selects the primitives shown (decoded, the same
+    messages as :func:`_scene_updates_sdk`, about 10x faster).
+    """
+    pairs = g.segment_pairs()
+    codec = _scene_codec(g.marker_labels, tuple(bool(x) for x in g.marker_landmark),
+                         g.landmark_names, tuple((n, 2 * len(p)) for n, p in pairs.items()))
+    lift = np.array([0.0, 0.0, LABEL_LIFT_M])
+    pos = g.marker_positions[a:b]
+    seen = np.isfinite(pos).all(axis=2)
+    m_bytes, m_at = codec["markers"].bodies(
+        np.concatenate([pos, pos + lift], axis=1), np.concatenate([seen, seen], axis=1))
+    lpos, lstat = g.landmark_positions[a:b], g.landmark_status[a:b]
+    gh = g.gh[a:b, None, :]
+    js = [j for j, _ in codec["slots"]]
+    cs = np.array([c for _, c in codec["slots"]], dtype=np.int8)
+    l_keep = lstat[:, js] == cs
+    gh_ok = np.isfinite(gh).all(axis=2)
+    l_xyz = np.concatenate([lpos[:, js], gh], axis=1)
+    l_bytes, l_at = codec["landmarks"].bodies(
+        np.concatenate([l_xyz, l_xyz + lift], axis=1),
+        np.concatenate([l_keep, gh_ok, l_keep, gh_ok], axis=1))
+    have = np.isfinite(lpos).all(axis=2)
+    segs = []
+    for name, idx in pairs.items():
+        prefix, suffix, points = codec["lines"][name]
+        ok = have[:, idx[:, 0]] & have[:, idx[:, 1]]
+        data, at = points.bodies(lpos[:, idx.reshape(-1)], np.repeat(ok, 2, axis=1))
+        segs.append((prefix, suffix, data, at))
+    tag, heads, line_tag = codec["tag"]["entity"], codec["heads"], codec["tag"]["line"]
+    out: list[tuple[int, bytes]] = []
+    for i, t in enumerate(g.log_time_ns[a:b].tolist()):
+        stamp = SceneEntity(timestamp=_stamp(t)).encode()
+        lines = []
+        for prefix, suffix, data, at in segs:
+            if at[i + 1] > at[i]:
+                body = b"".join((prefix, data[at[i]:at[i + 1]], suffix))
+                lines.append(line_tag + _varint(len(body)) + body)
+        parts = []
+        for head, body in (
+            (heads["markers"], m_bytes[m_at[i]:m_at[i + 1]]),
+            (heads["landmarks"], l_bytes[l_at[i]:l_at[i + 1]]),
+            (heads["segments"], b"".join(lines)),
+        ):
+            n = len(stamp) + len(head) + len(body)
+            parts += [tag, _varint(n), stamp, head, body]
+        out.append((t, b"".join(parts)))
     return out
 
 
