@@ -479,6 +479,10 @@ def test_trial_without_humerus_writes_what_it_can(tmp_path):
     assert len(msgs["/tf"]) > 0.9 * ms.n_frames
     notes = [m.message for _, m in msgs["/phases"] if m.name == "ttpipe"]
     assert any("no humerus frame" in n for n in notes)
+    # the pushes come from the forces alone: on the timeline, excluded for want of angles
+    phases = [m for _, m in msgs["/phases"] if m.name != "ttpipe"]
+    assert len(phases) > 4
+    assert all(m.level == Log.WARNING and "missing" in m.message for m in phases)
     counts = [len(entity(u, "markers").spheres) for _, u in msgs["/scene/markers"]]
     assert counts == np.isfinite(pos).all(axis=2).sum(axis=1).tolist()
 
@@ -508,6 +512,45 @@ def test_results_read_by_ids_from_another_layout_with_qc_flags_and_no_landmarks(
             assert t1 == t2 and m1.SerializeToString() == m2.SerializeToString()
     assert [m for _, m in msgs["/scene/markers"]] == [m for _, m in ref["/scene/markers"]]
     assert [m for _, m in msgs["/tf"]] == [m for _, m in ref["/tf"]]
+
+
+def test_results_without_landmarks_table_take_the_runs_cache_entry(views, tmp_path, monkeypatch):
+    """No landmarks/ table: the run's landmarks cache entry (key from the provenance) is the
+    landmarks; nothing is recomputed."""
+    import shutil
+
+    import pipeline.view.results as results_module
+
+    out = tmp_path / "run"
+    shutil.copytree(views["run_out"], out)
+    shutil.rmtree(out / "landmarks")
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the landmarks stage was recomputed")
+
+    monkeypatch.setattr(results_module.landmarks_stage, "run", refuse)
+    rr = read_results(LEFT, out, Config.load())
+    msgs = read_view(write_view(rr, tmp_path / "left.view.mcap").path)
+    ref = views["left_run_msgs"]
+    assert [m for _, m in msgs["/scene/markers"]] == [m for _, m in ref["/scene/markers"]]
+    assert [m for _, m in msgs["/tf"]] == [m for _, m in ref["/tf"]]
+
+
+def test_incomplete_mapping_still_shows_the_markers_and_trunk(tmp_path):
+    trial = read_trial(RIGHT)
+    m = dict(trial.info.mapping)
+    m["landmarks"] = {k: v for k, v in m["landmarks"].items()
+                      if k not in ("lateral_epicondyle", "medial_epicondyle", "ulnar_styloid")}
+    m["clusters"] = {k: v for k, v in m.get("clusters", {}).items()
+                     if not set(v["landmarks"]) & {"lateral_epicondyle", "medial_epicondyle",
+                                                   "ulnar_styloid"}}
+    res = trial_results(RIGHT, Config.load(), tmp_path / "cache", mapping=m)
+    assert any("incomplete mapping" in n for n in res.notes)
+    assert res.angles is None and "ulnar_styloid" not in res.landmarks.names
+    msgs = read_view(write_view(res, tmp_path / "v.view.mcap").path)
+    assert "/angles/tt" not in msgs
+    assert {x.child_frame_id for _, u in msgs["/tf"] for x in u.transforms} == {"trunk"}
+    assert len(msgs["/scene/markers"]) == trial.markers.n_frames
 
 
 def test_results_without_the_trial_say_so(views, tmp_path):

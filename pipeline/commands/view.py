@@ -2,7 +2,8 @@
 
 Each recording gives ``OUT/<name>.view.mcap`` (the recording is only read). Without
 ``--results`` the stages are computed for that trial with the cache (``--cache-dir``, default
-``OUT/.cache``); with it, the tables of that run are read. A recording that fails does not stop
+``OUT/.cache``); with it, the tables of that run are read (and its cache, default
+``RUN_OUT/.cache``, for what the tables lack). A recording that fails does not stop
 the others (exit code 1, the reason on stderr).
 """
 
@@ -21,7 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also write OUT/ttpipe.foxglove-layout.json (import it once in Foxglove)")
     parser.add_argument("--config", metavar="TOML", help="configuration file (see `ttpipe config`)")
     parser.add_argument("--mapping", metavar="TOML", help="marker mapping overriding each file's")
-    parser.add_argument("--cache-dir", metavar="DIR", help="stage cache (default OUT/.cache)")
+    parser.add_argument("--cache-dir", metavar="DIR",
+                        help="stage cache (default OUT/.cache, with --results RUN_OUT/.cache)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -47,14 +49,14 @@ def run(args: argparse.Namespace) -> int:
     if args.results and not Path(args.results).is_dir():
         raise ConfigError("--results", f"{args.results}: no such folder")
     out.mkdir(parents=True, exist_ok=True)
-    cache_dir = Path(args.cache_dir) if args.cache_dir else out / ".cache"
+    cache_dir = Path(args.cache_dir) if args.cache_dir else None
     failed = 0
     for target, src in targets.items():
         try:
-            if args.results:
-                results = read_results(src, args.results, config, mapping)
+            if args.results:  # the run's cache by default: only read
+                results = read_results(src, args.results, config, mapping, cache_dir)
             else:
-                results = trial_results(src, config, cache_dir, mapping)
+                results = trial_results(src, config, cache_dir or out / ".cache", mapping)
             print(write_view(results, target).format())
         except TtpipeError as exc:
             failed += 1

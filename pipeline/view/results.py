@@ -218,7 +218,15 @@ def trial_results(
             notes.append(f"SmartWheel not synchronised, not shown: {exc}")
     else:
         notes.append("no SmartWheel in the recording: no forces, no phases")
-    if angles is not None:
+    if angles is None and sync is not None:
+        # the pushes are still the forces': shown, every phase excluded for want of angles
+        from pipeline.stages import phases as phases_stage
+
+        ph = phases_stage.run(sync, trial.info.side, None, np.ones(trial.markers.n_frames),
+                              config.params("phases"))
+        if ph.available:
+            cycles = ph.cycles_table()
+    elif angles is not None:
         ph = None
         if sync is not None:
             try:
@@ -292,6 +300,21 @@ def _landmarks_from_rows(rows: pa.Table, trial: Trial) -> Landmarks:
     return Landmarks(names, pos, status, frames, time_s, side, side == "left", trial.source)
 
 
+def _cached_landmarks(cache_dir: Path, provenance: dict[str, Any]) -> Landmarks | None:
+    """The run's own landmarks-stage cache entry (its key is in the tables' provenance), or
+    None if the run's cache does not hold it (or holds something else under that key)."""
+    key = (provenance.get("keys") or {}).get("landmarks")
+    if not isinstance(key, str) or not key:
+        return None
+    from pipeline.cache import Cache
+
+    try:
+        table = Cache(cache_dir).get("landmarks", key)
+        return None if table is None else Landmarks.from_table(table)
+    except (TtpipeError, ValueError, KeyError, TypeError, pa.ArrowException):
+        return None
+
+
 def _run_config(provenance: dict[str, Any], config: Config, notes: list[str]) -> Config:
     params = provenance.get("parameters")
     if not isinstance(params, dict):
@@ -308,14 +331,17 @@ def read_results(
     run_out: str | Path,
     config: Config,
     mapping: dict[str, Any] | None = None,
+    cache_dir: str | Path | None = None,
 ) -> TrialResults:
     """One trial's results from the output folder of a ``ttpipe run``.
 
     Tables read (rows of this trial's participant, session and trial): ``angles`` (required),
-    ``cycles``, ``sync`` and ``landmarks`` (when the run wrote it; else the landmarks stage
-    is recomputed from the recording). The frames are always recomputed from the landmarks
-    (they are not an output table), with the run's parameters as recorded in the tables'
-    provenance (``config`` where there is none).
+    ``cycles``, ``sync`` and ``landmarks``. Without a landmarks table, the run's landmarks
+    cache entry is used (``cache_dir``, default ``run_out/.cache``; its key is in the tables'
+    provenance), else the landmarks stage is recomputed from the recording. The frames are
+    always recomputed from the landmarks (they are not an output table). Recomputations use
+    the run's parameters as recorded in the tables' provenance (``config`` where there is
+    none). Nothing is written to ``run_out``.
 
     Raises
     ------
@@ -351,7 +377,9 @@ def read_results(
     if lm_rows is not None and lm_rows[0].num_rows:
         lm = _landmarks_from_rows(lm_rows[0], trial)
     else:
-        lm = _landmarks_or_none(trial, mm, config, notes)
+        lm = _cached_landmarks(Path(cache_dir) if cache_dir else run_out / ".cache", provenance)
+        if lm is None:
+            lm = _landmarks_or_none(trial, mm, config, notes)
     frames = None
     if lm is not None:
         frames = _frames_or_reference(
