@@ -93,13 +93,9 @@ FONT_SIZE, LABEL_LIFT_M = 11.0, 0.015
 LINE_PX = 3.0
 
 
+@functools.cache
 def view_descriptor_set() -> bytes:
     """The shipped FileDescriptorSet of schemas/ttpipe_view.proto (checkout or wheel)."""
-    return _descriptor_set()
-
-
-@functools.cache
-def _descriptor_set() -> bytes:
     here = Path(__file__).resolve()
     for c in (here.parents[2] / "schemas" / FDS_NAME, here.parents[1] / "_schemas" / FDS_NAME):
         if c.is_file():
@@ -226,17 +222,17 @@ class _Slots:
     """Encoded primitives of one kind of scene entity, patched and selected per frame.
 
     Each slot is one primitive's complete field record (tag, length, body) as the Foxglove
-    SDK encodes it for a placeholder position; :meth:`bodies` writes the frames' positions
-    (float64, little-endian: the wire format of ``double``) over the placeholder bytes and
-    keeps, per frame, the slots shown, in slot order: the bytes the SDK would give for the
-    same primitives (proto3 omits a double equal to 0.0; here it is written, which decodes
-    the same).
+    SDK encodes it at the position :data:`PLACEHOLDER`; :meth:`bodies` writes the frames'
+    positions (float64, little-endian: the wire format of ``double``) over the placeholder
+    bytes and keeps, per frame, the slots shown, in slot order: the bytes the SDK gives for
+    the same primitives (except that proto3 leaves out a double equal to 0.0, which is
+    written here: it decodes the same).
     """
 
-    _PLACEHOLDER = (1.0 + 2.0**-20, 2.0 + 2.0**-19, 3.0 + 2.0**-18)
+    PLACEHOLDER = (1.0 + 2.0**-20, 2.0 + 2.0**-19, 3.0 + 2.0**-18)
 
     def __init__(self, records: list[bytes]) -> None:
-        marks = [struct.pack("<d", v) for v in self._PLACEHOLDER]
+        marks = [struct.pack("<d", v) for v in self.PLACEHOLDER]
         lengths, cols, start = [], [], 0
         for rec in records:
             at = [rec.find(m) for m in marks]
@@ -249,11 +245,6 @@ class _Slots:
         self.lengths = np.array(lengths, dtype=np.intp)
         self.cols = (np.array(cols, dtype=np.intp)[:, :, None] + np.arange(8)).reshape(-1)
 
-    @classmethod
-    def of(cls, encode: Any, count: int) -> _Slots:
-        """``count`` slots, slot ``k`` encoded by ``encode(k, x, y, z)`` -> bytes."""
-        return cls([encode(k, *cls._PLACEHOLDER) for k in range(count)])
-
     def bodies(self, xyz: np.ndarray, keep: np.ndarray) -> tuple[bytes, list[int]]:
         """The kept slots of every frame, with positions ``xyz`` (F, K, 3), concatenated
         frame after frame, and the F + 1 offsets of each frame's bytes."""
@@ -265,55 +256,48 @@ class _Slots:
         return buf[mask].tobytes(), np.concatenate([[0], np.cumsum(sizes)]).tolist()
 
 
-@functools.cache
+@functools.lru_cache(maxsize=16)
 def _scene_codec(labels: tuple[str, ...], own: tuple[bool, ...], names: tuple[str, ...],
                  segments: tuple[tuple[str, int], ...]) -> dict[str, Any]:
-    """The SDK-encoded pieces of a trial's scene entities (built once per trial layout)."""
+    """The SDK-encoded pieces of a trial's scene entities (built once per trial layout:
+    marker labels, which are landmarks' own, landmark names, segments and their points)."""
     s = _style()
     q = s["identity"]
+    x, y, z = _Slots.PLACEHOLDER
+    at = Pose(position=Vector3(x=x, y=y, z=z), orientation=q)
 
-    def sphere(size: Vector3, colour: Color) -> Any:
-        return lambda k, x, y, z: SceneEntity(spheres=[SpherePrimitive(
-            pose=Pose(position=Vector3(x=x, y=y, z=z), orientation=q), size=size,
-            color=colour)]).encode()
+    def sphere(size: Vector3, colour: Color) -> bytes:
+        return SceneEntity(spheres=[SpherePrimitive(pose=at, size=size, color=colour)]).encode()
 
-    def text(label_of: Any) -> Any:
-        return lambda k, x, y, z: SceneEntity(texts=[TextPrimitive(
-            pose=Pose(position=Vector3(x=x, y=y, z=z), orientation=q), billboard=True,
-            font_size=FONT_SIZE, scale_invariant=True, color=s["label"],
-            text=label_of(k))]).encode()
+    def text(label: str) -> bytes:
+        return SceneEntity(texts=[TextPrimitive(
+            pose=at, billboard=True, font_size=FONT_SIZE, scale_invariant=True,
+            color=s["label"], text=label)]).encode()
 
-    m = len(labels)
-    colour = [s["observed"] if o else s["marker"] for o in own]
-    markers = _Slots(
-        [sphere(s["marker_size"], colour[k])(k, *_Slots._PLACEHOLDER) for k in range(m)]
-        + [text(lambda k: labels[k])(k, *_Slots._PLACEHOLDER) for k in range(m)])
-    drawn = (RECONSTRUCTED, INTERPOLATED)
-    slots = [(j, c) for j in range(len(names)) for c in drawn]
+    markers = _Slots([sphere(s["marker_size"], s["observed"] if o else s["marker"]) for o in own]
+                     + [text(label) for label in labels])
+    slots = [(j, c) for j in range(len(names)) for c in (RECONSTRUCTED, INTERPOLATED)]
     l_colour = {RECONSTRUCTED: s["reconstructed"], INTERPOLATED: s["interpolated"]}
-    landmarks = _Slots(
-        [sphere(s["landmark_size"], l_colour[c])(0, *_Slots._PLACEHOLDER) for _, c in slots]
-        + [sphere(s["gh_size"], s["gh"])(0, *_Slots._PLACEHOLDER)]
-        + [text(lambda k, j=j, c=c: f"{names[j]} ({STATUS[c]})")(0, *_Slots._PLACEHOLDER)
-           for j, c in slots]
-        + [text(lambda k: "GH centre")(0, *_Slots._PLACEHOLDER)])
-    lines = {}
-    for name, n_points in segments:
-        line = LinePrimitive(type=LinePrimitiveLineType.LineList, pose=Pose(orientation=q),
-                             thickness=LINE_PX, scale_invariant=True)
-        lines[name] = (
-            line.encode(),  # fields 1-4, before the points (field 5)
-            LinePrimitive(color=s[name]).encode(),  # field 6
-            _Slots.of(lambda k, x, y, z: LinePrimitive(points=[Point3(x=x, y=y, z=z)]).encode(),
-                      n_points),
+    landmarks = _Slots([sphere(s["landmark_size"], l_colour[c]) for _, c in slots]
+                       + [sphere(s["gh_size"], s["gh"])]
+                       + [text(f"{names[j]} ({STATUS[c]})") for j, c in slots]
+                       + [text("GH centre")])
+    point = LinePrimitive(points=[Point3(x=x, y=y, z=z)]).encode()
+    lines = {
+        name: (
+            # a LineList's fields 1-4, then its points (field 5), then its colour (field 6)
+            LinePrimitive(type=LinePrimitiveLineType.LineList, pose=Pose(orientation=q),
+                          thickness=LINE_PX, scale_invariant=True).encode(),
+            LinePrimitive(color=s[name]).encode(),
+            _Slots([point] * n_points),
         )
-    tag = {
-        "entity": SceneUpdate(entities=[SceneEntity(id="x")]).encode()[:1],
-        "line": SceneEntity(lines=[LinePrimitive(thickness=1.0)]).encode()[:1],
+        for name, n_points in segments
     }
+    tags = (SceneUpdate(entities=[SceneEntity(id="x")]).encode()[:1],
+            SceneEntity(lines=[LinePrimitive(thickness=1.0)]).encode()[:1])
     heads = {e: SceneEntity(frame_id=LAB, id=e).encode() for e in ("markers", "landmarks", "segments")}
     return {"markers": markers, "landmarks": landmarks, "slots": slots, "lines": lines,
-            "tag": tag, "heads": heads}
+            "tags": tags, "heads": heads}
 
 
 def scene_updates(g: Geometry, a: int, b: int) -> list[tuple[int, bytes]]:
@@ -356,7 +340,7 @@ def scene_updates(g: Geometry, a: int, b: int) -> list[tuple[int, bytes]]:
         ok = have[:, idx[:, 0]] & have[:, idx[:, 1]]
         data, at = points.bodies(lpos[:, idx.reshape(-1)], np.repeat(ok, 2, axis=1))
         segs.append((prefix, suffix, data, at))
-    tag, heads, line_tag = codec["tag"]["entity"], codec["heads"], codec["tag"]["line"]
+    (tag, line_tag), heads = codec["tags"], codec["heads"]
     out: list[tuple[int, bytes]] = []
     for i, t in enumerate(g.log_time_ns[a:b].tolist()):
         stamp = SceneEntity(timestamp=_stamp(t)).encode()
@@ -500,7 +484,7 @@ def angle_series(angles: pa.Table, g: Geometry) -> dict[str, AngleSeries]:
 def angle_messages(s: AngleSeries, lo: int, hi: int) -> list[tuple[int, bytes]]:
     """Encoded ``ttpipe.view.ShoulderAngles`` of the series rows whose log time is in
     ``[lo, hi)``."""
-    cls = message_class(ANGLES_SCHEMA, _descriptor_set())
+    cls = message_class(ANGLES_SCHEMA, view_descriptor_set())
     a, b = np.searchsorted(s.log_time_ns, [lo, hi])
     cols = [
         s.log_time_ns[a:b].tolist(), s.frame[a:b].tolist(), s.time_s[a:b].tolist(),
@@ -573,7 +557,7 @@ def wheel_series(results: TrialResults) -> dict[str, WheelSeries]:
 
 def wheel_messages(w: WheelSeries, lo: int, hi: int) -> list[tuple[int, bytes]]:
     """Encoded ``ttpipe.view.WheelForce`` of the samples whose log time is in ``[lo, hi)``."""
-    cls = message_class(WHEEL_SCHEMA, _descriptor_set())
+    cls = message_class(WHEEL_SCHEMA, view_descriptor_set())
     a, b = np.searchsorted(w.log_time_ns, [lo, hi])
     return [
         (t, cls(sample=s, time_s=ts, total_force_n=f, mz_nm=m).SerializeToString())

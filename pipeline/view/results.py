@@ -208,36 +208,33 @@ def trial_results(
             frames = _frames_or_reference(
                 lm, mm.trunk, trial.info.inter_acromial_distance_m, config.params("frames"), notes
             )
-    clocks: dict[str, tuple[float, float]] = {}
     sync = None
-    if trial.wheels:
-        try:
-            sync = pipe.sync()
-            clocks = {s: (w.offset_s, w.drift_ppm) for s, w in sync.wheels.items()}
-        except InputError as exc:
-            notes.append(f"SmartWheel not synchronised, not shown: {exc}")
-    else:
+    try:
+        sync = pipe.sync()  # a trial without SmartWheel gives a result without wheels
+    except InputError as exc:
+        notes.append(f"SmartWheel not synchronised, not shown: {exc}")
+    if not trial.wheels:
         notes.append("no SmartWheel in the recording: no forces, no phases")
-    if angles is None and sync is not None:
-        # the pushes are still the forces': shown, every phase excluded for want of angles
-        from pipeline.stages import phases as phases_stage
+    ph = None
+    if sync is not None:
+        try:
+            if angles is not None:
+                ph = pipe.phases()
+            else:  # the pushes are still the forces': shown, excluded for want of angles
+                from pipeline.stages import phases as phases_stage
 
-        ph = phases_stage.run(sync, trial.info.side, None, np.ones(trial.markers.n_frames),
-                              config.params("phases"))
+                ph = phases_stage.run(sync, trial.info.side, None,
+                                      np.ones(trial.markers.n_frames), config.params("phases"))
+        except InputError as exc:
+            notes.append(f"no phases: {exc}")
+    if ph is not None:
+        if ph.unavailable_reason and trial.wheels:
+            notes.append(f"no phases: {ph.unavailable_reason}")
+        if angles is not None:
+            angles = pipe.labelled_angles()  # as the run writes it: phase, cycle, included
         if ph.available:
             cycles = ph.cycles_table()
-    elif angles is not None:
-        ph = None
-        if sync is not None:
-            try:
-                ph = pipe.phases()
-            except InputError as exc:
-                notes.append(f"no phases: {exc}")
-        if ph is not None:
-            if ph.unavailable_reason and trial.wheels:
-                notes.append(f"no phases: {ph.unavailable_reason}")
-            angles = pipe.labelled_angles()
-            cycles = ph.cycles_table()
+    clocks = {s: (w.offset_s, w.drift_ppm) for s, w in sync.wheels.items()} if sync else {}
     for n in pipe.outcome.notes:
         if n not in notes:
             notes.append(n)
