@@ -163,6 +163,20 @@ def test_the_recording_is_not_changed_and_the_cli_writes_the_view_and_layout(tmp
         "P01_sprint1.view.mcap", LAYOUT_NAME]
 
 
+def test_cli_with_results_reads_the_run(views, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["view", str(LEFT), "--out", str(out), "--results", str(views["run_out"])]) == 0
+    assert "P01_sprint2.view.mcap" in capsys.readouterr().out
+    msgs = read_view(out / "P01_sprint2.view.mcap")
+    ref = views["left_run_msgs"]
+    assert [m.SerializeToString() for _, m in msgs["/angles/tt"]] == [
+        m.SerializeToString() for _, m in ref["/angles/tt"]]
+    assert not (out / ".cache").exists()  # nothing computed, nothing cached
+    with open(out / "P01_sprint2.view.mcap", "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert meta["ttpipe.view"]["results"] == str(views["run_out"])
+
+
 def test_cli_a_bad_recording_fails_alone(tmp_path, capsys):
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap at all")
