@@ -601,3 +601,55 @@ def test_layout_names_what_the_view_files_hold(views, tmp_path):
             assert topic == "/smartwheel/left/force"  # the right trial has one wheel
     log = next(v for k, v in panels.items() if k.startswith("RosOut!"))
     assert log["topicToRender"] == "/phases"
+
+
+# ------------------------------------------------------------------------------ real recordings
+@pytest.mark.realdata
+def test_real_racing_trial_relative_to_the_wheelchair(shared_data, tmp_path):
+    """The lab's racing trial (trunk 'wheelchair', 70 Hz): spheres are the C3D's markers,
+    /tf is lab -> wheelchair -> humerus as the frames stage builds them."""
+    from pipeline.ingest import ingest_trial
+
+    path = tmp_path / "racing.mcap"
+    ingest_trial(shared_data / "kinematics_racing_full.c3d", path,
+                 mapping=ROOT / "examples" / "racing_full.toml")
+    msgs = read_view(write_view(trial_results(path, Config.load(), tmp_path / "cache"),
+                                tmp_path / "racing.view.mcap").path)
+    trial, _mapping, _lm, fr = _stage_results(path)
+    pos = trial.markers.positions
+    for i, (_, u) in enumerate(msgs["/scene/markers"]):
+        got = np.array([xyz(s.pose.position) for s in entity(u, "markers").spheres]).reshape(-1, 3)
+        np.testing.assert_array_equal(got, pos[i][np.isfinite(pos[i]).all(axis=1)])
+    index = {t: i for i, t in enumerate(trial.markers.device_time_ns.tolist())}
+    n = 0
+    for t, m in msgs["/tf"]:
+        by_child = {x.child_frame_id: x for x in m.transforms}
+        assert by_child["wheelchair"].parent_frame_id == "lab"
+        if "humerus" in by_child:
+            r_ref = Rotation.from_quat(xyz(by_child["wheelchair"].rotation)
+                                       + [by_child["wheelchair"].rotation.w]).as_matrix()
+            r_rel = Rotation.from_quat(xyz(by_child["humerus"].rotation)
+                                       + [by_child["humerus"].rotation.w]).as_matrix()
+            np.testing.assert_allclose(r_ref @ r_rel, fr.humerus_rotation[index[t]], atol=1e-12)
+            n += 1
+    assert n > 0.5 * trial.markers.n_frames
+    assert {m.reference_frame for _, m in msgs["/angles/tt"]} == {"wheelchair"}
+
+
+@pytest.mark.realdata
+def test_real_basketball_sprint_shows_its_markers_and_says_what_is_missing(shared_data, tmp_path):
+    """The left basketball sprint lacks T12, the medial epicondyle, the ulnar styloid and the
+    wheel centres (the run fails it): the view still shows every recorded marker."""
+    from pipeline.ingest import ingest_trial
+
+    path = tmp_path / "basket.mcap"
+    ingest_trial(shared_data / "kinematics_basket_sprint.c3d", path,
+                 mapping=ROOT / "examples" / "basketball_sprint.toml")
+    res = trial_results(path, Config.load(), tmp_path / "cache")
+    assert any("incomplete mapping" in n and "ulnar_styloid" in n for n in res.notes)
+    msgs = read_view(write_view(res, tmp_path / "basket.view.mcap").path)
+    assert set(msgs) == {"/scene/markers", "/phases"}
+    pos = read_trial(path).markers.positions
+    counts = [len(entity(u, "markers").spheres) for _, u in msgs["/scene/markers"]]
+    assert counts == np.isfinite(pos).all(axis=2).sum(axis=1).tolist()
+    assert {m.name for _, m in msgs["/phases"]} == {"ttpipe"}

@@ -212,7 +212,8 @@ def trial_results(
     try:
         sync = pipe.sync()  # a trial without SmartWheel gives a result without wheels
     except InputError as exc:
-        notes.append(f"SmartWheel not synchronised, not shown: {exc}")
+        if trial.wheels:
+            notes.append(f"SmartWheel not synchronised, not shown: {exc}")
     if not trial.wheels:
         notes.append("no SmartWheel in the recording: no forces, no phases")
     ph = None
