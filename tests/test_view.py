@@ -189,6 +189,24 @@ def test_cli_a_bad_recording_fails_alone(tmp_path, capsys):
     assert not (tmp_path / "out" / "bad.view.mcap").exists()
 
 
+def test_a_failed_write_leaves_no_file(views, tmp_path, monkeypatch):
+    import pipeline.view.writer as writer
+
+    real, calls = writer.transforms, []
+
+    def fail_later(g, a, b):
+        calls.append(a)
+        if len(calls) > 2:
+            raise RuntimeError("disk gone")
+        return real(g, a, b)
+
+    monkeypatch.setattr(writer, "transforms", fail_later)
+    target = tmp_path / "v.view.mcap"
+    with pytest.raises(RuntimeError, match="disk gone"):
+        write_view(views["right"], target)
+    assert list(tmp_path.iterdir()) == []
+
+
 # ------------------------------------------------------------------------------ scene
 @pytest.mark.parametrize("side", ["right", "left"])
 def test_spheres_are_the_recorded_markers(views, side):

@@ -42,7 +42,14 @@ def _config(model: Any) -> dict[str, Any]:
 
 
 def layout() -> dict[str, Any]:
-    """The layout as a JSON-compatible dict (see the module docstring)."""
+    """The layout as a JSON-compatible dict (see the module docstring).
+
+    >>> panels = layout()["configById"]
+    >>> sorted(k.split("!")[0] for k in panels)
+    ['3D', 'Plot', 'Plot', 'RosOut']
+    >>> panels["3D!ttpipe-view"]["followTf"], panels["RosOut!ttpipe-phases"]["topicToRender"]
+    ('humerus', '/phases')
+    """
     three_d = fl.ThreeDeeConfig(
         follow_tf=HUMERUS,
         follow_mode="follow-position",

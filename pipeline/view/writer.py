@@ -10,15 +10,12 @@ whatever the trial's length.
 Topics (every log time on the marker device clock, the recording's ``/markers``
 ``publish_time``):
 
-=============================  ===========================  ====================================
-topic                          schema                       one message per
-=============================  ===========================  ====================================
-``/scene/markers``             ``foxglove.SceneUpdate``     marker frame
-``/tf``                        ``foxglove.FrameTransforms`` marker frame with a reference frame
-``/angles/tt``, ``/angles/yxy`` ``ttpipe.view.ShoulderAngles`` marker frame (angles table row)
-``/phases``                    ``foxglove.Log``             push or recovery start; trial note
-``/smartwheel/<side>/force``   ``ttpipe.view.WheelForce``   SmartWheel sample (after sync)
-=============================  ===========================  ====================================
+- ``/scene/markers`` (``foxglove.SceneUpdate``): one message per marker frame;
+- ``/tf`` (``foxglove.FrameTransforms``): one per marker frame with a reference frame;
+- ``/angles/tt``, ``/angles/yxy`` (``ttpipe.view.ShoulderAngles``): one per angles-table row;
+- ``/phases`` (``foxglove.Log``): the trial's notes, then one per push or recovery start;
+- ``/smartwheel/<side>/force`` (``ttpipe.view.WheelForce``): one per SmartWheel sample, at
+  its time after sync.
 """
 
 from __future__ import annotations
