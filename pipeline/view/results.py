@@ -335,8 +335,9 @@ def read_results(
 
     Tables read (rows of this trial's participant, session and trial): ``angles`` (required),
     ``cycles``, ``sync`` and ``landmarks``. Without a landmarks table, the run's landmarks
-    cache entry is used (``cache_dir``, default ``run_out/.cache``; its key is in the tables'
-    provenance), else the landmarks stage is recomputed from the recording. The frames are
+    cache entry is used (``cache_dir``, default ``run_out/.cache``; its key is in the
+    provenance of the file holding the trial's angles, trusted when that provenance's input
+    digest is the recording's), else the landmarks stage is recomputed from the recording. The frames are
     always recomputed from the landmarks (they are not an output table). Recomputations use
     the run's parameters as recorded in the tables' provenance (``config`` where there is
     none). Nothing is written to ``run_out``.
@@ -364,7 +365,8 @@ def read_results(
             "view it without --results to see what can be computed",
         )
     sha = provenance.get("input_sha256")
-    if sha and sha != file_digest(path):
+    same_input = bool(sha) and sha == file_digest(path)
+    if sha and not same_input:
         notes.append(f"{Path(path).name} changed since the run read it: the results may not match it")
     config = _run_config(provenance, config, notes)
     angles = angles.sort_by([("method", "ascending"), ("frame", "ascending")])
@@ -375,7 +377,10 @@ def read_results(
     if lm_rows is not None and lm_rows[0].num_rows:
         lm = _landmarks_from_rows(lm_rows[0], trial)
     else:
-        lm = _cached_landmarks(Path(cache_dir) if cache_dir else run_out / ".cache", provenance)
+        # the provenance's cache keys are this recording's only if its digest is this file's
+        lm = None
+        if same_input:
+            lm = _cached_landmarks(Path(cache_dir) if cache_dir else run_out / ".cache", provenance)
         if lm is None:
             lm = _landmarks_or_none(trial, mm, config, notes)
     frames = None
