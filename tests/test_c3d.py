@@ -127,7 +127,7 @@ def write_c3d(
 
 def _data(rng: np.random.Generator, n: int, scale: float, units: str):
     """Positions on the storage grid (exact in int storage) and residuals with occlusions."""
-    span = 2000.0 if units == "mm" else 2.0
+    span = 2000.0 * 1e-3 / METRES[units]  # +-2 m
     if scale > 0:
         top = min(int(span / scale), 30000)  # int16 storage
         q = rng.integers(-top, top, (n, len(LABELS), 3))
@@ -140,13 +140,19 @@ def _data(rng: np.random.Generator, n: int, scale: float, units: str):
     return pos, res
 
 
+#: metres per unit, from the C3D format's POINT:UNITS
+METRES = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
+
+
 @pytest.mark.parametrize("proc", ["intel", "dec", "mips"])
-@pytest.mark.parametrize("scale", [-1.0, 0.05])
-@pytest.mark.parametrize("units", ["mm", "m"])
+@pytest.mark.parametrize("scale", [-1.0, -0.1, 0.05])
+@pytest.mark.parametrize("units", ["mm", "cm", "m"])
 def test_variants_read_back_in_metres(tmp_path, proc, scale, units):
-    rng = np.random.default_rng(abs(hash((proc, scale, units))) % 2**32)
-    if units == "m" and scale > 0:
-        scale = 0.0001
+    """Every frame and coordinate of int (scale > 0) and float (scale < 0: coordinates stored
+    as they are, the magnitude only scales residuals) storage, three byte orders, three units."""
+    rng = np.random.default_rng(sum(map(ord, f"{proc}{scale}{units}")))
+    if scale > 0:  # a quantum that spans +-2000 mm in int16 in each unit
+        scale = {"mm": 0.1, "cm": 0.01, "m": 0.0001}[units]
     pos, res = _data(rng, 12, scale, units)
     f = write_c3d(tmp_path / "t.c3d", pos, res, scale=scale, units=units, proc=proc)
     rec = read_c3d_recording(f)
@@ -157,7 +163,7 @@ def test_variants_read_back_in_metres(tmp_path, proc, scale, units):
     assert m.labels == tuple(LABELS)
     assert m.rate_hz == pytest.approx(100.0)
     assert m.n_frames == 12
-    k = 1e-3 if units == "mm" else 1.0
+    k = METRES[units]
     expected = pos * k
     expected[res < 0] = np.nan
     occluded = np.isnan(m.positions).any(axis=2)
@@ -198,3 +204,286 @@ def test_not_a_c3d_file(tmp_path):
     (tmp_path / "e.c3d").write_bytes(b"")
     with pytest.raises(CorruptFileError, match="x.c3d|e.c3d"):
         read_c3d(tmp_path / "e.c3d")
+
+
+# -- files written with ezc3d ---------------------------------------------------------------
+ezc3d = pytest.importorskip("ezc3d")
+
+
+def ezc3d_write(
+    path: Path,
+    labels: list[str],
+    xyz: np.ndarray,
+    *,
+    units: str | None = "mm",
+    rate: float = 100.0,
+    residual: np.ndarray | None = None,
+    first_frame: int | None = None,
+    descriptions: list[str] | None = None,
+    analogs: dict[str, np.ndarray] | None = None,
+    analog_rate: float = 1000.0,
+) -> Path:
+    """Write (N, M, 3) coordinates (file units) with ezc3d (Intel, float storage).
+
+    ``residual`` (N, M): < 0 marks a point invalid; ``first_frame``: 0-based, as ezc3d's
+    header field (the file says ``first_frame + 1``); ``analogs``: label -> samples.
+    """
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [rate]
+    c["parameters"]["POINT"]["LABELS"]["value"] = list(labels)
+    if units is not None:
+        c["parameters"]["POINT"]["UNITS"]["value"] = [units]
+    if descriptions is not None:
+        c["parameters"]["POINT"]["DESCRIPTIONS"]["value"] = list(descriptions)
+    pts = np.ones((4, len(labels), xyz.shape[0]))
+    pts[:3] = np.transpose(xyz, (2, 1, 0))
+    c["data"]["points"] = pts
+    if residual is not None:
+        c["data"]["meta_points"]["residuals"] = np.transpose(residual, (1, 0))[None]
+    if first_frame is not None:
+        c["header"]["points"]["first_frame"] = first_frame
+    if analogs:
+        c["parameters"]["ANALOG"]["RATE"]["value"] = [analog_rate]
+        c["parameters"]["ANALOG"]["LABELS"]["value"] = list(analogs)
+        c["data"]["analogs"] = np.stack(list(analogs.values()))[None]
+    del c["data"]["rotations"]  # ezc3d 1.7's writer divides by the point frames otherwise
+    c.write(str(path))
+    return path
+
+
+def as_stored(x: np.ndarray) -> np.ndarray:
+    """What float32 storage keeps of x."""
+    return np.asarray(x, np.float32).astype(np.float64)
+
+
+def test_empty_and_repeated_labels_get_documented_names(tmp_path):
+    labels = ["T8", "", "T8", "C7", "T8_2", "  ", "T8", "point_008", ""]
+    rng = np.random.default_rng(1)
+    xyz = rng.uniform(-2000, 2000, (7, len(labels), 3))
+    desc = ["", "Left ASIS", "", "", "", "", "", "", "Right ASIS"]
+    f = ezc3d_write(tmp_path / "dup.c3d", labels, xyz, descriptions=desc)
+    rec = read_c3d_recording(f)
+    m = rec.markers
+    # written by hand from the rule: first keeps the name, then the smallest free _k;
+    # empty -> point_NNN (1-based), _k too if a label of the file already has that name
+    assert m.labels == ("T8", "point_002", "T8_3", "C7", "T8_2", "point_006", "T8_4",
+                        "point_008", "point_009")
+    got = [(r.point, r.original, r.label, r.reason, r.same_as, r.description) for r in rec.renamed]
+    assert got == [
+        (2, "", "point_002", "empty", None, "Left ASIS"),
+        (3, "T8", "T8_3", "duplicate", 1, ""),
+        (6, "", "point_006", "empty", None, ""),
+        (7, "T8", "T8_4", "duplicate", 1, ""),
+        (9, "", "point_009", "empty", None, "Right ASIS"),
+    ]
+    assert m.original_labels == {"point_002": "", "T8_3": "T8", "point_006": "", "T8_4": "T8",
+                                 "point_009": ""}
+    assert rec.renamed[0].describe() == ("point 2: empty label (description 'Left ASIS'), "
+                                         "named 'point_002'")
+    assert rec.renamed[1].describe() == "point 3: label 'T8' repeats point 1, named 'T8_3'"
+    np.testing.assert_array_equal(m.positions, as_stored(xyz) * 1e-3)
+
+
+def test_generated_name_already_used_by_a_label_gets_a_suffix(tmp_path):
+    labels = ["point_002", "", "point_002_2"]
+    f = ezc3d_write(tmp_path / "g.c3d", labels, np.ones((2, 3, 3)))
+    assert read_c3d(f).labels == ("point_002", "point_002_3", "point_002_2")
+
+
+def test_more_than_255_points_continue_in_labels2(tmp_path):
+    n_points = 300
+    labels = [f"M{i:03d}" for i in range(n_points)]
+    labels[270] = ""  # in LABELS2
+    labels[280] = "M010"  # in LABELS2, repeats a label of LABELS
+    rng = np.random.default_rng(2)
+    xyz = rng.uniform(-3000, 3000, (5, n_points, 3))
+    f = ezc3d_write(tmp_path / "big.c3d", labels, xyz)
+    raw = ezc3d.c3d(str(f))["parameters"]["POINT"]
+    assert len(raw["LABELS"]["value"]) == 255 and len(raw["LABELS2"]["value"]) == 45
+    m = read_c3d(f)
+    want = list(labels)
+    want[270], want[280] = "point_271", "M010_2"
+    assert m.labels == tuple(want)
+    np.testing.assert_array_equal(m.positions, as_stored(xyz) * 1e-3)
+
+
+@pytest.mark.parametrize(("units", "k"), [("mm", 1e-3), ("cm", 1e-2), ("dm", 1e-1), ("m", 1.0),
+                                          ("M", 1.0), ("millimeters", 1e-3), ("metres", 1.0)])
+def test_units_in_metres(tmp_path, units, k):
+    rng = np.random.default_rng(3)
+    xyz = rng.uniform(-5, 5, (6, 2, 3))
+    rec = read_c3d_recording(ezc3d_write(tmp_path / "u.c3d", ["A", "B"], xyz, units=units))
+    assert rec.units == units and rec.notes == ()
+    np.testing.assert_array_equal(rec.markers.positions, as_stored(xyz) * k)
+
+
+def test_absent_units_mean_millimetres_noted(tmp_path):
+    rec = read_c3d_recording(ezc3d_write(tmp_path / "n.c3d", ["A"], np.full((2, 1, 3), 7.0),
+                                         units=None))
+    assert "POINT:UNITS absent: millimetres assumed" in rec.notes
+    np.testing.assert_array_equal(rec.markers.positions, np.full((2, 1, 3), 0.007))
+
+
+def test_negative_residuals_and_zero_points_are_occluded(tmp_path):
+    rng = np.random.default_rng(4)
+    xyz = rng.uniform(10, 900, (8, 3, 3))
+    xyz[2, 0] = 0.0  # legacy invalid marker
+    residual = np.zeros((8, 3))
+    residual[[1, 4, 5], 1] = -1.0
+    residual[7, 2] = -1.0
+    f = ezc3d_write(tmp_path / "r.c3d", ["A", "B", "C"], xyz, residual=residual)
+    m = read_c3d(f)
+    hidden = residual < 0
+    hidden[2, 0] = True
+    np.testing.assert_array_equal(np.isnan(m.positions).all(axis=2), hidden)
+    np.testing.assert_array_equal(np.isnan(m.positions).any(axis=2), hidden)
+    np.testing.assert_array_equal(m.positions[~hidden], as_stored(xyz)[~hidden] * 1e-3)
+
+
+def test_header_first_frame_offsets_frame_numbers_and_times(tmp_path):
+    f = ezc3d_write(tmp_path / "f.c3d", ["A"], np.ones((4, 1, 3)), first_frame=99, rate=120.0)
+    rec = read_c3d_recording(f)
+    assert rec.first_frame == 100  # 1-based in the file
+    np.testing.assert_array_equal(rec.markers.frame, [99, 100, 101, 102])
+    np.testing.assert_array_equal(rec.markers.device_time_ns,
+                                  [round(k * 1e9 / 120.0) for k in (99, 100, 101, 102)])
+
+
+@pytest.mark.parametrize("as_float", [False, True])
+def test_actual_start_field_past_65535(tmp_path, as_float):
+    """TRIAL:ACTUAL_START_FIELD (two 16-bit words, low first: 4465 + 65536 = 70001) beats the
+    header, whose 16-bit first frame cannot hold it (some writers store it as floats)."""
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [100.0]
+    c["parameters"]["POINT"]["LABELS"]["value"] = ["A"]
+    c["data"]["points"] = np.ones((4, 1, 3))
+    c["header"]["points"]["first_frame"] = 70000  # ezc3d writes it as a 16-bit word
+    c.add_parameter("TRIAL", "ACTUAL_START_FIELD", [4465, 1])
+    if not as_float:
+        int16 = c["parameters"]["POINT"]["USED"]["type"]
+        c["parameters"]["TRIAL"]["ACTUAL_START_FIELD"]["type"] = int16
+        c["parameters"]["TRIAL"]["ACTUAL_START_FIELD"]["value"] = np.array([4465, 1])
+    del c["data"]["rotations"]
+    c.write(str(tmp_path / "s.c3d"))
+    raw = (tmp_path / "s.c3d").read_bytes()
+    assert struct.unpack("<H", raw[6:8])[0] == 70001 % 65536
+    rec = read_c3d_recording(tmp_path / "s.c3d")
+    assert rec.first_frame == 70001
+    np.testing.assert_array_equal(rec.markers.frame, [70000, 70001, 70002])
+    np.testing.assert_array_equal(rec.markers.device_time_ns, [700_000_000_000, 700_010_000_000,
+                                                               700_020_000_000])
+
+
+def test_analog_channels_beside_points(tmp_path):
+    rng = np.random.default_rng(5)
+    xyz = rng.uniform(-900, 900, (10, 2, 3))
+    analogs = {"Fx": rng.normal(size=100), "Fy": rng.normal(size=100)}  # 10 per frame
+    f = ezc3d_write(tmp_path / "a.c3d", ["A", "B"], xyz, analogs=analogs)
+    rec = read_c3d_recording(f)
+    assert rec.analog_channels == ("Fx", "Fy") and rec.analog_rate_hz == 1000.0
+    assert "2 analog channel(s) at 1000 Hz not ingested" in rec.notes
+    np.testing.assert_array_equal(rec.markers.positions, as_stored(xyz) * 1e-3)
+
+
+def test_analog_only_and_empty_files_are_clear_errors(tmp_path):
+    c = ezc3d.c3d()
+    c["parameters"]["ANALOG"]["RATE"]["value"] = [1000.0]
+    c["parameters"]["ANALOG"]["LABELS"]["value"] = ["Fx", "Fy", "Mz"]
+    c["data"]["analogs"] = np.zeros((1, 3, 50))
+    del c["data"]["rotations"]
+    c.write(str(tmp_path / "ao.c3d"))
+    with pytest.raises(DataQualityError, match=r"ao\.c3d: channel POINT:USED: no 3D points .*"
+                       r"analog channels only \(3 at 1000 Hz: Fx, Fy, Mz\)"):
+        read_c3d(tmp_path / "ao.c3d")
+    c = ezc3d.c3d()
+    del c["data"]["rotations"]
+    c.write(str(tmp_path / "empty.c3d"))
+    with pytest.raises(DataQualityError, match="empty.c3d: .*neither points nor analog"):
+        read_c3d(tmp_path / "empty.c3d")
+
+
+@pytest.mark.parametrize("proc", ["intel", "dec", "mips"])
+def test_padding_labels_past_point_used_are_ignored(tmp_path, proc):
+    """POINT:LABELS longer than POINT:USED (ezc3d's writer cannot write it; c3d's can)."""
+    labels = ["RASI", "", "C7", "", "", "RASI", "pad"]
+    rng = np.random.default_rng(6)
+    pos = rng.uniform(-2000, 2000, (5, 3, 3)).astype(np.float32).astype(np.float64)
+    res = np.zeros((5, 3))
+    w = c3d.Writer(point_rate=100.0, point_scale=-1.0)
+    w.set_point_labels(labels)
+    frames = []
+    for i in range(5):
+        pts = np.zeros((3, 5), np.float32)
+        pts[:, :3], pts[:, 3] = pos[i], res[i]
+        frames.append((pts, np.zeros((0, 0))))
+    w.add_frames(frames)
+    f = tmp_path / "pad.c3d"
+    with f.open("wb") as fh, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        w.write(fh)
+    if proc != "intel":
+        f.write_bytes(reencode(f.read_bytes(), proc))
+    rec = read_c3d_recording(f)
+    assert rec.processor == proc
+    assert rec.markers.labels == ("RASI", "point_002", "C7")
+    assert [(r.point, r.reason) for r in rec.renamed] == [(2, "empty")]
+    assert any("lists 7 names for 3 points" in n for n in rec.notes)
+    np.testing.assert_array_equal(rec.markers.positions, pos * 1e-3)
+
+
+def test_long_descriptions_go_to_the_c3d_package(tmp_path):
+    """A description of >= 128 characters is valid but ezc3d reads its length as a signed
+    byte (and crashes); the c3d package decodes such files."""
+    pos = np.arange(4 * 2 * 3, dtype=float).reshape(4, 2, 3) + 1
+    f = tmp_path / "d.c3d"
+    wr = c3d.Writer(point_rate=100.0, point_scale=-1.0)
+    wr.set_point_labels(["A", "B"])
+    g = wr.add_group(9, "NOTE", "lab notes")
+    g.add_str("TEXT", "x" * 200, "hello", 5)
+    wr.add_frames([(np.c_[p, np.zeros((2, 2))].astype(np.float32), np.zeros((0, 0))) for p in pos])
+    with f.open("wb") as fh, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        wr.write(fh)
+    assert b"x" * 200 in f.read_bytes()
+    rec = read_c3d_recording(f)
+    assert rec.library == "c3d"
+    assert any("description of 200 characters" in n for n in rec.notes)
+    np.testing.assert_array_equal(rec.markers.positions, pos * 1e-3)
+
+
+@pytest.mark.parametrize("declared_by", ["POINT:LONG_FRAMES", "TRIAL:ACTUAL_END_FIELD"])
+def test_more_than_65535_frames_declared_long(tmp_path, declared_by):
+    """POINT:FRAMES saturates at 65535; POINT:LONG_FRAMES (float) or TRIAL:ACTUAL_END_FIELD
+    (two words, low first) hold the count: every frame is read, and the padding after it is
+    not a frame."""
+    n = 65600
+    xyz = np.ones((n, 1, 3))
+    xyz[:, 0, 0] = np.arange(n) + 1.0
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [240.0]
+    c["parameters"]["POINT"]["LABELS"]["value"] = ["A"]
+    c["data"]["points"] = np.concatenate([np.transpose(xyz, (2, 1, 0)), np.ones((1, 1, n))])
+    group, name = declared_by.split(":")
+    c.add_parameter(group, name, float(n) if name == "LONG_FRAMES" else [n % 65536, n // 65536])
+    del c["data"]["rotations"]
+    f = tmp_path / "l.c3d"
+    c.write(str(f))
+    with f.open("ab") as fh:  # a block of padding, as writers that round to blocks leave
+        fh.write(bytes(512))
+    m = read_c3d(f)
+    assert m.n_frames == n
+    np.testing.assert_array_equal(m.positions, xyz * 1e-3)
+    np.testing.assert_array_equal(m.frame, np.arange(n))
+
+
+def test_more_than_65535_frames_undeclared_are_counted_from_the_size(tmp_path):
+    """ezc3d 1.7 writes 70000 frames with POINT:FRAMES = -1 and a full header: the count comes
+    from the file size, and every frame is read."""
+    n = 70000
+    xyz = np.ones((n, 1, 3))
+    xyz[:, 0, 0] = np.arange(n) + 1.0
+    f = ezc3d_write(tmp_path / "u.c3d", ["A"], xyz, rate=240.0)
+    rec = read_c3d_recording(f)
+    assert rec.markers.n_frames == n
+    assert any("70000 frames counted from the file size" in x for x in rec.notes)
+    np.testing.assert_array_equal(rec.markers.positions, xyz * 1e-3)

@@ -734,6 +734,7 @@ def _read(buf, file: str, strict: bool) -> Trial:
         cols["device_time_ns"],
         cols["log_time_ns"],
         _rate(ch, info.marker_rate_hz, file),
+        _original_labels(ch, labels, file),
     )
     wheels: dict[str, WheelStream] = {}
     for cid, ch in sorted(lay.channels.items()):
@@ -767,6 +768,23 @@ def _read(buf, file: str, strict: bool) -> Trial:
     if lay.truncated:
         warnings.warn(notes[0], PartialDataWarning, stacklevel=3)
     return Trial(info, markers, wheels, file, lay.truncated, tuple(notes))
+
+
+def _original_labels(ch: ChannelRec, labels: tuple[str, ...], file: str) -> dict[str, str]:
+    """The ``original_labels`` channel metadata (label -> source label), {} if absent."""
+    raw = ch.metadata.get("original_labels")
+    if raw is None:
+        return {}
+    try:
+        orig = json.loads(raw)
+    except json.JSONDecodeError as exc:
+        raise MetadataError(file, ch.topic, f"channel metadata 'original_labels' is not JSON ({exc.msg})") from None
+    if not isinstance(orig, dict) or not all(isinstance(v, str) for v in orig.values()):
+        raise MetadataError(file, ch.topic, "channel metadata 'original_labels' must be a JSON object of strings")
+    unknown = sorted(set(orig) - set(labels))
+    if unknown:
+        raise MetadataError(file, ch.topic, f"channel metadata 'original_labels' names labels not in 'labels': {unknown[:5]}")
+    return orig
 
 
 def _rate(ch: ChannelRec, default: float, file: str) -> float:

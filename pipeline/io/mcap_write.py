@@ -183,6 +183,8 @@ def _plan(trial: Trial) -> tuple[list[tuple[int, str]], list[_Channel]]:
     m = trial.markers
     schemas = [(1, MARKER_SCHEMA)]
     meta = {"labels": json.dumps(list(m.labels)), "units": "m", "rate_hz": repr(float(m.rate_hz))}
+    if m.original_labels:  # only then: files without renamed labels keep their bytes
+        meta["original_labels"] = json.dumps(dict(m.original_labels))
     channels = [
         _Channel(1, 1, MARKER_TOPIC, meta, marker_layout(len(m.labels)), m.n_frames,
                  m.log_time_ns.view(np.uint64), lambda rows, out: encode_markers(m, 1, out, rows))

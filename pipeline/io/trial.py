@@ -75,6 +75,9 @@ class MarkerStream:
         (N,) int64 recorder timestamps (ns).
     rate_hz
         Nominal frame rate (Hz).
+    original_labels
+        For markers renamed when read (a C3D's empty or repeated labels): label -> the label
+        the source gave it (``""`` if none), in column order; empty if none was renamed.
     """
 
     labels: tuple[str, ...]
@@ -83,6 +86,7 @@ class MarkerStream:
     device_time_ns: np.ndarray
     log_time_ns: np.ndarray
     rate_hz: float
+    original_labels: Mapping[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         labels = tuple(str(x) for x in self.labels)
@@ -96,6 +100,11 @@ class MarkerStream:
         for name in ("device_time_ns", "log_time_ns"):
             object.__setattr__(self, name, _as_1d(name, getattr(self, name), np.int64, n))
         object.__setattr__(self, "rate_hz", float(self.rate_hz))
+        orig = {str(k): str(v) for k, v in dict(self.original_labels).items()}
+        unknown = [k for k in orig if k not in labels]
+        if unknown:
+            raise ShapeError(f"original_labels names labels not in the stream: {unknown}")
+        object.__setattr__(self, "original_labels", {k: orig[k] for k in labels if k in orig})
 
     @property
     def n_frames(self) -> int:
