@@ -54,7 +54,7 @@ from pipeline.errors import (
     MetadataError,
     TtpipeError,
 )
-from pipeline.io.c3d import read_c3d_recording
+from pipeline.io.c3d import C3dRecording, RenamedLabel, read_c3d_recording
 from pipeline.io.smartwheel import SmartWheelCalibration, detect_format, read_smartwheel
 from pipeline.io.tables import safe_component
 from pipeline.io.trial import (
@@ -115,6 +115,9 @@ class IngestResult:
         For manifest rows that failed: the message; None on success.
     row
         Manifest line number (header = line 1), or None.
+    renamed
+        The dynamic C3D's points whose label was empty, missing or repeated, with the name
+        each was given (also in the MCAP: ``/markers`` channel metadata ``original_labels``).
     """
 
     path: Path | None
@@ -122,6 +125,7 @@ class IngestResult:
     notes: tuple[str, ...] = ()
     error: str | None = None
     row: int | None = None
+    renamed: tuple[RenamedLabel, ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -345,7 +349,7 @@ def ingest_trial(
     out = Path(out)
     notes: list[str] = []
     rec = read_c3d_recording(c3d)
-    notes.extend(f"{c3d.name}: {n}" for n in rec.notes)
+    notes.extend(_c3d_notes(c3d, rec))
     markers = rec.markers
     mfile: MappingFile | None
     if mapping is None:
@@ -367,8 +371,10 @@ def ingest_trial(
         if absent:
             raise MappingError(c3d, [f"label {lb!r}" for lb in absent],
                                f"mapping {Path(mfile.source).name}", channel="mapping labels")
+        notes.extend(_repeated_label_notes(c3d, rec, mapping_labels(mm)))
         if static is not None:
             srec = read_c3d_recording(static)
+            notes.extend(_c3d_notes(Path(static), srec))
             mm, cal_notes = calibrate_clusters(mm, srec.markers, Path(static).name)
             notes.extend(cal_notes)
             extra["source_static"] = Path(static).name
@@ -423,7 +429,35 @@ def ingest_trial(
         from pipeline.io.mcap_write import write_trial
     out.parent.mkdir(parents=True, exist_ok=True)
     write_trial(out, Trial(info, markers, wheels, source=str(c3d), notes=tuple(notes)))
-    return IngestResult(out, info, tuple(notes))
+    return IngestResult(out, info, tuple(notes), renamed=rec.renamed)
+
+
+#: renamed labels listed one by one in the notes; past this, a count (all are in the MCAP)
+MAX_RENAMED_NOTES = 10
+
+
+def _c3d_notes(path: Path, rec: C3dRecording) -> list[str]:
+    """The reader's notes and one line per renamed label (the first MAX_RENAMED_NOTES)."""
+    out = [f"{path.name}: {n}" for n in rec.notes]
+    out.extend(f"{path.name}: {r.describe()}" for r in rec.renamed[:MAX_RENAMED_NOTES])
+    rest = len(rec.renamed) - MAX_RENAMED_NOTES
+    if rest > 0:
+        out.append(f"{path.name}: {rest} more point(s) renamed ({len(rec.renamed)} in all; "
+                   "`ttpipe inspect` on the MCAP lists them)")
+    return out
+
+
+def _repeated_label_notes(path: Path, rec: C3dRecording, named: list[str]) -> list[str]:
+    """A note for each mapping label that the C3D repeats: the mapping gets its first point."""
+    out = []
+    for label in named:
+        others = [r for r in rec.renamed if r.reason == "duplicate" and r.original == label]
+        if others:
+            first = others[0].same_as
+            renamed = ", ".join(f"point {r.point} is {r.label!r}" for r in others)
+            out.append(f"mapping label {label!r} is point {first} of {path.name}, which repeats "
+                       f"the label ({renamed}; name those in the mapping to use them)")
+    return out
 
 
 def _row_value(row: Mapping[str, str | None], key: str) -> str | None:

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.errors import CorruptFileError, DataQualityError
+from pipeline.errors import CorruptFileError, DataQualityError, InputError, TruncatedFileError
 from pipeline.io.c3d import read_c3d, read_c3d_recording
 
 c3d = pytest.importorskip("c3d")
@@ -487,3 +487,80 @@ def test_more_than_65535_frames_undeclared_are_counted_from_the_size(tmp_path):
     assert rec.markers.n_frames == n
     assert any("70000 frames counted from the file size" in x for x in rec.notes)
     np.testing.assert_array_equal(rec.markers.positions, xyz * 1e-3)
+
+
+# -- corrupt and truncated files ----------------------------------------------------------------
+def _small_file(tmp_path: Path) -> tuple[Path, int, int]:
+    """3 points x 6 frames + 2 analog channels (2 samples a frame), float storage.
+
+    Returns the file, its data offset (header word 9, read here) and one frame's size in
+    bytes by the format: (4 words x 3 points + 2 channels x 2 samples) x 4 bytes.
+    """
+    rng = np.random.default_rng(7)
+    f = ezc3d_write(tmp_path / "small.c3d", ["A", "B", "C"], rng.uniform(-900, 900, (6, 3, 3)),
+                    analogs={"Fx": rng.normal(size=12), "Fy": rng.normal(size=12)},
+                    analog_rate=200.0)
+    data_block = struct.unpack("<H", f.read_bytes()[16:18])[0]
+    return f, (data_block - 1) * 512, (4 * 3 + 2 * 2) * 4
+
+
+def test_truncated_anywhere_is_an_input_error_naming_the_frame(tmp_path):
+    f, data_at, frame = _small_file(tmp_path)
+    full = f.read_bytes()
+    complete = data_at + 6 * frame
+    whole = read_c3d(f)
+    cuts = sorted({*range(0, complete + 2 * frame, 7), 1, 2, 511, 512, 513, 515, 516,
+                   data_at - 1, data_at, complete - 1, complete, len(full)})
+    cut = tmp_path / "cut.c3d"
+    for n in cuts:
+        cut.write_bytes(full[:n])
+        if n >= complete:
+            np.testing.assert_array_equal(read_c3d(cut).positions, whole.positions)
+            continue
+        with pytest.raises(InputError) as info:
+            read_c3d(cut)
+        msg = str(info.value)
+        assert msg.startswith(f"{cut}: "), (n, msg)
+        if n >= 512 + 4:
+            assert isinstance(info.value, (TruncatedFileError, CorruptFileError)), (n, msg)
+        if n >= data_at:
+            assert isinstance(info.value, TruncatedFileError), (n, msg)
+            assert f"inside frame {(n - data_at) // frame + 1} of 6 " in msg, (n, msg)
+
+
+def test_parameter_errors_name_the_parameter(tmp_path):
+    f, _, _ = _small_file(tmp_path)
+    raw = bytearray(f.read_bytes())
+    i = raw.index(b"LABELS", 512)  # POINT:LABELS: nchar, gid, name, offset, type, ndim, dims
+    at = i + 6 + 2 + 1
+    assert raw[at] == 2  # two dimensions: length, count
+    raw[at + 2] = 200  # 200 labels claimed: the record overruns the next one
+    f.write_bytes(bytes(raw))
+    with pytest.raises(CorruptFileError, match=r"small\.c3d: channel POINT:LABELS: record at "
+                       r"byte \d+ needs \d+ bytes, but the next record starts"):
+        read_c3d(f)
+
+
+def test_flipped_bytes_give_a_recording_or_an_input_error(tmp_path):
+    """Never a traceback (nor a crash of ezc3d): random edits of the header, the parameter
+    section and the data give a recording of the declared frames or an InputError."""
+    f, data_at, _ = _small_file(tmp_path)
+    full = f.read_bytes()
+    rng = np.random.default_rng(8)
+    bad = tmp_path / "bad.c3d"
+    outcomes = {"ok": 0, "error": 0}
+    for case in range(260):
+        b = bytearray(full)
+        top = data_at if case < 200 else len(full)
+        for _ in range(int(rng.integers(1, 4))):
+            b[int(rng.integers(0, top))] = int(rng.integers(0, 256))
+        bad.write_bytes(bytes(b))
+        try:
+            rec = read_c3d_recording(bad)
+        except InputError as exc:
+            assert str(exc).startswith(f"{bad}: ")
+            outcomes["error"] += 1
+        else:
+            assert rec.markers.positions.shape[2] == 3
+            outcomes["ok"] += 1
+    assert outcomes["ok"] > 20 and outcomes["error"] > 20, outcomes

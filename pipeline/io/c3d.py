@@ -277,7 +277,8 @@ def _scan(path: Path) -> _Layout:
     except OSError as exc:
         raise InputError(path, None, f"cannot read ({exc.strerror or exc})") from None
     if len(sect) < 4:
-        raise TruncatedFileError(path, None, f"file ends before its parameter section (byte {start})")
+        raise TruncatedFileError(path, None, f"truncated: the file ends at byte {size}, before "
+                                 f"its parameter section (byte {start})")
     code = sect[3] if sect[3] in _PROCESSORS else sect[3] + 83
     processor = _PROCESSORS.get(code)
     if processor is None:
@@ -291,7 +292,34 @@ def _scan(path: Path) -> _Layout:
         "data_start": words[7], "analog_per_frame": words[8], "scale": f[0], "rate": f[1],
     }
     params, end, unsafe = _walk(path, sect, start, size, e)
-    return _Layout(path, size, processor, header, params, end, "; ".join(unsafe))
+    lay = _Layout(path, size, processor, header, params, end)
+    return replace(lay, ezc3d_unsafe="; ".join(unsafe + _ezc3d_hazards(lay)))
+
+
+#: parameters ezc3d 1.7 reads as ``values[0]`` without a check when present
+_EZC3D_FIRST_VALUE = ("POINT:USED", "POINT:SCALE", "POINT:RATE", "POINT:FRAMES",
+                      "ANALOG:USED", "ANALOG:RATE", "ANALOG:GEN_SCALE")
+
+
+def _ezc3d_hazards(lay: _Layout) -> list[str]:
+    """What in a well-formed file makes ezc3d 1.7 index past a parameter's values (a crash)."""
+    out = []
+    for key in _EZC3D_FIRST_VALUE:
+        p = lay.params.get(key)
+        if p is not None and p.type != -1 and not p.data:
+            out.append(f"{key} is empty")
+    used = lay.value("ANALOG:USED", unsigned=True) or 0
+    if used > 0:
+        for name in ("SCALE", "OFFSET"):  # one per channel, SCALE2... continue them
+            n, k, key = 0, 1, f"ANALOG:{name}"
+            while key in lay.params:
+                v = lay.values(key)
+                n += 0 if v is None else v.size
+                k += 1
+                key = f"ANALOG:{name}{k}"
+            if n < used:
+                out.append(f"ANALOG:{name} has {n} values for {int(used)} channels")
+    return out
 
 
 def _walk(
@@ -308,7 +336,8 @@ def _walk(
 
     def ends(channel: str | None, where: str) -> InputError:
         if start + len(sect) >= size:
-            return TruncatedFileError(path, channel, f"file ends inside {where} ({size} bytes)")
+            return TruncatedFileError(path, channel, f"truncated: the file ends at byte {size}, "
+                                      f"inside {where}")
         return CorruptFileError(path, channel, f"{where} runs past the 255 blocks of 512 bytes "
                                 "a parameter section can have")
 
@@ -325,7 +354,7 @@ def _walk(
         j = i + 2 + abs(nchar)
         name = sect[i + 2 : j].decode("latin-1").upper()
         key = f"group {name}" if gid < 0 else f"{groups.get(gid, f'group {gid}')}:{name}"
-        where = f"its record (byte {at})"
+        where = f"this {'group' if gid < 0 else 'parameter'}'s record (from byte {at})"
         if j + 2 > len(sect):
             raise ends(key, where)
         (off,) = struct.unpack(e + "h", sect[j : j + 2])
@@ -338,7 +367,7 @@ def _walk(
                 desc = sect[body]
                 end = body + 1 + desc
             else:
-                ptype = struct.unpack("b", sect[body : body + 1])[0]
+                ptype = sect[body] - 256 if sect[body] > 127 else sect[body]  # int8
                 if ptype not in _TYPE_SIZE:
                     raise CorruptFileError(path, key, f"record at byte {at}: unknown data type {ptype}")
                 ndim = sect[body + 1]
@@ -502,10 +531,11 @@ def _check_extent(lay: _Layout, d: _Declared) -> None:
     if lay.size >= need:
         return
     have = max(lay.size - d.data_offset, 0) // d.frame_bytes if d.frame_bytes else 0
+    number = f", C3D frame number {d.first + have}" if d.first != 1 else ""
     raise TruncatedFileError(
         lay.path, None,
-        f"file ends inside frame {have + 1} of {d.n_frames} (C3D frame {d.first + have}): "
-        f"{have} complete; {lay.size} bytes, the declared frames need {need}",
+        f"truncated: the file ends at byte {lay.size}, inside frame {have + 1} of {d.n_frames} "
+        f"({have} complete{number}; the declared frames need {need} bytes)",
     )
 
 

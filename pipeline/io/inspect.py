@@ -44,11 +44,16 @@ class TopicSummary:
 
 @dataclass(frozen=True)
 class MarkerSummary:
-    """Occlusion of one marker: NaN fraction and the longest NaN run (frames)."""
+    """Occlusion of one marker: NaN fraction and the longest NaN run (frames).
+
+    ``original_label`` is the label the source (C3D) gave a marker renamed at ingest
+    (``""`` for an empty one), None if the marker kept its label.
+    """
 
     label: str
     occluded_fraction: float
     longest_gap_frames: int
+    original_label: str | None = None
 
 
 @dataclass(frozen=True)
@@ -126,8 +131,10 @@ def inspect_file(path: str | os.PathLike[str]) -> InspectReport:
     nan = np.isnan(mk.positions).any(axis=2)
     frac = nan.mean(axis=0) if mk.n_frames else np.zeros(len(mk.labels))
     runs = _longest_run(nan)
+    orig = mk.original_labels
     markers = tuple(
-        MarkerSummary(lab, float(frac[j]), int(runs[j])) for j, lab in enumerate(mk.labels)
+        MarkerSummary(lab, float(frac[j]), int(runs[j]), orig.get(lab))
+        for j, lab in enumerate(mk.labels)
     )
     steps = np.diff(mk.frame)
     dropped = int(np.sum(steps[steps > 1] - 1)) if steps.size else 0
@@ -164,9 +171,15 @@ def format_report(report: InspectReport) -> str:
             f"{_fmt(t.nominal_rate_hz, '8.2f')} {_fmt(t.duration_s, '10.3f')}"
         )
     lines.append(f"markers: {len(report.markers)}, dropped frames (from frame numbers): {report.dropped_frames}")
-    lines.append(f"  {'label':24s} {'occluded %':>10s} {'longest gap (frames)':>21s}")
+    renamed = [m for m in report.markers if m.original_label is not None]
+    if renamed:
+        lines.append(f"  {len(renamed)} renamed at ingest (empty or repeated source labels): "
+                     "'source label' shows the label the file gave them")
+    head = f"  {'label':24s} {'occluded %':>10s} {'longest gap (frames)':>21s}"
+    lines.append(head + ("  source label" if renamed else ""))
     for m in report.markers:
-        lines.append(f"  {m.label:24s} {100 * m.occluded_fraction:10.1f} {m.longest_gap_frames:21d}")
+        src = "" if m.original_label is None else f"  {m.original_label!r}"
+        lines.append(f"  {m.label:24s} {100 * m.occluded_fraction:10.1f} {m.longest_gap_frames:21d}{src}")
     md = report.metadata
     lines.append("metadata (trial):")
     for key in ("participant", "session", "trial", "sprint", "side", "marker_rate_hz", "wheel_rate_hz",
