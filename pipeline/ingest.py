@@ -21,6 +21,13 @@ token), session ``"1"``, sprint 1, side from the mapping or ``"right"``, the int
 distance from ``[participant]`` or 0.38 m. Identifiers are validated (no path separators,
 ``..``, NUL or control characters): :class:`~pipeline.errors.UnsafeNameError`.
 
+C3D labels: every C3D marker is stored under a unique name. Points with an empty label are
+named ``point_NNN`` (their 1-based number) and repeated labels ``<label>_2``, ``_3``... (the
+rule is in :mod:`pipeline.io.c3d`); each such point is listed in the notes (the first
+:data:`MAX_RENAMED_NOTES`), in :attr:`IngestResult.renamed` and, with its original label, in
+the MCAP's ``/markers`` channel metadata ``original_labels``. A mapping names them by their
+new names; a mapping label that the C3D repeats names its first point (noted).
+
 Static calibration: for each mapping cluster, the frames of the static trial where all its
 markers and the landmarks it carries (by their own labels) are seen give, through
 :func:`pipeline.kinematics.rigid.reference_from_frames`, the markers' ``reference`` and the
@@ -343,7 +350,9 @@ def ingest_trial(
     UnsafeNameError
         An identifier cannot be a file-name component.
     InputError
-        Unreadable inputs (subclasses name the file, channel and problem).
+        Unreadable inputs (subclasses name the file, channel and problem): e.g. a truncated
+        or corrupt C3D (TruncatedFileError naming the frame or parameter, CorruptFileError),
+        one without points (DataQualityError). Nothing is written then.
     """
     c3d = Path(c3d)
     out = Path(out)

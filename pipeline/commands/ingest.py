@@ -10,8 +10,10 @@ Batch::
 
     ttpipe ingest --manifest trials.csv --out-dir DIR
 
-Prints each file written and what was defaulted; exit code 0 if every trial was written,
-1 if a manifest row failed (the others are still written), 2 on a usage or input error.
+Prints each file written and, as notes, what was defaulted and which C3D points were renamed
+(empty labels -> ``point_NNN``, repeated ones -> ``<label>_2``...). Exit code 0 if every trial
+was written, 1 if a manifest row failed (the others are still written), 2 on a usage or input
+error (e.g. a truncated C3D: the message names the file and the frame or parameter).
 """
 
 from __future__ import annotations

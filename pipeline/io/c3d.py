@@ -319,6 +319,10 @@ def _ezc3d_hazards(lay: _Layout) -> list[str]:
                 key = f"ANALOG:{name}{k}"
             if n < used:
                 out.append(f"ANALOG:{name} has {n} values for {int(used)} channels")
+        scale = lay.value("POINT:SCALE")
+        if scale is not None and (scale < 0) != (lay.header["scale"] < 0):
+            # ezc3d takes the analog storage from the header, the point storage from here
+            out.append("the header and POINT:SCALE disagree on float/integer storage")
     return out
 
 
