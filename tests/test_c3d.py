@@ -431,6 +431,24 @@ def test_padding_labels_past_point_used_are_ignored(tmp_path, proc):
     np.testing.assert_array_equal(rec.markers.positions, pos * 1e-3)
 
 
+def test_points_beyond_the_labels_listed_are_named(tmp_path):
+    """POINT:LABELS shorter than POINT:USED: the unnamed points get point_NNN."""
+    pos = np.arange(3 * 3 * 3, dtype=float).reshape(3, 3, 3) + 1
+    w = c3d.Writer(point_rate=100.0, point_scale=-1.0)
+    w.set_point_labels(["A"])
+    w.add_frames([(np.c_[p, np.zeros((3, 2))].astype(np.float32), np.zeros((0, 0))) for p in pos])
+    f = tmp_path / "short.c3d"
+    with f.open("wb") as fh, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        w.write(fh)
+    rec = read_c3d_recording(f)
+    assert rec.markers.labels == ("A", "point_002", "point_003")
+    assert [r.describe() for r in rec.renamed] == [
+        "point 2: not named by POINT:LABELS, named 'point_002'",
+        "point 3: not named by POINT:LABELS, named 'point_003'"]
+    np.testing.assert_array_equal(rec.markers.positions, pos * 1e-3)
+
+
 def test_long_descriptions_go_to_the_c3d_package(tmp_path):
     """A description of >= 128 characters is valid but ezc3d reads its length as a signed
     byte (and crashes); the c3d package decodes such files."""

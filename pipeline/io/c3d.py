@@ -13,9 +13,13 @@ Reading in three steps
 3. **Numbers** (a library): **ezc3d** decodes the point data of Intel and DEC files (C++;
    0.05 s for the 3678-frame, 26-marker basketball sprint against 0.07 s for the pure Python
    ``c3d`` package's per-frame generator); the ``c3d`` package decodes SGI/MIPS (big-endian)
-   files, which ezc3d 1.7 rejects, and any file ezc3d fails on or reads fewer frames of than
-   declared (e.g. more than 65535 frames: ``POINT:LONG_FRAMES``, ``TRIAL:ACTUAL_END_FIELD``).
-   Every declared frame must come out, or the file is refused.
+   files, which ezc3d 1.7 rejects, files ezc3d would misread or index past (the layout lists
+   why: lengths it reads as signed bytes, empty parameters it reads ``[0]`` of, too few
+   ``ANALOG:SCALE``/``OFFSET`` values), and any file ezc3d fails on or decodes a different
+   number of frames of. Every declared frame must come out, or the file is refused. Past
+   65535 frames the 16-bit counts are full: ``POINT:LONG_FRAMES`` or
+   ``TRIAL:ACTUAL_END_FIELD`` give the count, else the file size does (zero-byte frames at
+   the end are block padding).
 
 Labels
 ------
@@ -236,16 +240,12 @@ class _Layout:
 
 
 def _text(raw: bytes) -> str:
-    s = raw.decode("utf-8") if _is_utf8(raw) else raw.decode("latin-1")
-    return s.strip(" \x00\t\r\n")
-
-
-def _is_utf8(raw: bytes) -> bool:
+    """A C3D string: UTF-8 if it decodes (ASCII does), else Latin-1; spaces and NULs stripped."""
     try:
-        raw.decode("utf-8")
+        s = raw.decode("utf-8")
     except UnicodeDecodeError:
-        return False
-    return True
+        s = raw.decode("latin-1")
+    return s.strip(" \x00\t\r\n")
 
 
 def _floats(raw: bytes, processor: str) -> np.ndarray:
@@ -473,12 +473,9 @@ def _declared(lay: _Layout) -> _Declared:
                                    "not a whole number of analog samples per frame")
     analog = tuple(_analog_labels(lay, analog_used))
 
-    start_field = lay.values("TRIAL:ACTUAL_START_FIELD", unsigned=True)
+    start_field = _two_words(lay, "TRIAL:ACTUAL_START_FIELD")
     raw_first = int(h["first"])
-    if start_field is not None and start_field.size >= 2 and start_field[0] + start_field[1] > 0:
-        first = int(start_field[0]) + 65536 * int(start_field[1])
-    else:
-        first = max(raw_first, 1)
+    first = start_field if start_field else max(raw_first, 1)
     n_header = int(h["last"]) - raw_first + 1 if raw_first else int(h["last"]) + 1
     frames = _count(lay, "POINT:FRAMES", 0)
     n_frames = frames or max(n_header, 0)  # ezc3d's rule: POINT:FRAMES unless it is 0
@@ -487,9 +484,9 @@ def _declared(lay: _Layout) -> _Declared:
         longer = [n_frames]
         if "POINT:LONG_FRAMES" in lay.params:
             longer.append(_count(lay, "POINT:LONG_FRAMES", 0))
-        end_field = lay.values("TRIAL:ACTUAL_END_FIELD", unsigned=True)
-        if end_field is not None and end_field.size >= 2:
-            longer.append(int(end_field[0]) + 65536 * int(end_field[1]) - first + 1)
+        end_field = _two_words(lay, "TRIAL:ACTUAL_END_FIELD")
+        if end_field is not None:
+            longer.append(end_field - first + 1)
         n_frames, saturated = max(longer), len(longer) == 1
     if (first + n_frames) * 1e9 / rate >= 2**63:
         raise DataQualityError(path, "POINT:RATE", f"frame times overflow int64 ns (first frame "
@@ -501,12 +498,22 @@ def _declared(lay: _Layout) -> _Declared:
         raise CorruptFileError(path, "header data start", f"block {ds} lies inside the header or "
                                f"the parameter section (which ends at byte {lay.params_end})")
     ds_param = lay.value("POINT:DATA_START", unsigned=True)
-    if ds_param is not None and int(ds_param) != ds:
-        notes.append(f"POINT:DATA_START {int(ds_param)} differs from the header's {ds}: the header's used")
+    if ds_param is not None and ds_param != ds:
+        notes.append(f"POINT:DATA_START {ds_param:g} differs from the header's {ds}: the header's used")
     word = 4 if scale < 0 else 2
     frame_bytes = (4 * used + analog_used * per_frame) * word
     return _Declared(used, scale, rate, first, n_frames, frame_bytes, data_offset, units,
                      analog, float(analog_rate), tuple(notes), saturated)
+
+
+def _two_words(lay: _Layout, key: str) -> int | None:
+    """A frame number stored as two 16-bit words, low first (TRIAL:ACTUAL_*_FIELD)."""
+    v = lay.values(key, unsigned=True)
+    if v is None or v.size < 2 or not np.all(np.isfinite(v[:2])):
+        return None
+    if not (0 <= v[0] < 65536 and 0 <= v[1] < 65536) or v[0] + v[1] == 0:
+        return None
+    return int(v[0]) + 65536 * int(v[1])
 
 
 def _no_points(lay: _Layout) -> None:
