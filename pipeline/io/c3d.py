@@ -199,6 +199,7 @@ class _Layout:
     params_end: int  # byte offset just past the last parameter record
     #: why ezc3d must not read this file (it reads some bytes as signed and can crash), or ""
     ezc3d_unsafe: str = ""
+    notes: tuple[str, ...] = ()
 
     def values(self, key: str, *, unsigned: bool = False) -> np.ndarray | None:
         """Numeric values of a byte, int16 or float parameter (float64), None if absent."""
@@ -291,8 +292,8 @@ def _scan(path: Path) -> _Layout:
         "points": words[0], "analog_samples": words[1], "first": words[2], "last": words[3],
         "data_start": words[7], "analog_per_frame": words[8], "scale": f[0], "rate": f[1],
     }
-    params, end, unsafe = _walk(path, sect, start, size, e)
-    lay = _Layout(path, size, processor, header, params, end)
+    params, end, unsafe, notes = _walk(path, sect, start, size, e)
+    lay = _Layout(path, size, processor, header, params, end, notes=tuple(notes))
     return replace(lay, ezc3d_unsafe="; ".join(unsafe + _ezc3d_hazards(lay)))
 
 
@@ -328,8 +329,8 @@ def _ezc3d_hazards(lay: _Layout) -> list[str]:
 
 def _walk(
     path: Path, sect: bytes, start: int, size: int, e: str
-) -> tuple[dict[str, _Param], int, list[str]]:
-    """Parameters by "GROUP:NAME", the byte after the last record, and what ezc3d misreads.
+) -> tuple[dict[str, _Param], int, list[str], list[str]]:
+    """Parameters by "GROUP:NAME", the byte after the last record, what ezc3d misreads, notes.
 
     ``sect`` holds the file from the parameter section (byte ``start``) on; ``e`` is the
     byte order of the processor's 16-bit words.
@@ -406,15 +407,16 @@ def _walk(
             break
         i = j + off
     params: dict[str, _Param] = {}
+    notes: list[str] = []
     for gid, name, param, at in members:
         if gid not in groups:
             raise CorruptFileError(path, f"group {gid}:{name}", f"record at byte {at}: the file "
                                    f"defines no group {gid}")
         key = f"{groups[gid]}:{name}"
         if key in params:
-            raise CorruptFileError(path, key, f"defined twice (again at byte {at})")
+            notes.append(f"{key} is defined twice: the second (byte {at}) is used, as ezc3d does")
         params[key] = param
-    return params, start + i, unsafe
+    return params, start + i, unsafe, notes
 
 
 # -- what the layout declares ---------------------------------------------------------------
@@ -746,7 +748,7 @@ def read_c3d_recording(path: str | os.PathLike[str]) -> C3dRecording:
         raise DataQualityError(path, "POINT:FRAMES", "no frames")
     d = _count_saturated(lay, d)
     _check_extent(lay, d)
-    notes = list(d.notes)
+    notes = [*lay.notes, *d.notes]
     found = lay.string_list("POINT", "LABELS")
     names, renamed = unique_labels(found, d.used, lay.string_list("POINT", "DESCRIPTIONS"))
     if len(found) > d.used:
