@@ -1,23 +1,22 @@
-"""Content-addressed cache of stage results (Arrow IPC files, LZ4-compressed; never pickle).
+"""Content-addressed cache of stage results (Arrow IPC payloads; never pickle).
 
 A stage's key is the SHA-256 of its name, its version, its canonical parameters and the keys of
 its inputs (for ``load``: the MCAP file's content digest). Same inputs and parameters, same
-key: the stored table is reused. Entries are written atomically (temp file + rename) and carry a
-sidecar with their length and SHA-256; an entry whose bytes do not match its sidecar (damaged
-or tampered with) is discarded and recomputed.
+key: the stored table is reused. An entry is one file, written atomically (temp file +
+rename): a header, the SHA-256 of the key and the payload, then the payload, an Arrow IPC
+file (the Feather V2 format), LZ4-compressed or not as its stage asks. An entry whose
+payload does not match its digest (damaged, truncated, tampered with, or another entry's
+file copied over it: the key is part of the digest) is discarded and recomputed.
 
 Layout::
 
-    CACHE/<stage>/<key[:2]>/<key>.arrow
-    CACHE/<stage>/<key[:2]>/<key>.json      {"size": ..., "sha256": ..., "stage": ..., "format": ...}
-
-Entries are Arrow IPC files (the Feather V2 format: ``pyarrow.ipc.open_file``,
-``pyarrow.feather.read_table``, DuckDB's arrow extension read them) with LZ4-compressed buffers:
-writing one is little more than a copy and reading it back is zero-copy apart from the LZ4,
-several times cheaper than Parquet for these intermediate, read-once tables (measured in
-``benchmarks/README.md``). Entries of earlier versions (``<key>.parquet``) are never read; ``gc``
-removes them.
+    CACHE/<stage>/<key[:2]>/<key>.entry     b"ttpipe-cache 1\n" + sha256(key + payload) + payload
     CACHE/digests.json                      input-file digests by (path, size, mtime, inode)
+
+``payload_of(path)`` returns the payload of an entry file, which any Arrow reader opens
+(``pyarrow.ipc.open_file``). Entries of earlier versions (``<key>.arrow`` with a ``.json``
+sidecar, ``<key>.parquet``) are never read; ``gc`` removes them. One file per entry, not a
+data file and a sidecar: a put is one create and one rename, a get one open.
 
 Examples
 --------
@@ -43,16 +42,21 @@ import pyarrow as pa
 import pyarrow.ipc as ipc
 
 from pipeline.errors import CacheError
-from pipeline.io.tables import atomic_write_bytes
+from pipeline.io.tables import atomic_file, atomic_write_bytes
 
-__all__ = ["Cache", "CacheStats", "DigestMemo", "canonical", "file_digest", "stage_key"]
+__all__ = ["Cache", "CacheStats", "DigestMemo", "canonical", "file_digest", "payload_of", "stage_key"]
 
 _CHUNK = 1 << 20
-#: Data file suffix and format of an entry; the format is recorded in its sidecar.
-ENTRY_SUFFIX = ".arrow"
-ENTRY_FORMAT = "arrow-ipc-lz4"
-_LEGACY_SUFFIXES = (".parquet",)
-_IPC_OPTIONS = ipc.IpcWriteOptions(compression="lz4")
+#: File suffix of an entry and the header that starts it (then 32 bytes of SHA-256).
+ENTRY_SUFFIX = ".entry"
+MAGIC = b"ttpipe-cache 1\n"
+_HEAD = len(MAGIC) + 32
+_LEGACY_SUFFIXES = (".arrow", ".json", ".parquet")
+# on the calling thread: a task computes on one thread, and Arrow's pool only adds hand-offs
+# (reading a small entry was 4-25x slower with use_threads, measured)
+_IPC_LZ4 = ipc.IpcWriteOptions(compression="lz4", use_threads=False)
+_IPC_PLAIN = ipc.IpcWriteOptions(use_threads=False)
+_IPC_READ = ipc.IpcReadOptions(use_threads=False)
 
 
 def canonical(value: Any) -> Any:
@@ -110,10 +114,13 @@ class DigestMemo:
 
     @staticmethod
     def signature(file: str | os.PathLike[str]) -> tuple[str, list[int]]:
-        """(absolute path, [size, mtime_ns, inode]) of ``file`` (raises OSError)."""
-        p = Path(file).resolve()
-        st = p.stat()
-        return str(p), [st.st_size, st.st_mtime_ns, st.st_ino]
+        """(absolute path, [size, mtime_ns, inode]) of ``file`` (raises OSError); an absolute
+        path is taken as it is (the runner's inputs are resolved already)."""
+        p = os.fspath(file)
+        if not os.path.isabs(p):
+            p = str(Path(p).resolve())
+        st = os.stat(p)
+        return p, [st.st_size, st.st_mtime_ns, st.st_ino]
 
     def unknown(self, files: Iterable[str | os.PathLike[str]]) -> list[tuple[str, str, list[int]]]:
         """(file, absolute path, signature) of the files whose digest is not remembered for
@@ -171,109 +178,130 @@ class CacheStats:
         return sum(self.bytes.values())
 
 
+def _digest(key: str, payload: Any) -> bytes:
+    """SHA-256 of an entry: its key, then its payload (an entry is valid only at its address)."""
+    h = hashlib.sha256(key.encode())
+    h.update(payload)
+    return h.digest()
+
+
+def payload_of(path: str | os.PathLike[str]) -> pa.Buffer:
+    """The Arrow IPC payload of an entry file (not verified; :meth:`Cache.get` verifies)."""
+    blob = Path(path).read_bytes()
+    if blob[: len(MAGIC)] != MAGIC:
+        raise CacheError(f"{path}: not a ttpipe cache entry")
+    return pa.py_buffer(blob)[_HEAD:]
+
+
 class Cache:
     """A folder of verified Arrow IPC entries addressed by stage and key."""
 
     def __init__(self, root: str | os.PathLike[str]) -> None:
         self.root = Path(root)
+        self._folders: set[Path] = set()  # made already (one mkdir per folder, not per put)
 
-    def _paths(self, stage: str, key: str) -> tuple[Path, Path]:
+    def path(self, stage: str, key: str) -> Path:
+        """The file of entry (stage, key)."""
         if not key.isalnum() or not stage.replace("_", "").isalnum():
             raise CacheError(f"invalid cache address {stage}/{key}")
-        d = self.root / stage / key[:2]
-        return d / f"{key}{ENTRY_SUFFIX}", d / f"{key}.json"
+        return self.root / stage / key[:2] / f"{key}{ENTRY_SUFFIX}"
 
     def has(self, stage: str, key: str) -> bool:
-        data, side = self._paths(stage, key)
-        return data.is_file() and side.is_file()
+        return self.path(stage, key).is_file()
 
     def get(self, stage: str, key: str) -> pa.Table | None:
         """The stored table, or None if absent or damaged (a damaged entry is removed)."""
-        data, side = self._paths(stage, key)
+        path = self.path(stage, key)
         try:
-            meta = json.loads(side.read_text(encoding="utf-8"))
-            blob = data.read_bytes()
-        except (OSError, ValueError):
+            blob = path.read_bytes()
+        except OSError:
             return None
-        if (
-            not isinstance(meta, dict)
-            or meta.get("format") != ENTRY_FORMAT
-            or meta.get("size") != len(blob)
-            or meta.get("sha256") != hashlib.sha256(blob).hexdigest()
-        ):
+        buf = pa.py_buffer(blob)
+        if blob[: len(MAGIC)] != MAGIC or _digest(key, buf[_HEAD:]) != blob[len(MAGIC) : _HEAD]:
             self.discard(stage, key)
             return None
         try:
-            table = ipc.open_file(pa.py_buffer(blob)).read_all()
+            table = ipc.open_file(buf[_HEAD:], options=_IPC_READ).read_all()
         except (OSError, pa.ArrowException):
             self.discard(stage, key)
             return None
         try:
-            os.utime(side)  # last use, for gc
+            os.utime(path)  # last use, for gc
         except OSError:
             pass
         return table
 
-    def put(self, stage: str, key: str, table: pa.Table) -> None:
-        """Store ``table`` under (stage, key): the data file first, then its sidecar."""
-        data, side = self._paths(stage, key)
+    def put(self, stage: str, key: str, table: pa.Table, compress: bool = True) -> int:
+        """Store ``table`` under (stage, key) (LZ4 buffers if ``compress``); returns the
+        entry's size in bytes."""
+        path = self.path(stage, key)
         sink = pa.BufferOutputStream()
-        with ipc.new_file(sink, table.schema, options=_IPC_OPTIONS) as writer:
+        with ipc.new_file(sink, table.schema, options=_IPC_LZ4 if compress else _IPC_PLAIN) as writer:
             writer.write_table(table)
-        blob = sink.getvalue()
+        payload = sink.getvalue()
+        folder = path.parent
+        if folder not in self._folders:
+            folder.mkdir(parents=True, exist_ok=True)
+            self._folders.add(folder)
         # no fsync: a torn entry fails its digest check and is recomputed
-        atomic_write_bytes(data, blob, durable=False)
-        meta = {
-            "size": blob.size,
-            "sha256": hashlib.sha256(blob).hexdigest(),
-            "stage": stage,
-            "format": ENTRY_FORMAT,
-        }
-        atomic_write_bytes(side, json.dumps(meta, sort_keys=True).encode(), durable=False)
+        with atomic_file(path, durable=False, make_parents=False) as fh:
+            fh.write(MAGIC)
+            fh.write(_digest(key, payload))
+            fh.write(payload)
+        return _HEAD + payload.size
 
     def discard(self, stage: str, key: str) -> None:
-        data, side = self._paths(stage, key)
-        for p in (data, side, *(data.with_suffix(s) for s in _LEGACY_SUFFIXES)):
+        path = self.path(stage, key)
+        for p in (path, *(path.with_suffix(s) for s in _LEGACY_SUFFIXES)):
             p.unlink(missing_ok=True)
 
     def entries(self) -> Iterable[tuple[str, str, Path]]:
-        """(stage, key, sidecar path) of every entry."""
+        """(stage, key, file) of every entry, and of every file of an earlier format."""
         if not self.root.is_dir():
             return
         for stage_dir in sorted(p for p in self.root.iterdir() if p.is_dir()):
-            for side in sorted(stage_dir.glob("*/*.json")):
-                yield stage_dir.name, side.stem, side
+            found: dict[str, Path] = {}
+            for f in sorted(stage_dir.glob("*/*")):
+                if f.name.startswith(".") or f.suffix not in (ENTRY_SUFFIX, *_LEGACY_SUFFIXES):
+                    continue
+                if f.stem not in found or f.suffix == ENTRY_SUFFIX:
+                    found[f.stem] = f
+            for key, f in sorted(found.items()):
+                yield stage_dir.name, key, f
 
     def stats(self) -> CacheStats:
         entries: dict[str, int] = {}
         sizes: dict[str, int] = {}
-        for stage, _key, side in self.entries():
-            data = side.with_suffix(ENTRY_SUFFIX)
-            if not data.is_file():
-                data = next((d for s in _LEGACY_SUFFIXES if (d := side.with_suffix(s)).is_file()), data)
+        for stage, _key, f in self.entries():
             entries[stage] = entries.get(stage, 0) + 1
-            try:
-                sizes[stage] = sizes.get(stage, 0) + data.stat().st_size + side.stat().st_size
-            except OSError:
-                pass
+            for p in (f.with_suffix(ENTRY_SUFFIX), *(f.with_suffix(s) for s in _LEGACY_SUFFIXES)):
+                try:
+                    sizes[stage] = sizes.get(stage, 0) + p.stat().st_size
+                except OSError:
+                    pass
         return CacheStats(entries, sizes)
 
     def gc(self, live: set[str], keep_days: float = 0.0, now: float | None = None) -> int:
-        """Remove entries whose key is not in ``live`` and unused for ``keep_days``.
+        """Remove entries whose key is not in ``live`` and unused for ``keep_days``, and
+        entries of an earlier format (never read) of the same age.
 
         Returns the number of entries removed. Orphan temp files are removed too.
         """
         now = time.time() if now is None else now
         removed = 0
-        for stage, key, side in list(self.entries()):
-            if key in live:
+        for _stage, key, f in list(self.entries()):
+            if key in live and f.suffix == ENTRY_SUFFIX:
                 continue
             try:
-                age_days = (now - side.stat().st_mtime) / 86400.0
+                age_days = (now - f.stat().st_mtime) / 86400.0
             except OSError:
                 continue
             if age_days >= keep_days:
-                self.discard(stage, key)
+                if f.suffix == ENTRY_SUFFIX:
+                    f.unlink(missing_ok=True)
+                else:
+                    for s in _LEGACY_SUFFIXES:
+                        f.with_suffix(s).unlink(missing_ok=True)
                 removed += 1
         if self.root.is_dir():
             for tmp in self.root.glob("*/*/.*.tmp"):

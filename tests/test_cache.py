@@ -1,4 +1,4 @@
-"""The content-addressed stage cache: keys, verified entries, tampering, gc, digest memo."""
+"""The content-addressed stage cache: keys, verified one-file entries, tampering, gc, digest memo."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import time
 
 import pyarrow as pa
 
-from pipeline.cache import Cache, DigestMemo, file_digest, stage_key
+from pipeline.cache import Cache, DigestMemo, file_digest, payload_of, stage_key
 
 
 def _table(n: int = 5) -> pa.Table:
@@ -38,7 +38,7 @@ def test_tampered_entry_is_detected_and_removed(tmp_path):
     cache = Cache(tmp_path)
     key = "c" * 64
     cache.put("angles", key, _table())
-    data = next(tmp_path.glob("angles/*/*.arrow"))
+    data = next(tmp_path.glob("angles/*/*.entry"))
     blob = bytearray(data.read_bytes())
     blob[len(blob) // 2] ^= 0xFF
     data.write_bytes(bytes(blob))
@@ -50,9 +50,25 @@ def test_truncated_entry_is_detected(tmp_path):
     cache = Cache(tmp_path)
     key = "d" * 64
     cache.put("angles", key, _table())
-    data = next(tmp_path.glob("angles/*/*.arrow"))
+    data = next(tmp_path.glob("angles/*/*.entry"))
     data.write_bytes(data.read_bytes()[:-10])
     assert cache.get("angles", key) is None
+
+
+def test_an_entry_copied_to_another_key_is_detected(tmp_path):
+    # the digest covers the key: another entry's (valid) file is not valid at this address
+    cache = Cache(tmp_path)
+    a, b = "a" * 64, "b" * 64
+    cache.put("sync", a, _table(3))
+    cache.put("sync", b, _table(5))
+    cache.path("sync", b).write_bytes(cache.path("sync", a).read_bytes())
+    assert cache.get("sync", b) is None and cache.get("sync", a).num_rows == 3
+
+
+def test_one_file_per_entry(tmp_path):
+    cache = Cache(tmp_path)
+    cache.put("frames", "e" * 64, _table())
+    assert [p.name for p in tmp_path.rglob("*") if p.is_file()] == ["e" * 64 + ".entry"]
 
 
 def test_gc_keeps_live_and_recent_entries(tmp_path):
@@ -60,9 +76,9 @@ def test_gc_keeps_live_and_recent_entries(tmp_path):
     for k in ("1" * 64, "2" * 64, "3" * 64):
         cache.put("frames", k, _table())
     old = time.time() - 30 * 86400
-    for side in tmp_path.glob("frames/*/*.json"):
-        if side.stem != "3" * 64:
-            os.utime(side, (old, old))
+    for entry in tmp_path.glob("frames/*/*.entry"):
+        if entry.stem != "3" * 64:
+            os.utime(entry, (old, old))
     removed = cache.gc({"1" * 64}, keep_days=7)
     assert removed == 1  # "2…" is dead and old; "1…" live; "3…" recent
     assert cache.has("frames", "1" * 64) and cache.has("frames", "3" * 64)
@@ -82,25 +98,32 @@ def test_digest_memo_trusts_stat_and_notices_changes(tmp_path):
     assert again.digest(f) == file_digest(f) != d1
 
 
-def test_entries_are_arrow_ipc_readable_by_pyarrow(tmp_path):
-    # an entry is a plain Arrow IPC (Feather V2) file: any Arrow reader opens it
-    import pyarrow.feather as feather
+def test_entry_payloads_are_arrow_ipc_readable_by_pyarrow(tmp_path):
+    # after its header, an entry is a plain Arrow IPC (Feather V2) file: any Arrow reader opens it
+    import pyarrow.ipc as ipc
 
     cache = Cache(tmp_path)
-    cache.put("sync", "e" * 64, _table())
-    data = next(tmp_path.glob("sync/*/*.arrow"))
-    assert feather.read_table(data).equals(_table())
+    for compress in (True, False):
+        cache.put("sync", "e" * 64, _table(), compress=compress)
+        data = next(tmp_path.glob("sync/*/*.entry"))
+        assert ipc.open_file(payload_of(data)).read_all().equals(_table())
 
 
-def test_legacy_parquet_entry_is_a_miss_and_gc_removes_it(tmp_path):
+def test_legacy_entries_are_misses_and_gc_removes_them(tmp_path):
+    import pyarrow.feather as feather
     import pyarrow.parquet as pq
 
     cache = Cache(tmp_path)
-    key = "f" * 64
+    key, ipc_key = "f" * 64, "9" * 64
     folder = tmp_path / "frames" / key[:2]
     folder.mkdir(parents=True)
     pq.write_table(_table(), folder / f"{key}.parquet")
     (folder / f"{key}.json").write_text('{"size": 1, "sha256": "x", "stage": "frames"}')
-    assert cache.get("frames", key) is None  # an older format is never read
-    assert cache.gc(set(), keep_days=0) == 1
-    assert not any(folder.iterdir())
+    other = tmp_path / "frames" / ipc_key[:2]
+    other.mkdir()
+    feather.write_feather(_table(), other / f"{ipc_key}.arrow")  # the previous format: .arrow + .json
+    (other / f"{ipc_key}.json").write_text('{"format": "arrow-ipc-lz4"}')
+    assert cache.get("frames", key) is None and cache.get("frames", ipc_key) is None  # never read
+    assert cache.stats().entries == {"frames": 2}
+    assert cache.gc({ipc_key}, keep_days=0) == 2  # live keys do not keep an older format
+    assert not any(folder.iterdir()) and not any(other.iterdir())

@@ -74,7 +74,7 @@ from pipeline.io.proto import (
 )
 from pipeline.io.trial import SIDES, MarkerStream, Trial, TrialInfo, WheelStream
 
-__all__ = ["MARKER_TOPIC", "WHEEL_TOPICS", "McapLayout", "read_layout", "read_trial"]
+__all__ = ["MARKER_TOPIC", "WHEEL_TOPICS", "McapLayout", "read_info", "read_layout", "read_trial"]
 
 MARKER_TOPIC = "/markers"
 WHEEL_TOPICS = {f"/smartwheel/{side}": side for side in SIDES}
@@ -612,6 +612,42 @@ def read_trial(path: str | os.PathLike[str], *, strict: bool = False) -> Trial:
             raise
         except MemoryError:
             raise CorruptFileError(file, None, "a length field asks for more memory than available") from None
+        except Exception as exc:  # last line of defence: nothing but TtpipeError escapes
+            raise CorruptFileError(file, None, f"unreadable ({type(exc).__name__}: {exc})") from None
+        finally:
+            _close_map(mm)
+
+
+def read_info(path: str | os.PathLike[str]) -> TrialInfo:
+    """The ``trial`` metadata record of an MCAP recording, without decoding its messages.
+
+    Only the container is read (footer, summary, or a scan of the record headers when there
+    is no usable summary): a runner learns a new file's participant and ids before it
+    schedules the file's work. Raises the errors :func:`read_trial` would raise for a file
+    that is not a readable MCAP or has no ``trial`` record; what is wrong with the messages
+    (channels, chunks) only :func:`read_trial` finds.
+    """
+    path = Path(path)
+    file = str(path)
+    with _open(path, file) as f:
+        try:
+            size = os.fstat(f.fileno()).st_size
+        except OSError as exc:
+            raise InputError(file, None, f"cannot stat ({exc})") from None
+        if size == 0:
+            raise NotMcapError(file, "empty file (0 bytes), not an MCAP file")
+        try:
+            mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        except (OSError, ValueError) as exc:
+            raise InputError(file, None, f"cannot map ({exc})") from None
+        try:
+            lay = read_layout(mm, file)
+            if "trial" not in lay.metadata:
+                cls = TruncatedFileError if lay.truncated else MetadataError
+                raise cls(file, "trial", "no metadata record named 'trial'")
+            return TrialInfo.from_record(lay.metadata["trial"], file)
+        except TtpipeError:
+            raise
         except Exception as exc:  # last line of defence: nothing but TtpipeError escapes
             raise CorruptFileError(file, None, f"unreadable ({type(exc).__name__}: {exc})") from None
         finally:

@@ -26,9 +26,8 @@ import contextlib
 import json
 import os
 import re
-import tempfile
 import unicodedata
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from functools import cache
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -44,8 +43,11 @@ __all__ = [
     "TableSchemaError",
     "atomic_file",
     "atomic_write_bytes",
+    "ParquetStream",
     "atomic_write_table",
     "dictionary_column",
+    "float64_array",
+    "string_array",
     "sync_filesystem",
     "parquet_options",
     "conform",
@@ -199,21 +201,22 @@ def safe_component(value: str, what: str = "id", file: str = "<metadata>") -> st
     return s
 
 
-def _umask_mode() -> int:
-    """File mode a plain ``open()`` would give (mkstemp alone gives 0600)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
+#: ``O_BINARY`` where it exists (Windows), so that temp files are written byte for byte.
+_O_BINARY = getattr(os, "O_BINARY", 0)
 
 
 @contextlib.contextmanager
-def atomic_file(path: str | os.PathLike[str], durable: bool = True) -> Iterator[BinaryIO]:
+def atomic_file(
+    path: str | os.PathLike[str], durable: bool = True, make_parents: bool = True
+) -> Iterator[BinaryIO]:
     """A binary file handle whose content appears at ``path`` only when the block succeeds.
 
-    Writes go to a hidden temporary file in the same folder (mode as ``open`` would give,
-    not mkstemp's 0600), which is renamed over ``path`` at the end and removed on any error.
-    With ``durable`` the data are fsynced before the rename, so a power cut leaves either the
-    old or the new file, never a torn one.
+    Writes go to a hidden temporary file ``.<name>.<random>.tmp`` in the same folder, created
+    exclusively with the mode a plain ``open`` would give (0666 less the umask), renamed over
+    ``path`` at the end and removed on any error. With ``durable`` the data are fsynced before
+    the rename, so a power cut leaves either the old or the new file, never a torn one;
+    without it the caller makes a :func:`sync_filesystem` barrier before it relies on them.
+    ``make_parents=False`` skips creating the folder (the caller knows it exists).
 
     >>> import tempfile, pathlib
     >>> p = pathlib.Path(tempfile.mkdtemp()) / "x.bin"
@@ -223,69 +226,203 @@ def atomic_file(path: str | os.PathLike[str], durable: bool = True) -> Iterator[
     b'abc'
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    if make_parents:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | _O_BINARY
+    while True:
+        tmp = path.parent / f".{path.name}.{os.urandom(5).hex()}.tmp"
+        try:
+            fd = os.open(tmp, flags, 0o666)
+            break
+        except FileExistsError:  # pragma: no cover - 40 random bits
+            continue
     try:
         with os.fdopen(fd, "wb") as fh:
             yield fh
             fh.flush()
             if durable:
                 os.fsync(fh.fileno())
-        os.chmod(tmp, _umask_mode())
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
 
 
-def sync_filesystem(path: str | os.PathLike[str]) -> None:
-    """Flush every written file of the filesystem holding ``path`` to disk (a durability barrier).
+def _load_syncfs() -> Any:
+    """``syncfs(2)`` from the C library (Linux), or False where there is none."""
+    try:
+        import ctypes
 
-    ``syncfs(2)`` on Linux (that filesystem only); ``os.sync()`` elsewhere. One barrier costs
-    about what one ``fsync`` does, instead of one per file.
-    """
-    global _SYNCFS
-    if _SYNCFS is None:
-        try:
-            import ctypes
-
-            libc = ctypes.CDLL(None, use_errno=True)
-            _SYNCFS = libc.syncfs if hasattr(libc, "syncfs") else False
-        except (OSError, AttributeError):
-            _SYNCFS = False
-    if _SYNCFS:
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            if _SYNCFS(fd) == 0:
-                return
-        finally:
-            os.close(fd)
-    os.sync()
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.syncfs if hasattr(libc, "syncfs") else False
+    except (OSError, AttributeError, TypeError):
+        return False
 
 
 _SYNCFS: Any = None
 
 
+def sync_filesystem(path: str | os.PathLike[str], files: Iterable[str | os.PathLike[str]] = ()) -> str:
+    """A durability barrier: after it, ``files`` (written without fsync) are on disk.
+
+    Where the C library has ``syncfs(2)`` (Linux), one call flushes the filesystem holding
+    ``path``: about the cost of one ``fsync``, however many files were written. Elsewhere
+    (macOS, Windows, other Unixes) each of ``files`` is fsynced, then each folder holding
+    them where folders can be opened (POSIX), so that their renames are durable too. Returns
+    the method used (``"syncfs"`` or ``"fsync"``).
+    """
+    global _SYNCFS
+    if _SYNCFS is None:
+        _SYNCFS = _load_syncfs()
+    if _SYNCFS:
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            if _SYNCFS(fd) == 0:
+                return "syncfs"
+        finally:
+            os.close(fd)
+    folders: set[str] = set()
+    for f in files:
+        try:
+            fd = os.open(f, os.O_RDONLY | _O_BINARY)
+        except FileNotFoundError:  # removed since (a departed participant): nothing to keep
+            continue
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        folders.add(os.path.dirname(os.path.abspath(f)))
+    if os.name == "posix":
+        for d in sorted(folders):
+            fd = os.open(d, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            except OSError:  # some filesystems refuse fsync on a folder
+                pass
+            finally:
+                os.close(fd)
+    return "fsync"
+
+
 def atomic_write_bytes(
-    path: str | os.PathLike[str], data: bytes | memoryview | pa.Buffer, durable: bool = True
+    path: str | os.PathLike[str],
+    data: bytes | memoryview | pa.Buffer,
+    durable: bool = True,
+    make_parents: bool = True,
 ) -> None:
     """Write ``data`` to ``path`` atomically (see :func:`atomic_file`). Cache entries pass
     ``durable=False``: they are verified against their digest on every read."""
-    with atomic_file(path, durable) as fh:
+    with atomic_file(path, durable, make_parents) as fh:
         fh.write(data)
 
 
-def parquet_options(table: pa.Table, compression: str = "zstd") -> dict[str, Any]:
+def parquet_options(table: pa.Table | pa.Schema, compression: str = "zstd") -> dict[str, Any]:
     """Writer options: dictionary-encode only non-float columns (noisy float64 never repeats,
     and trying costs more than the compression), zstd at level 1 (fast, ~the size of level 3
     on measurement data)."""
     opts: dict[str, Any] = {
         "compression": compression,
-        "use_dictionary": [f.name for f in table.schema if not pa.types.is_floating(f.type)],
+        "use_dictionary": [f.name for f in (table if isinstance(table, pa.Schema) else table.schema)
+                           if not pa.types.is_floating(f.type)],
     }
     if compression == "zstd":
         opts["compression_level"] = 1
     return opts
+
+
+def _declared(schema: pa.Schema, metadata: Mapping[bytes, bytes] | None) -> pa.Schema:
+    """``schema`` with dictionary-encoded string columns declared as plain strings."""
+    return pa.schema(
+        [
+            f.with_type(pa.string())
+            if pa.types.is_dictionary(f.type) and pa.types.is_string(f.type.value_type)
+            else f
+            for f in schema
+        ],
+        metadata=metadata or None,
+    )
+
+
+class ParquetStream:
+    """One Parquet file written from a sequence of tables of one schema, atomically.
+
+    Tables are buffered into row groups of about ``row_group_rows`` rows (so that many short
+    trials make few row groups, and one long trial is not held twice); :meth:`close` writes
+    the file (renamed into place; fsynced first if ``durable``) and returns its size;
+    :meth:`abort` drops it. Dictionary-encoded string columns (an id repeated on every row)
+    are written as Parquet dictionary pages directly, without hashing every value, the
+    dictionaries of consecutive tables unified, and declared as plain ``string`` in the
+    file's Arrow schema, so every reader sees exactly the file a plain string column would
+    give. ``metadata`` entries are added to the file's key-value metadata (provenance).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        metadata: Mapping[str, str] | None = None,
+        compression: str = "zstd",
+        durable: bool = True,
+        row_group_rows: int = 1 << 17,
+    ) -> None:
+        self.path = Path(path)
+        self.metadata = dict(metadata or {})
+        self.compression = compression
+        self.durable = durable
+        self.row_group_rows = row_group_rows
+        self._sink = pa.BufferOutputStream()
+        self._writer: pq.ParquetWriter | None = None
+        self._schema: pa.Schema | None = None
+        self._pending: list[pa.Table] = []
+        self._pending_rows = 0
+
+    def write(self, table: pa.Table) -> None:
+        """Append the rows of ``table`` (its schema metadata is the file's, the first time)."""
+        if self._schema is None:
+            self._schema = table.schema
+        elif not table.schema.equals(self._schema, check_metadata=False):
+            raise TableSchemaError(self.path.parent.parent.name, f"{self.path}: tables of different schemas")
+        self._pending.append(table)
+        self._pending_rows += table.num_rows
+        if self._pending_rows >= self.row_group_rows:
+            self._flush()
+
+    def _flush(self) -> None:
+        assert self._schema is not None
+        schema = self._schema.remove_metadata()
+        if self._writer is None:
+            # the Arrow schema (ARROW:schema) and the key-value metadata are added at close,
+            # when the provenance is complete; pages are the dictionary columns' own
+            self._writer = pq.ParquetWriter(self._sink, schema, store_schema=False,
+                                            **parquet_options(schema, self.compression))
+        if self._pending:
+            tables = [t.replace_schema_metadata(None) for t in self._pending]
+            table = tables[0] if len(tables) == 1 else pa.concat_tables(tables).unify_dictionaries()
+            self._writer.write_table(table.combine_chunks(), row_group_size=max(table.num_rows, 1))
+        self._pending, self._pending_rows = [], 0
+
+    def close(self) -> int:
+        """Write the file into place; returns its size in bytes."""
+        if self._schema is None:
+            raise TableSchemaError(self.path.parent.name, f"{self.path}: nothing to write (no table given)")
+        self._flush()
+        assert self._writer is not None
+        merged = dict(self._schema.metadata or {})
+        merged.update({k.encode(): v.encode() for k, v in self.metadata.items()})
+        # readers restore types from the declared schema (plain strings), exactly as pyarrow
+        # stores it for a table of plain string columns with this metadata
+        kv = {k.decode(): v.decode() for k, v in merged.items()}
+        kv["ARROW:schema"] = base64.b64encode(_declared(self._schema, merged).serialize().to_pybytes()).decode()
+        self._writer.add_key_value_metadata(kv)
+        self._writer.close()
+        blob = self._sink.getvalue()
+        atomic_write_bytes(self.path, blob, self.durable)
+        return blob.size
+
+    def abort(self) -> None:
+        """Drop what was written (nothing appears at the path)."""
+        if self._writer is not None:
+            self._writer.close()
+        self._pending = []
 
 
 def atomic_write_table(
@@ -296,41 +433,32 @@ def atomic_write_table(
     durable: bool = True,
 ) -> int:
     """Write ``table`` as Parquet atomically (renamed into place; fsynced first if ``durable``);
-    returns its size in bytes.
+    returns its size in bytes. One :class:`ParquetStream` of one table: dictionary-encoded
+    string columns are written as dictionary pages and declared as plain strings."""
+    stream = ParquetStream(path, metadata, compression, durable, row_group_rows=max(table.num_rows, 1))
+    stream.write(table)
+    return stream.close()
 
-    ``metadata`` entries are added to the file's key-value metadata (e.g. provenance JSON).
-    String columns may be given dictionary-encoded (``dictionary<string>``, e.g. a trial id
-    repeated on every row): they are written as Parquet dictionary pages directly, without
-    hashing every value, and declared as plain ``string`` in the file's Arrow schema, so every
-    reader sees exactly the file a plain string column would give.
+
+def string_array(values: list[str]) -> pa.Array:
+    """A non-null string array of ``values``, built from its buffers.
+
+    ``pa.array`` on Python (or NumPy) values imports pandas the first time it runs, to check
+    whether the values are a DataFrame (0.3-1 s): a run that has nothing to compute writes its
+    manifest through this instead, and never imports pandas.
+
+    >>> string_array(["a", "bc"]).to_pylist()
+    ['a', 'bc']
     """
-    merged = dict(table.schema.metadata or {})
-    if metadata:
-        merged.update({k.encode(): v.encode() for k, v in metadata.items()})
-    declared = pa.schema(
-        [
-            f.with_type(pa.string())
-            if pa.types.is_dictionary(f.type) and pa.types.is_string(f.type.value_type)
-            else f
-            for f in table.schema
-        ],
-        metadata=merged or None,
-    )
-    sink = pa.BufferOutputStream()
-    if declared.equals(table.schema, check_metadata=False):
-        pq.write_table(table.replace_schema_metadata(merged or None), sink, **parquet_options(table, compression))
-    else:
-        # the Arrow schema readers restore types from is the declared one (as pyarrow would
-        # store it for plain string columns); the pages are the dictionary columns' own
-        opts = parquet_options(table, compression)
-        with pq.ParquetWriter(sink, table.schema, store_schema=False, **opts) as writer:
-            writer.write_table(table)
-            kv = {k.decode(): v.decode() for k, v in merged.items()}
-            kv["ARROW:schema"] = base64.b64encode(declared.serialize().to_pybytes()).decode()
-            writer.add_key_value_metadata(kv)
-    blob = sink.getvalue()
-    atomic_write_bytes(path, blob, durable)
-    return blob.size
+    data = [v.encode("utf-8") for v in values]
+    offsets = np.zeros(len(data) + 1, dtype=np.int32)
+    np.cumsum(np.fromiter((len(d) for d in data), dtype=np.int32, count=len(data)), out=offsets[1:])
+    return pa.StringArray.from_buffers(len(data), pa.py_buffer(offsets), pa.py_buffer(b"".join(data)))
+
+
+def float64_array(values: list[float]) -> pa.Array:
+    """A non-null float64 array of ``values``, built from its buffer (see :func:`string_array`)."""
+    return pa.Array.from_buffers(pa.float64(), len(values), [None, pa.py_buffer(np.asarray(values, np.float64))])
 
 
 def dictionary_column(value: str, n: int) -> pa.DictionaryArray:
