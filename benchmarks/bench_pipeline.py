@@ -144,8 +144,7 @@ def _child(spec: dict[str, Any]) -> None:
         "ok": summary.ok, "failed": summary.failed, "unchanged": summary.unchanged,
         "hits": summary.hits, "misses": summary.misses, "stages": stages,
         "reduce_seconds": reduce_seconds[0],
-        "versions": {s: STAGE_VERSIONS[s] for s in ("load", "sync", "landmarks", "frames",
-                                                    "angles", "phases", "stats")},
+        "versions": dict(STAGE_VERSIONS),
         "failures": summary.failures[:3],
         "maxrss_self_kib": me.ru_maxrss, "maxrss_children_kib": kids.ru_maxrss,
     }

@@ -1,202 +1,217 @@
-"""Cohort reductions over the per-trial tables: participant statistics, representative cycles,
-and the inter-participant statistics of the paper's Table 2.
+"""Participant partitions and the cohort table: the output files of a run.
 
-Called by the runner after every trial is done. Work is per participant (memory holds one
-participant's phase statistics and profiles at a time) and incremental: a participant whose
-trials' output keys did not change is not recomputed, and nothing of theirs is rewritten.
-The cohort table is recomputed from the (small) per-participant tables whenever any
-participant changed. Tables are written without a per-file fsync: the runner's state save
-that follows (which records the participants and the cohort as done) is the durability
-barrier (see :func:`pipeline.io.tables.sync_filesystem`).
+A participant's rows of every per-trial table live in one file per table,
+``OUT/<table>/participant=<id>/<table>.parquet`` (hive partitioning: readers get the
+``participant`` column from the path). :func:`write_partition` (one executor task per
+participant) evaluates each of the participant's trials (:class:`TrialPipeline`: cached
+stages are read, missing ones computed), streams their rows into the partition's files in a
+fixed trial order, computes the participant statistics and the representative cycles, and
+renames every file into place. A participant whose trials did not change is not a task:
+nothing of it is read or rewritten. :func:`cohort_table` recomputes the cohort table
+(Table 2) from the participants' statistics whenever any participant changed.
+
+Files are written without a per-file fsync: the runner's state save that follows (which
+lists them) is the durability barrier (:func:`pipeline.io.tables.sync_filesystem`).
 """
 
 from __future__ import annotations
 
-import contextlib
-import shutil
-from collections.abc import Callable, Iterator
+import traceback
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from pipeline import __version__
-from pipeline.cache import stage_key
-from pipeline.config import Config
-from pipeline.errors import CacheError
-from pipeline.io.tables import atomic_write_table, conform
+from pipeline import __version__, graph
+from pipeline.errors import CacheError, TtpipeError
+from pipeline.io.tables import ParquetStream, atomic_write_table, conform
+from pipeline.records import PartitionResult, PartitionTask, StageRecord, TrialOutcome, provenance
+from pipeline.trial_pipeline import TrialPipeline
 
-if TYPE_CHECKING:
-    from pipeline.runner import RunState
+__all__ = ["cohort_table", "partition_file", "read_participant_stats", "run_trial", "write_partition"]
 
-__all__ = ["reduce_cohort"]
-
-
-#: String columns holding a few distinct values (ids and labels) of the per-trial tables and
-#: of participant_stats: read dictionary-encoded, so that no string is made per row and the
-#: statistics code the values from the dictionaries.
-_TRIAL_LABELS = ("session", "trial", "side", "phase", "method", "angle")
+#: Label columns of participant_stats read dictionary-encoded (few distinct values).
 _PARTICIPANT_LABELS = ("phase", "method", "angle", "statistic")
-
-
-#: The phase_stats columns participant_stats uses (the others are not read).
+#: The phase_stats columns participant_stats uses (the others are not passed).
 _PARTICIPANT_INPUTS = ("phase", "method", "angle", "included", "min_deg", "mean_deg", "max_deg",
                        "range_deg")
 
 
-def _read(
-    path: Path, labels: tuple[str, ...] = _TRIAL_LABELS, columns: tuple[str, ...] | None = None
-) -> pa.Table:
-    """One output table (Parquet; only ``columns`` if given) with its ``labels`` columns
-    dictionary-encoded, read on this thread (a reduction is one task among others); damaged
-    files raise :class:`CacheError`."""
+def partition_file(table: str, participant: str) -> str:
+    """Path of a participant's file of ``table``, relative to OUT."""
+    return f"{table}/participant={participant}/{table}.parquet"
+
+
+def cohort_file() -> str:
+    return "cohort_stats/cohort_stats.parquet"
+
+
+def _failed(outcome: TrialOutcome, exc: BaseException) -> None:
+    """Mark ``outcome`` failed by ``exc`` (an internal error names where it happened)."""
+    outcome.status = "failed"
+    if isinstance(exc, TtpipeError):
+        outcome.error = str(exc)
+    else:
+        tb = traceback.extract_tb(exc.__traceback__)[-1]
+        outcome.error = (
+            f"internal error {type(exc).__name__}: {exc} (at {Path(tb.filename).name}:{tb.lineno}); "
+            "please report it"
+        )
+    if not any(r.status == "failed" for r in outcome.records):
+        outcome.records.append(StageRecord("(trial)", "failed", 0.0, "", outcome.error))
+
+
+def run_trial(task: Any) -> TrialOutcome:
+    """Executor task: make every cached stage the trial's tables need present in the cache
+    (a warm-up pass, run in parallel when there are fewer partitions than workers). Never
+    raises for a bad input: the outcome carries the failure."""
+    outcome = TrialOutcome(task.source, "ok")
     try:
-        try:
-            pf = pq.ParquetFile(path, read_dictionary=list(labels))
-        except KeyError:  # a label column is absent: the others as they come
-            names = set(pq.read_schema(path).names)
-            pf = pq.ParquetFile(path, read_dictionary=[c for c in labels if c in names])
-        with pf:  # closed before the file may be replaced
-            if columns is not None:
-                have = set(pf.schema_arrow.names)
-                return pf.read(columns=[c for c in columns if c in have], use_threads=False)
-            return pf.read(use_threads=False)
-    except (OSError, pa.ArrowException) as exc:
-        raise CacheError(f"{path}: unreadable Parquet ({exc})") from None
+        pipe = TrialPipeline(task, outcome)
+        outcome.ids = pipe.ids()
+        pipe.ensure(graph.cached_inputs(task.tables))
+    except Exception as exc:  # one trial never stops the cohort
+        _failed(outcome, exc)
+    return outcome
 
 
 def _with_participant(table: pa.Table, participant: str) -> pa.Table:
     """``table`` with a first ``participant`` column (dictionary-encoded: one value)."""
     if "participant" in table.column_names:
         table = table.drop(["participant"])
-    n = table.num_rows
-    zeros = _ZEROS[0]
-    if zeros.size < n:  # a larger one; arrays made from the old one keep it alive
-        zeros = _ZEROS[0] = np.zeros(max(n, 2 * zeros.size), dtype=np.int32)
-    indices = pa.Array.from_buffers(pa.int32(), n, [None, pa.py_buffer(zeros[:n])], null_count=0)
+    indices = pa.array(np.zeros(table.num_rows, dtype=np.int32))
     col = pa.DictionaryArray.from_arrays(indices, pa.array([participant], pa.string()))
     return table.add_column(0, "participant", col)
 
 
-#: Zeros shared by the (immutable) participant index arrays, never written.
-_ZEROS = [np.zeros(1 << 16, dtype=np.int32)]
+def _provenance(task: PartitionTask, trials: list[dict[str, Any]]) -> dict[str, str]:
+    config = task.trials[0].config
+    return provenance(__version__, graph.canonical_parameters(config), trials)
 
 
-def _meta(config: Config, inputs: list[str]) -> dict[str, str]:
+def write_partition(task: PartitionTask) -> PartitionResult:
+    """Executor task: one participant's files of every table, from its trials' stage results.
+
+    Trials are evaluated one at a time in ``task.trials`` order (memory holds one trial's
+    rows, the participant's statistics and profiles); a trial that fails has no row anywhere
+    and the others are written. If the trials that succeeded make the partition the run
+    state already records (``previous_key``) and its files exist, nothing is rewritten.
+    """
+    out = Path(task.out_dir)
+    p = task.participant
+    per_trial = [t for t in task.tables if t not in ("phase_stats", "profiles")]
+    streams = {t: ParquetStream(out / partition_file(t, p), durable=False) for t in task.tables}
+    ps_parts: list[pa.Table] = []
+    prof_parts: list[pa.Table] = []
+    outcomes: list[TrialOutcome] = []
+    done: list[dict[str, Any]] = []
+    try:
+        for tt in task.trials:
+            outcome = TrialOutcome(tt.source, "ok")
+            outcomes.append(outcome)
+            try:
+                pipe = TrialPipeline(tt, outcome)
+                tables = pipe.output_tables(task.tables)
+            except Exception as exc:  # one trial never stops the cohort
+                _failed(outcome, exc)
+                continue
+            for t in per_trial:
+                streams[t].write(tables[t])
+            if "phase_stats" in tables:
+                ps_parts.append(tables["phase_stats"])
+            if "profiles" in tables:
+                prof_parts.append(tables["profiles"])
+            done.append({"source": tt.source, "digest": tt.digest, "keys": pipe.keys})
+        result = PartitionResult(p, outcomes)
+        if not done:  # no trial left: the participant has no partition
+            for s in streams.values():
+                s.abort()
+            return result
+        result.key = graph.partition_key([(d["source"], d["keys"]["outputs"]) for d in done], task.tables,
+                                         task.trials[0].config)
+        files = {t: partition_file(t, p) for t in (*task.tables, *graph.PARTICIPANT_TABLES)}
+        result.files = files
+        pstats = _participant_stats(ps_parts, p)
+        result.participant_stats = pstats
+        if result.key == task.previous_key and all((out / f).is_file() for f in files.values()):
+            for s in streams.values():
+                s.abort()
+            return result
+        meta = _provenance(task, done)
+        if "profiles" in task.tables:
+            for part in _marked_profiles(prof_parts, p):
+                streams["profiles"].write(part)
+        if "phase_stats" in task.tables:
+            for part in ps_parts:
+                streams["phase_stats"].write(part)
+        for s in streams.values():
+            s.metadata.update(meta)
+            s.close()
+        atomic_write_table(out / files["participant_stats"], pstats.drop(["participant"]), meta, durable=False)
+        result.rewritten = True
+        return result
+    except BaseException:
+        for s in streams.values():
+            s.abort()
+        raise
+
+
+def _participant_stats(ps_parts: list[pa.Table], participant: str) -> pa.Table:
+    """participant_stats of one participant (with its ``participant`` column)."""
+    from pipeline.stages import stats
+
+    ps = pa.concat_tables([t.replace_schema_metadata(None) for t in ps_parts]).unify_dictionaries()
+    ps = ps.select([c for c in _PARTICIPANT_INPUTS if c in ps.column_names])
+    return conform(stats.participant_stats(_with_participant(ps, participant)), "participant_stats")
+
+
+def _marked_profiles(parts: list[pa.Table], participant: str) -> list[pa.Table]:
+    """Each trial's profiles with the participant's representative cycle marked."""
+    from pipeline.stages import stats
+
+    if not parts:
+        return []
+    allp = pa.concat_tables([t.replace_schema_metadata(None) for t in parts]).unify_dictionaries()
+    marked = stats.mark_representative(_with_participant(allp, participant))
+    marked = conform(marked, "profiles").drop(["participant"])
+    out, offset = [], 0
+    for part in parts:
+        out.append(marked.slice(offset, part.num_rows))
+        offset += part.num_rows
+    return out
+
+
+def _plain(table: pa.Table) -> pa.Table:
+    """``table`` with dictionary-encoded columns as plain ones (tables from memory and from
+    files then concatenate)."""
+    cols = [c.cast(c.type.value_type) if pa.types.is_dictionary(c.type) else c for c in table.columns]
+    return pa.Table.from_arrays(cols, names=table.column_names)
+
+
+def read_participant_stats(out: Path, participant: str) -> pa.Table:
+    """A participant's statistics from its partition file (labels dictionary-encoded), with
+    its ``participant`` column; damaged files raise :class:`CacheError`."""
+    path = out / partition_file("participant_stats", participant)
+    try:
+        with pq.ParquetFile(path, read_dictionary=list(_PARTICIPANT_LABELS)) as pf:
+            table = pf.read(use_threads=False)
+    except (OSError, pa.ArrowException) as exc:
+        raise CacheError(f"{path}: unreadable Parquet ({exc})") from None
+    return _with_participant(table.replace_schema_metadata(None), participant)
+
+
+def cohort_table(participant_stats: list[pa.Table], config: Any, inputs: list[str]) -> tuple[pa.Table, dict[str, str]]:
+    """The cohort table (Table 2) from every participant's statistics (in participant order)
+    and its provenance metadata (``inputs``: the partitions' keys)."""
     import json
 
     from pipeline.cache import canonical
-
-    return {
-        "ttpipe": json.dumps(
-            {"version": __version__, "parameters": canonical(config.params("stats")), "inputs": inputs},
-            sort_keys=True,
-        )
-    }
-
-
-def reduce_participant(
-    out: Path, participant: str, trials: list[dict[str, Any]], config: Config
-) -> None:
-    """participant_stats and the representative-cycle flag of one participant's profiles."""
     from pipeline.stages import stats
 
-    ps_parts, prof_parts = [], []
-    for t in trials:
-        rel_ps = t["outputs"].get("phase_stats")
-        rel_pr = t["outputs"].get("profiles")
-        if rel_ps:
-            ps_parts.append(_with_participant(_read(out / rel_ps, columns=_PARTICIPANT_INPUTS), participant))
-        if rel_pr:
-            prof_parts.append((rel_pr, _with_participant(_read(out / rel_pr), participant)))
-    inputs = sorted(t["keys"]["outputs"] for t in trials)
-    meta = _meta(config, inputs)
-    if ps_parts:
-        ps = pa.concat_tables([p.replace_schema_metadata(None) for p in ps_parts])
-        pstats = conform(stats.participant_stats(ps), "participant_stats")
-        atomic_write_table(
-            out / "participant_stats" / f"participant={participant}" / "participant_stats.parquet",
-            pstats.drop(["participant"]),
-            meta,
-            durable=False,
-        )
-    if prof_parts:
-        allp = pa.concat_tables([t.replace_schema_metadata(None) for _, t in prof_parts])
-        marked = stats.mark_representative(allp)
-        offset = 0
-        for rel, part in prof_parts:
-            n = part.num_rows
-            new = marked.slice(offset, n)
-            offset += n
-            same = pc.all(pc.equal(part.column("representative"), new.column("representative")))
-            if n and not same.as_py():
-                keep_meta = part.schema.metadata
-                # label columns stay dictionary-encoded: atomic_write_table writes them as the
-                # plain string columns they were read from (the same file)
-                table = conform(new, "profiles").drop(["participant"])
-                atomic_write_table(out / rel, table.replace_schema_metadata(keep_meta), durable=False)
-
-
-def _participant_task(args: tuple[str, str, list[dict[str, Any]], Config]) -> str:
-    """Executor task: one participant's reduction (top level, so it pickles)."""
-    out, p, trials, config = args
-    reduce_participant(Path(out), p, trials, config)
-    return p
-
-
-def reduce_cohort(
-    out: Path,
-    config: Config,
-    state: RunState,
-    map_unordered: Callable[[Callable[[Any], Any], list[Any]], Iterator[tuple[int, Any]]] | None = None,
-) -> None:
-    """Recompute what the changed participants and the cohort need; drop departed ones.
-
-    ``map_unordered`` (an executor's) runs the independent participant reductions in
-    parallel; without it they run here, one after the other.
-    """
-    from pipeline.stages import STAGE_VERSIONS, stats
-
-    by_p: dict[str, list[dict[str, Any]]] = {}
-    for t in state.trials.values():
-        p = t.get("ids", {}).get("participant")
-        if p is not None and t.get("outputs"):
-            by_p.setdefault(p, []).append(t)
-    todo: list[tuple[str, list[dict[str, Any]], str]] = []
-    for p, trials in sorted(by_p.items()):
-        trials.sort(key=lambda t: (t["ids"]["session"], t["ids"]["trial"]))
-        key = stage_key(
-            "participant", STAGE_VERSIONS["stats"], config.params("stats"),
-            sorted(t["keys"]["outputs"] for t in trials),
-        )
-        target = out / "participant_stats" / f"participant={p}" / "participant_stats.parquet"
-        if state.participants.get(p) == key and target.is_file():
-            continue
-        todo.append((p, trials, key))
-    tasks = [(str(out), p, trials, config) for p, trials, _ in todo]
-    if map_unordered is not None and len(tasks) > 1:
-        for _ in map_unordered(_participant_task, tasks):
-            pass
-    else:
-        for task in tasks:
-            _participant_task(task)
-    for p, _, key in todo:
-        state.participants[p] = key
-    for p in sorted(set(state.participants) - set(by_p)):
-        with contextlib.suppress(FileNotFoundError):
-            shutil.rmtree(out / "participant_stats" / f"participant={p}")
-        del state.participants[p]
-
-    parts = []
-    for p in sorted(by_p):
-        f = out / "participant_stats" / f"participant={p}" / "participant_stats.parquet"
-        if f.is_file():
-            parts.append(_with_participant(_read(f, _PARTICIPANT_LABELS).replace_schema_metadata(None), p))
-    if parts:
-        cohort = stats.cohort_stats(pa.concat_tables(parts))
+    if participant_stats:
+        cohort = stats.cohort_stats(pa.concat_tables([_plain(t) for t in participant_stats]))
     else:
         cohort = stats.cohort_stats(
             pa.table({c: pa.array([], t) for c, t in (
@@ -204,8 +219,10 @@ def reduce_cohort(
                 ("angle", pa.string()), ("statistic", pa.string()), ("value_deg", pa.float64()),
             )})
         )
-    inputs = sorted(state.participants.values())
-    atomic_write_table(
-        out / "cohort_stats" / "cohort_stats.parquet", conform(cohort, "cohort_stats"), _meta(config, inputs),
-        durable=False,
-    )
+    meta = {
+        "ttpipe": json.dumps(
+            {"version": __version__, "parameters": canonical(config.params("stats")), "inputs": inputs},
+            sort_keys=True,
+        )
+    }
+    return conform(cohort, "cohort_stats"), meta

@@ -35,8 +35,9 @@ from pathlib import Path
 from typing import Any
 
 from pipeline.errors import ConfigError
+from pipeline.graph import SECTIONS
 
-__all__ = ["STAGE_PARAMS", "Config", "RunParams"]
+__all__ = ["STAGE_PARAMS", "Config", "OutputParams", "RunParams"]
 
 
 @dataclass(frozen=True)
@@ -53,20 +54,33 @@ RUN_DOCS = {
     '(path, default "none")',
 }
 
-#: config section -> (module, dataclass name). Order = pipeline order.
+@dataclass(frozen=True)
+class OutputParams:
+    """Which opt-in output tables a run writes beside the default ones."""
+
+    landmarks: bool = False
+
+
+OUTPUT_DOCS = {
+    "landmarks": "also write the landmarks table (frame x landmark: positions and status; a QC table, "
+    "about as large as all the others together; default false; or `ttpipe run --tables landmarks`)",
+}
+
+#: config section -> (module, dataclass name), from the stage graph. Order = pipeline order.
 STAGE_PARAMS: dict[str, tuple[str, str]] = {
-    "sync": ("pipeline.stages.sync", "SyncParams"),
-    "landmarks": ("pipeline.stages.landmarks", "LandmarkParams"),
-    "frames": ("pipeline.stages.frames", "FrameParams"),
-    "angles": ("pipeline.stages.angles", "AngleParams"),
-    "phases": ("pipeline.stages.phases", "PhaseParams"),
-    "stats": ("pipeline.stages.stats", "StatsParams"),
+    section: tuple(path.split(":")) for section, path in SECTIONS.items()  # type: ignore[misc]
+}
+
+#: Sections that belong to no stage: how the run goes and what it writes.
+_RUN_SECTIONS: dict[str, tuple[type, Mapping[str, str]]] = {
+    "run": (RunParams, RUN_DOCS),
+    "outputs": (OutputParams, OUTPUT_DOCS),
 }
 
 
 def _param_class(section: str) -> tuple[type, Mapping[str, str]]:
-    if section == "run":
-        return RunParams, RUN_DOCS
+    if section in _RUN_SECTIONS:
+        return _RUN_SECTIONS[section]
     module_name, cls_name = STAGE_PARAMS[section]
     module = importlib.import_module(module_name)
     return getattr(module, cls_name), getattr(module, "PARAMETER_DOCS", {})
@@ -83,7 +97,7 @@ def _available_sections() -> list[str]:
             raise
         if hasattr(module, cls_name):
             out.append(section)
-    return [*out, "run"]
+    return [*out, *_RUN_SECTIONS]
 
 
 def _coerce(value: Any, hint: Any, key: str, source: str | None) -> Any:

@@ -21,13 +21,14 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import multiprocessing as mp
 import os
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from typing import Any, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
 from pipeline.errors import ConfigError
+
+if TYPE_CHECKING:
+    from concurrent.futures import Future
 
 __all__ = [
     "EXECUTORS",
@@ -45,17 +46,33 @@ R = TypeVar("R")
 EXECUTORS = ("local", "dask")
 
 
+_CONTROLLER: list[Any] = [None, -1]  # the controller, and len(sys.modules) when it was made
+
+
+def _controller() -> Any:
+    """This process's ``threadpoolctl`` controller. Finding the loaded BLAS libraries costs
+    milliseconds, so it is done again only when modules were imported since (one may have
+    loaded another BLAS, e.g. SciPy's): a few times per process, not once per task."""
+    import sys
+
+    if _CONTROLLER[1] != len(sys.modules):
+        from threadpoolctl import ThreadpoolController
+
+        _CONTROLLER[0] = ThreadpoolController()
+        _CONTROLLER[1] = len(sys.modules)
+    return _CONTROLLER[0]
+
+
 @contextlib.contextmanager
 def native_threads(n: int = 1) -> Iterator[None]:
     """Limit the BLAS thread pools (``threadpoolctl``) and Arrow's CPU pool to ``n`` threads
     inside the block; both are restored after it."""
     import pyarrow as pa
-    from threadpoolctl import threadpool_limits
 
     previous = pa.cpu_count()
     pa.set_cpu_count(n)
     try:
-        with threadpool_limits(limits=n):
+        with _controller().limit(limits=n):
             yield
     finally:
         pa.set_cpu_count(previous)
@@ -96,6 +113,8 @@ def _bounded_submit(
     submit: Callable[[Any], Future], items: Iterable[tuple[int, Any]], window: int
 ) -> Iterator[tuple[int, Any]]:
     """Keep at most ``window`` tasks in flight (bounded memory for huge cohorts)."""
+    from concurrent.futures import FIRST_COMPLETED, wait
+
     pending: dict[Future, int] = {}
     it = iter(items)
     for i, item in it:
@@ -118,6 +137,9 @@ class LocalExecutor:
     name = "local"
 
     def __init__(self, jobs: int | None = None) -> None:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
         self.workers = max(1, int(jobs or os.cpu_count() or 1))
         self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"))
 

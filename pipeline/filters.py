@@ -25,7 +25,6 @@ Examples
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal
 
 from pipeline.errors import ConfigError
 
@@ -42,6 +41,8 @@ def _design(rate_hz: float, cutoff_hz: float, order: int) -> np.ndarray:
         )
     if int(order) != order or order < 1:
         raise ConfigError("lowpass_order", f"must be a positive integer, got {order!r}")
+    from scipy import signal  # here: importing the module needs no scipy.signal (seconds)
+
     return signal.butter(int(order), cutoff_hz, btype="low", fs=rate_hz, output="sos")
 
 
@@ -92,6 +93,8 @@ def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float, order: int = 4) -> 
     ConfigError
         Cutoff outside (0, Nyquist) or bad order.
     """
+    from scipy import signal
+
     sos = _design(float(rate_hz), float(cutoff_hz), order)
     arr = np.array(x, dtype=np.float64, copy=True)
     if arr.shape[0] == 0:

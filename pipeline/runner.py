@@ -1,131 +1,86 @@
-"""The runner: the stage graph, the cache, the executors and every write to ``OUT/``.
+"""The runner: inputs, the run lock and state, the schedule, and every write to ``OUT/``.
 
-Stages (``pipeline.stages``) are pure functions; this module alone reads inputs, looks results
-up in the cache, schedules trials on an executor and writes the output tables. Per trial::
+Stages (``pipeline.stages``) are pure functions; their graph is declared in
+:mod:`pipeline.graph`. A run:
 
-    load ─┬─ sync ───────────────────────┐
-          └─ landmarks ── frames ── angles ┴─ phases ── phase_stats, trial_profiles
+1. finds the inputs and their content digests (remembered by size/mtime/inode), the cache
+   keys of every stage of every trial (from digests and parameters alone) and each trial's
+   ids (from the last run's state, the cached trial record, or the MCAP's metadata record:
+   no message is decoded);
+2. groups the trials by participant; a participant partition whose trials' output keys are
+   those of the last run is left alone (nothing read, nothing rewritten); two inputs
+   claiming the same participant/session/trial: the first by path keeps them;
+3. runs one task per changed partition on the executor (:func:`pipeline.cohort.write_partition`):
+   every trial's stages from the cache or computed, the partition's files written; with
+   fewer partitions than workers, the trials' stages are first computed in parallel
+   (:func:`pipeline.cohort.run_trial`);
+4. saves the run state after a durability barrier, removes what no input produces any more,
+   recomputes the cohort table if any partition changed, and writes the run manifest.
 
-then, over the cohort: ``participant_stats``, ``profiles`` (with the representative cycle)
-and ``cohort_stats``.
+Output layout (hive-partitioned Parquet, at most one file per table and participant)::
 
-Every stage result is cached under a key made of the stage's name and version, its parameters
-and its inputs' keys (the MCAP content digest for ``load``). A re-run on unchanged inputs
-recomputes nothing and rewrites nothing. ``OUT/`` mirrors the inputs of the last run: the
-tables of a trial that is no longer among the inputs are removed.
-
-Output layout (hive-partitioned Parquet)::
-
-    OUT/<table>/participant=<id>/<session>_<trial>.parquet     per-trial tables
-    OUT/<table>/participant=<id>/<table>.parquet              per-participant tables
-    OUT/cohort_stats/cohort_stats.parquet                     the cohort (Table 2)
-    OUT/runs/run-<utc>-<pid>.parquet                          run manifest
-    OUT/.ttpipe/state.json, OUT/.ttpipe/lock                  run state and lock
+    OUT/<table>/participant=<id>/<table>.parquet   angles, sync, cycles, phase_stats,
+                                                   profiles, participant_stats (landmarks
+                                                   when asked for)
+    OUT/cohort_stats/cohort_stats.parquet          the cohort (Table 2)
+    OUT/runs/run-<utc>-<pid>.parquet               run manifest
+    OUT/.ttpipe/state.json, OUT/.ttpipe/lock       run state and lock
 """
 
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import os
 import sys
 import time
-import traceback
-from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-import pyarrow as pa
-
-from pipeline import __version__
-from pipeline.cache import Cache, DigestMemo, canonical, file_digest, stage_key
+from pipeline import graph
+from pipeline.cache import Cache, DigestMemo, file_digest
 from pipeline.config import Config
-from pipeline.errors import ConfigError, LockError, TtpipeError
+from pipeline.errors import ConfigError, MetadataError, TtpipeError
 from pipeline.executors import make_executor
-from pipeline.io.tables import atomic_write_bytes, atomic_write_table, conform, sync_filesystem
+from pipeline.io.tables import atomic_write_bytes, sync_filesystem
+from pipeline.lock import output_lock
+from pipeline.records import (
+    EXIT_LOCKED,
+    EXIT_OK,
+    EXIT_PARTIAL,
+    EXIT_USAGE,
+    PartitionResult,
+    PartitionTask,
+    RunSummary,
+    StageRecord,
+    TrialOutcome,
+    TrialTask,
+)
 
-__all__ = ["RunSummary", "StageRecord", "TrialOutcome", "discover", "run"]
+__all__ = [
+    "EXIT_LOCKED",
+    "EXIT_OK",
+    "EXIT_PARTIAL",
+    "EXIT_USAGE",
+    "PER_TRIAL_TABLES",
+    "RunState",
+    "RunSummary",
+    "StageRecord",
+    "TrialOutcome",
+    "discover",
+    "explain",
+    "output_lock",
+    "run",
+]
 
 #: Seconds between saves of OUT/.ttpipe/state.json during a run.
 STATE_SAVE_INTERVAL_S = 5.0
 
-#: Exit codes of ``ttpipe run``.
-EXIT_OK, EXIT_PARTIAL, EXIT_USAGE, EXIT_LOCKED = 0, 1, 2, 3
-
-PER_TRIAL_TABLES = ("angles", "landmarks", "sync", "cycles", "phase_stats", "profiles")
-PER_PARTICIPANT_TABLES = ("participant_stats",)
-COHORT_TABLES = ("cohort_stats",)
-
-
-# ------------------------------------------------------------------------------ records
-@dataclass
-class StageRecord:
-    """What happened to one stage of one trial."""
-
-    stage: str
-    status: str  # hit | miss | failed | skipped
-    seconds: float = 0.0
-    key: str = ""
-    reason: str = ""
-
-
-@dataclass
-class TrialOutcome:
-    """Result of processing one trial (returned by workers; small and picklable)."""
-
-    source: str
-    status: str  # ok | partial | failed | unchanged
-    ids: dict[str, Any] = field(default_factory=dict)
-    keys: dict[str, str] = field(default_factory=dict)
-    outputs: dict[str, str] = field(default_factory=dict)
-    records: list[StageRecord] = field(default_factory=list)
-    n_frames: int = 0
-    error: str = ""
-    notes: list[str] = field(default_factory=list)
-
-
-@dataclass
-class RunSummary:
-    """What a run did; ``exit_code`` is what ``ttpipe run`` returns."""
-
-    trials: int = 0
-    ok: int = 0
-    partial: int = 0
-    failed: int = 0
-    unchanged: int = 0
-    removed: int = 0
-    frames: int = 0
-    hits: int = 0
-    misses: int = 0
-    seconds: float = 0.0
-    failures: list[tuple[str, str]] = field(default_factory=list)
-    manifest: str = ""
-    outcomes: list[TrialOutcome] = field(default_factory=list)
-    cohort_error: str = ""
-
-    @property
-    def exit_code(self) -> int:
-        return EXIT_PARTIAL if (self.failed or self.cohort_error) else EXIT_OK
-
-    def format(self) -> str:
-        lines = [
-            f"trials: {self.trials} ({self.ok} ok, {self.partial} partial, {self.failed} failed, "
-            f"{self.unchanged} unchanged, {self.removed} removed)",
-            f"marker frames: {self.frames:,}",
-            f"stages: {self.hits} cache hits, {self.misses} computed",
-            f"time: {self.seconds:.2f} s",
-        ]
-        if self.manifest:
-            lines.append(f"manifest: {self.manifest}")
-        for o in self.outcomes:
-            if o.status == "partial" or (o.notes and o.status != "failed"):
-                lines.append(f"{o.status.upper()} {o.source}: {'; '.join(o.notes)}")
-        for source, err in self.failures:  # messages name their file already
-            lines.append(f"FAILED {err}" if err.startswith(source) else f"FAILED {source}: {err}")
-        return "\n".join(lines)
+#: Every per-trial output table (the default ones and the opt-in ones).
+PER_TRIAL_TABLES = tuple(o.name for o in graph.OUTPUTS)
+STATE_VERSION = 2
 
 
 # ------------------------------------------------------------------------------ inputs
@@ -143,157 +98,82 @@ def discover(inputs: Sequence[str | os.PathLike[str]]) -> list[Path]:
     return sorted(found)
 
 
-# ------------------------------------------------------------------------------ lock
-@contextlib.contextmanager
-def output_lock(out: Path, wait: bool = True) -> Iterator[None]:
-    """Exclusive lock on ``OUT`` for the duration of a run (``flock``; released on crash)."""
-    d = out / ".ttpipe"
-    d.mkdir(parents=True, exist_ok=True)
-    path = d / "lock"
-    fh = open(path, "a+")
+def _scan_input(path: str) -> tuple[str | None, str | None, str]:
+    """Executor task for a new or changed input: (SHA-256 or None if unreadable, the JSON
+    trial record or None, the error reading it)."""
     try:
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            fh.seek(0)
-            holder = fh.read().strip()
-            if not wait:
-                raise LockError(out, holder) from None
-            print(f"ttpipe: {out} is locked by another run ({holder}); waiting...", file=sys.stderr)
-            fcntl.flock(fh, fcntl.LOCK_EX)
-        fh.seek(0)
-        fh.truncate()
-        fh.write(f"pid {os.getpid()} since {datetime.now(UTC).isoformat(timespec='seconds')}")
-        fh.flush()
-        yield
-    finally:
-        with contextlib.suppress(OSError):
-            fcntl.flock(fh, fcntl.LOCK_UN)
-        fh.close()
+        sha = file_digest(path)
+    except OSError:
+        return None, None, ""
+    try:
+        from pipeline.io.mcap_read import read_info
+
+        return sha, json.dumps(read_info(path).to_record()), ""
+    except TtpipeError as exc:
+        return sha, None, str(exc)
 
 
 # ------------------------------------------------------------------------------ state
 class RunState:
-    """``OUT/.ttpipe/state.json``: per input file, its keys, ids and output files."""
+    """``OUT/.ttpipe/state.json``: per input its digest, keys, ids and status; per participant
+    partition its key and files; the cohort table's key; the tables of the run."""
 
     def __init__(self, out: Path) -> None:
+        self.out = out
         self.path = out / ".ttpipe" / "state.json"
         self.trials: dict[str, dict[str, Any]] = {}
-        self.participants: dict[str, str] = {}
+        self.partitions: dict[str, dict[str, Any]] = {}
         self.cohort_key = ""
+        self._saved = b""  # the file's bytes as read or last written
         if self.path.is_file():
             try:
-                data = json.loads(self.path.read_text(encoding="utf-8"))
-                self.trials = dict(data.get("trials", {}))
-                self.participants = dict(data.get("participants", {}))
-                self.cohort_key = str(data.get("cohort_key", ""))
+                self._saved = self.path.read_bytes()
+                data = json.loads(self._saved)
+                if data.get("version") == STATE_VERSION:
+                    self.trials = dict(data.get("trials", {}))
+                    self.partitions = dict(data.get("partitions", {}))
+                    self.cohort_key = str(data.get("cohort_key", ""))
+                else:  # an earlier layout: its files are swept, its trials reprocessed
+                    self.trials = {s: {"digest": t.get("digest"), "ids": t.get("ids", {})}
+                                   for s, t in dict(data.get("trials", {})).items()}
             except (OSError, ValueError, AttributeError):
-                self.trials, self.participants, self.cohort_key = {}, {}, ""
+                self.trials, self.partitions, self.cohort_key = {}, {}, ""
 
-    def save(self) -> None:
+    def files(self) -> set[str]:
+        """Every output file the state names (relative to OUT)."""
+        return {rel for p in self.partitions.values() for rel in p.get("files", {}).values()}
+
+    def save(self, written: Iterable[str | os.PathLike[str]] = ()) -> None:
         """Write the state (fsynced), after a durability barrier for the files it lists:
-        trial tables are written without a per-file fsync, so a power cut can only lose
-        files the saved state does not name yet (they are swept or rewritten next run)."""
-        if self.path.parent.parent.is_dir():
-            sync_filesystem(self.path.parent.parent)
+        output files are written without a per-file fsync (``written``: those written since
+        the last save), so a power cut can only lose files the saved state does not name yet
+        (they are swept or rewritten next run). A state that did not change is not rewritten."""
+        written = list(written)
         blob = json.dumps(
             {
-                "version": 1,
+                "version": STATE_VERSION,
                 "trials": self.trials,
-                "participants": self.participants,
+                "partitions": self.partitions,
                 "cohort_key": self.cohort_key,
             },
             sort_keys=True,
             indent=1,
         ).encode()
+        if blob == self._saved and not written:
+            return
+        root = self.path.parent.parent
+        if root.is_dir():
+            sync_filesystem(root, [root / w for w in written])
         atomic_write_bytes(self.path, blob)
+        self._saved = blob
 
 
-# ------------------------------------------------------------------------------ per trial
-@dataclass(frozen=True)
-class TrialTask:
-    """Everything a worker needs for one trial (picklable)."""
-
-    source: str
-    digest: str
-    config: Config
-    cache_dir: str
-    out_dir: str
-    mapping: dict[str, Any] | None = None
-
-
-def trial_keys(digest: str, config: Config, mapping: dict[str, Any] | None) -> dict[str, str]:
-    """Cache keys of every per-trial stage, from the input digest and the parameters alone."""
-    from pipeline.stages import STAGE_VERSIONS as V
-
-    run = config.params("run")
-    k: dict[str, str] = {}
-    k["load"] = stage_key("load", V["load"], {"strict": run.strict, "mapping": mapping}, [digest])
-    k["info"] = k["load"]  # the trial record, cached so that all-hit runs never open the MCAP
-    k["sync"] = stage_key("sync", V["sync"], config.params("sync"), [k["load"]])
-    k["landmarks"] = stage_key("landmarks", V["landmarks"], config.params("landmarks"), [k["load"]])
-    k["frames"] = stage_key("frames", V["frames"], config.params("frames"), [k["landmarks"]])
-    k["angles"] = stage_key("angles", V["angles"], config.params("angles"), [k["frames"], k["landmarks"]])
-    k["phases"] = stage_key("phases", V["phases"], config.params("phases"), [k["sync"], k["angles"]])
-    k["trial_stats"] = stage_key("trial_stats", V["stats"], config.params("stats"), [k["phases"], k["angles"]])
-    k["outputs"] = stage_key("outputs", __version__, {}, [k["sync"], k["landmarks"], k["trial_stats"]])
-    return k
-
-
-def provenance(stage_params: dict[str, Any], keys: dict[str, str], digest: str, source: str) -> dict[str, str]:
-    """Key-value metadata stored in every output file."""
-    return {
-        "ttpipe": json.dumps(
-            {
-                "version": __version__,
-                "parameters": canonical(stage_params),
-                "input_sha256": digest,
-                "input_name": Path(source).name,
-                "keys": keys,
-            },
-            sort_keys=True,
-        )
-    }
-
-
-def _digest_or_none(path: str) -> str | None:
-    """SHA-256 of an input file, or None if it cannot be read (the runner then reports it)."""
-    try:
-        return file_digest(path)
-    except OSError:
-        return None
-
-
-def process_trial(task: TrialTask) -> TrialOutcome:
-    """Run every per-trial stage of one trial (cache-aware) and write its output tables.
-
-    Never raises for a bad input: the outcome carries the failure and its reason.
-    """
-    from pipeline.trial_pipeline import TrialPipeline
-
-    outcome = TrialOutcome(task.source, "failed")
-    try:
-        TrialPipeline(task, outcome).execute()
-    except TtpipeError as exc:
-        outcome.status = "failed"
-        outcome.error = str(exc)
-    except Exception as exc:  # one trial never stops the cohort
-        outcome.status = "failed"
-        tb = traceback.extract_tb(exc.__traceback__)[-1]
-        outcome.error = (
-            f"internal error {type(exc).__name__}: {exc} (at {Path(tb.filename).name}:{tb.lineno}); "
-            "please report it"
-        )
-    if outcome.status == "failed" and not any(r.status == "failed" for r in outcome.records):
-        outcome.records.append(StageRecord("(trial)", "failed", 0.0, "", outcome.error))
-    return outcome
-
-
-# ------------------------------------------------------------------------------ run
-def _remove_outputs(out: Path, outputs: dict[str, str]) -> None:
-    for rel in outputs.values():
+# ------------------------------------------------------------------------------ helpers
+def _remove_files(out: Path, rels: Iterable[str]) -> None:
+    root = out.resolve()
+    for rel in rels:
         p = (out / rel).resolve()
-        if out.resolve() in p.parents:
+        if root in p.parents:
             p.unlink(missing_ok=True)
             with contextlib.suppress(OSError):
                 p.parent.rmdir()  # empty partition folder
@@ -302,17 +182,23 @@ def _remove_outputs(out: Path, outputs: dict[str, str]) -> None:
 def _remove_stale_temp_files(out: Path) -> None:
     """Temp files of a killed run (``.name.xxxx.tmp``) under OUT; the cache is left alone
     (it may be shared with another output and is cleaned by ``ttpipe cache gc``)."""
-    cache = out / ".cache"
-    for tmp in out.rglob(".*.tmp"):
-        if cache not in tmp.parents and tmp.is_file():
-            tmp.unlink(missing_ok=True)
+    todo = [out]
+    while todo:
+        with os.scandir(todo.pop()) as it:
+            for e in it:
+                if e.is_dir(follow_symlinks=False):
+                    if e.name != ".cache":
+                        todo.append(Path(e.path))
+                elif e.name.startswith(".") and e.name.endswith(".tmp"):
+                    Path(e.path).unlink(missing_ok=True)
 
 
 def _sweep_unreferenced(out: Path, state: RunState) -> None:
-    """Remove per-trial table files the state does not list (left by a run killed between two
-    state saves whose input then disappeared): OUT holds exactly the state's trials."""
-    referenced = {rel for t in state.trials.values() for rel in t.get("outputs", {}).values()}
-    for table in PER_TRIAL_TABLES:
+    """Remove partition files the state does not name (an earlier layout's files, a table no
+    longer asked for, a partition written by a run killed before its state save whose input
+    then disappeared): OUT holds exactly the state's partitions."""
+    referenced = state.files()
+    for table in (*PER_TRIAL_TABLES, *graph.PARTICIPANT_TABLES):
         root = out / table
         if not root.is_dir():
             continue
@@ -322,32 +208,15 @@ def _sweep_unreferenced(out: Path, state: RunState) -> None:
         for d in root.glob("participant=*"):
             with contextlib.suppress(OSError):
                 d.rmdir()
-
-
-def _refuse_duplicate_ids(out: Path, state: RunState, outcomes: dict[str, TrialOutcome]) -> None:
-    """Two inputs claiming the same participant/session/trial: the first (by path) keeps its
-    rows, the others fail naming it, and their rows are removed."""
-    from pipeline.errors import MetadataError
-
-    claims: dict[tuple[str, str, str], list[str]] = {}
-    for src in sorted(state.trials):
-        ids = state.trials[src].get("ids", {})
-        claims.setdefault((ids.get("participant"), ids.get("session"), ids.get("trial")), []).append(src)
-    for (p, ses, tri), sources in claims.items():
-        for src in sources[1:]:
-            err = MetadataError(
-                src, "trial",
-                f"participant {p!r}, session {ses!r}, trial {tri!r} are already those of {sources[0]}; "
-                "give each recording its own ids",
-            )
-            _remove_outputs(out, state.trials.pop(src).get("outputs", {}))
-            o = outcomes.get(src) or TrialOutcome(src, "failed")
-            o.status, o.error = "failed", str(err)
-            o.records.append(StageRecord("(trial)", "failed", 0.0, "", str(err)))
-            outcomes[src] = o
+        with contextlib.suppress(OSError):
+            root.rmdir()
 
 
 def _write_manifest(out: Path, run_id: str, started: str, outcomes: list[TrialOutcome]) -> str:
+    import pyarrow as pa
+
+    from pipeline.io.tables import atomic_write_table, conform, float64_array, string_array
+
     rows: dict[str, list[Any]] = {
         k: [] for k in ("run_id", "started_utc", "source", "participant", "session", "trial",
                         "trial_status", "stage", "status", "seconds", "cache_key", "reason")
@@ -369,12 +238,72 @@ def _write_manifest(out: Path, run_id: str, started: str, outcomes: list[TrialOu
             rows["seconds"].append(float(r.seconds))
             rows["cache_key"].append(r.key)
             rows["reason"].append(r.reason or (o.error if r.status == "failed" else ""))
-    table = conform(pa.table(rows), "runs")
+    cols = {k: float64_array(v) if k == "seconds" else string_array(v) for k, v in rows.items()}
+    table = conform(pa.Table.from_arrays(list(cols.values()), names=list(cols)), "runs")
     path = out / "runs" / f"{run_id}.parquet"
     atomic_write_table(path, table)
     return str(path)
 
 
+def _failed(src: str, error: str, ids: dict[str, Any] | None = None) -> TrialOutcome:
+    return TrialOutcome(src, "failed", ids=dict(ids or {}), error=error,
+                        records=[StageRecord("(trial)", "failed", 0.0, "", error)])
+
+
+def _unchanged(src: str, prev: dict[str, Any], keys: dict[str, str]) -> TrialOutcome:
+    cached = [s.name for s in graph.STAGES if s.codec is not None and s.recorded]
+    return TrialOutcome(
+        src, "unchanged", ids=dict(prev.get("ids", {})), keys=keys, n_frames=int(prev.get("n_frames", 0)),
+        records=[StageRecord(s, "hit", 0.0, keys[s], "unchanged") for s in cached],
+    )
+
+
+def _ids(src: str, keys: dict[str, str], prev: dict[str, Any] | None, digest: str, cache: Cache,
+         scanned: dict[str, tuple[str | None, str]]) -> dict[str, Any]:
+    """A trial's ids: from the last run (same content), the cached trial record, or the
+    MCAP's metadata record (read here unless a worker read it while hashing)."""
+    from pipeline.trial_pipeline import ids_of
+
+    if prev is not None and prev.get("digest") == digest and prev.get("ids"):
+        return dict(prev["ids"])
+    table = cache.get("info", keys["info"])
+    info = None
+    if table is not None:
+        with contextlib.suppress(Exception):
+            info = graph.stage("info").codec.decode(table, graph.Context(None, src, None))  # type: ignore[union-attr]
+    if info is None:
+        from pipeline.io.trial import TrialInfo
+
+        record, error = scanned.get(src, (None, ""))
+        if error:
+            raise _ScanError(error)
+        if record is not None:
+            info = TrialInfo.from_record(json.loads(record), src)
+        else:
+            from pipeline.io.mcap_read import read_info
+
+            info = read_info(src)
+    return ids_of(info, src)
+
+
+class _ScanError(Exception):
+    """The error a worker met reading an input's metadata (its message names the file)."""
+
+
+def _merge(warm: TrialOutcome | None, outcome: TrialOutcome) -> TrialOutcome:
+    """The partition pass's outcome with the warm-up pass's records of computed stages."""
+    if warm is None:
+        return outcome
+    by_stage = {r.stage: r for r in warm.records}
+    outcome.records = [by_stage.get(r.stage, r) if r.status == "hit" else r for r in outcome.records]
+    seen = {r.stage for r in outcome.records}
+    outcome.records += [r for r in warm.records if r.stage not in seen]
+    for n in warm.notes:
+        outcome.note(n)
+    return outcome
+
+
+# ------------------------------------------------------------------------------ run
 def run(
     inputs: Sequence[str | os.PathLike[str]],
     out: str | os.PathLike[str],
@@ -389,6 +318,7 @@ def run(
     wait: bool = True,
     rehash: bool = False,
     progress: bool = False,
+    tables: Sequence[str] | None = None,
 ) -> RunSummary:
     """Process MCAP recordings into the output tables under ``out``.
 
@@ -397,14 +327,15 @@ def run(
     inputs
         MCAP files and/or folders (searched recursively).
     out
-        Output folder (created). It mirrors ``inputs``: tables of trials no longer among the
+        Output folder (created). It mirrors ``inputs``: rows of trials no longer among the
         inputs are removed.
     config
         Effective configuration (defaults if None).
     cache_dir
         Stage cache (default ``OUT/.cache``).
     jobs, executor, scheduler, dask_workers
-        Where trials run: ``local`` process pool of ``jobs`` workers (1 = inline), or ``dask``.
+        Where the work runs: ``local`` process pool of ``jobs`` workers (1 = inline), or
+        ``dask``.
     mapping
         Marker mapping (JSON-compatible dict) overriding each file's.
     wait
@@ -413,6 +344,9 @@ def run(
         Re-read every input to compute its digest instead of trusting size/mtime.
     progress
         Show a progress bar on stderr.
+    tables
+        Opt-in tables to write beside the default ones (``landmarks``), added to those of
+        the configuration's ``[outputs]`` section.
 
     Returns
     -------
@@ -424,9 +358,12 @@ def run(
         from pipeline.mapping import MarkerMapping
 
         mapping = MarkerMapping.from_toml(config.params("run").mapping).to_dict()
+    extra = set(tables or ()) | {t for t in PER_TRIAL_TABLES if getattr(config.params("outputs"), t, False)}
+    table_set = graph.default_tables(extra)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cache_root = Path(cache_dir) if cache_dir else out / ".cache"
+    cache = Cache(cache_root)
     files = discover(inputs)
     started = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
     run_id = f"run-{started}-{os.getpid()}"
@@ -435,8 +372,8 @@ def run(
         _remove_stale_temp_files(out)
         state = RunState(out)
         memo = DigestMemo(cache_root / "digests.json", rehash=rehash)
-        tasks: list[TrialTask] = []
         outcomes: dict[str, TrialOutcome] = {}
+        ex: Any = None
 
         def open_executor(n_items: int) -> Any:
             # locally: inline for one item, never more workers than items (each costs a start-up)
@@ -444,92 +381,139 @@ def run(
                 return make_executor("local", min(jobs or os.cpu_count() or 1, n_items))
             return make_executor(executor, jobs, scheduler, dask_workers)
 
-        ex = None
+        # 1. digests (new or changed inputs hashed on the run's workers, their metadata read
+        # there too), keys and ids
+        scanned: dict[str, tuple[str | None, str]] = {}
         unknown = memo.unknown(files)
         parallel = executor != "local" or (jobs or os.cpu_count() or 1) > 1
         if parallel and len(unknown) > 1:
-            # new or changed inputs are hashed on the run's workers (a cold run of a cohort
-            # would otherwise read every file once in this process before any work starts);
-            # the same executor then runs the trials
             ex = open_executor(len(unknown))
             try:
-                for i, sha in ex.map_unordered(_digest_or_none, [u[0] for u in unknown]):
+                for i, (sha, record, error) in ex.map_unordered(_scan_input, [u[0] for u in unknown]):
                     if sha is not None:
                         memo.remember(unknown[i][1], unknown[i][2], sha)
+                        scanned[unknown[i][0]] = (record, error)
             except BaseException:
                 ex.close()
                 raise
+        trials: dict[str, dict[str, Any]] = {}  # src -> digest, keys, ids
+        plan = graph.KeyPlan(config, mapping, table_set)
         for f in files:
             src = str(f)
             try:
                 digest = memo.digest(f)
             except OSError as exc:
-                outcomes[src] = TrialOutcome(src, "failed", error=f"{src}: cannot read ({exc.strerror})")
+                outcomes[src] = _failed(src, f"{src}: cannot read ({exc.strerror})")
                 continue
-            keys = trial_keys(digest, config, mapping)
-            prev = state.trials.get(src)
-            if (
-                prev is not None
-                and prev.get("keys", {}).get("outputs") == keys["outputs"]
-                and all((out / rel).is_file() for rel in prev.get("outputs", {}).values())
-            ):
-                outcomes[src] = TrialOutcome(
-                    src, "unchanged", ids=prev.get("ids", {}), keys=keys,
-                    outputs=prev.get("outputs", {}), n_frames=int(prev.get("n_frames", 0)),
-                    records=[StageRecord(s, "hit", 0.0, keys[s], "unchanged") for s in keys if s != "outputs"],
-                )
+            keys = plan.keys(digest)
+            try:
+                ids = _ids(src, keys, state.trials.get(src), digest, cache, scanned)
+            except (TtpipeError, _ScanError) as exc:
+                outcomes[src] = _failed(src, str(exc))
                 continue
-            tasks.append(TrialTask(src, digest, config, str(cache_root), str(out), mapping))
+            trials[src] = {"digest": digest, "keys": keys, "ids": ids}
         memo.save()
 
-        # removed inputs: their rows leave every table
-        current = {str(f) for f in files}
-        for src in sorted(set(state.trials) - current):
-            _remove_outputs(out, state.trials[src].get("outputs", {}))
+        # 2. partitions; duplicates refused; removed and failing inputs leave the state
+        claims: dict[tuple[str, str, str], str] = {}
+        groups: dict[str, list[str]] = {}
+        for src in sorted(trials):
+            ids = trials[src]["ids"]
+            claim = (ids["participant"], ids["session"], ids["trial"])
+            if claim in claims:
+                err = MetadataError(
+                    src, "trial",
+                    f"participant {claim[0]!r}, session {claim[1]!r}, trial {claim[2]!r} are already those of "
+                    f"{claims[claim]}; give each recording its own ids",
+                )
+                outcomes[src] = _failed(src, str(err), ids)
+                continue
+            claims[claim] = src
+            groups.setdefault(ids["participant"], []).append(src)
+        for src in sorted(set(state.trials) - {str(f) for f in files}):
             del state.trials[src]
             summary.removed += 1
+        for src in list(state.trials):
+            if src in outcomes:  # failed before any work (unreadable, duplicate)
+                del state.trials[src]
 
-        last_save = time.monotonic()
+        tasks: list[PartitionTask] = []
+        for p, srcs in sorted(groups.items()):
+            srcs.sort(key=lambda s: (trials[s]["ids"]["session"], trials[s]["ids"]["trial"], s))
+            key = graph.partition_key([(s, trials[s]["keys"]["outputs"]) for s in srcs], table_set, config)
+            prev = state.partitions.get(p, {})
+            if prev.get("key") == key and all((out / rel).is_file() for rel in prev.get("files", {}).values()):
+                for s in srcs:
+                    outcomes[s] = _unchanged(s, state.trials[s], trials[s]["keys"])
+                continue
+            tt = tuple(TrialTask(s, trials[s]["digest"], config, str(cache_root), mapping, table_set,
+                                 trials[s]["keys"]) for s in srcs)
+            tasks.append(PartitionTask(p, tt, str(out), table_set, key, prev.get("key", "")))
+
+        # 3. the changed partitions (a warm-up of their trials first when they are too few to
+        # keep the workers busy)
+        n_trials = sum(len(t.trials) for t in tasks)
         bar = None
-        if progress and tasks:
+        if progress and n_trials:
             from tqdm import tqdm
 
-            bar = tqdm(total=len(tasks), unit="trial", file=sys.stderr, desc="ttpipe run")
+            bar = tqdm(total=n_trials, unit="trial", file=sys.stderr, desc="ttpipe run")
+        warm: dict[str, TrialOutcome] = {}
         if ex is not None and not tasks:
             ex.close()
             ex = None
-        elif ex is None and tasks:
-            ex = open_executor(len(tasks))
+        if tasks and ex is None:
+            ex = open_executor(n_trials)
+        results: dict[str, PartitionResult] = {}
+        written: list[str] = []
+        departed: list[str] = []
+        last_save = time.monotonic()
         try:
-            if ex is not None:
-                for i, outcome in ex.map_unordered(process_trial, tasks):
-                    outcomes[tasks[i].source] = outcome
-                    src = tasks[i].source
-                    if outcome.status in ("ok", "partial"):
-                        old = state.trials.get(src, {}).get("outputs", {})
-                        stale = {k: v for k, v in old.items() if v not in outcome.outputs.values()}
-                        _remove_outputs(out, stale)
-                        state.trials[src] = {
-                            "digest": tasks[i].digest,
-                            "keys": outcome.keys,
-                            "ids": outcome.ids,
-                            "outputs": outcome.outputs,
-                            "n_frames": outcome.n_frames,
-                            "status": outcome.status,
-                        }
-                    else:
-                        # a trial that now fails must not leave its old rows behind
-                        old = state.trials.pop(src, None)
-                        if old:
-                            _remove_outputs(out, old.get("outputs", {}))
-                    # the state is saved every few seconds, not per trial (its JSON grows
-                    # with the cohort); files written since the last save are swept below
-                    # or overwritten by the re-run after a crash
-                    if time.monotonic() - last_save > STATE_SAVE_INTERVAL_S:
-                        state.save()
-                        last_save = time.monotonic()
-                    if bar is not None:
-                        bar.update(1)
+            if tasks and ex.workers > len(tasks) and n_trials > len(tasks):
+                from pipeline.cohort import run_trial
+
+                flat = [t for task in tasks for t in task.trials]
+                for i, o in ex.map_unordered(run_trial, flat):
+                    warm[flat[i].source] = o
+                failed = {s for s, o in warm.items() if o.status == "failed"}
+                tasks = [PartitionTask(t.participant, tuple(x for x in t.trials if x.source not in failed), t.out_dir,
+                                       t.tables, t.key, t.previous_key) for t in tasks]
+                for s in failed:
+                    outcomes[s] = warm[s]
+                    state.trials.pop(s, None)
+            from pipeline.cohort import write_partition
+
+            for i, res in (ex.map_unordered(write_partition, tasks) if tasks else ()):
+                task = tasks[i]
+                results[task.participant] = res
+                for o in res.outcomes:
+                    o = _merge(warm.get(o.source), o)
+                    src = o.source
+                    outcomes[src] = o
+                    prev = state.trials.get(src, {})
+                    if o.status == "failed":
+                        state.trials.pop(src, None)
+                        continue
+                    if prev.get("keys", {}).get("outputs") == o.keys.get("outputs") and not any(
+                        r.status == "miss" for r in o.records
+                    ):
+                        o.status, o.notes = "unchanged", []
+                    state.trials[src] = {
+                        "digest": trials[src]["digest"], "keys": o.keys, "ids": o.ids,
+                        "n_frames": o.n_frames, "status": o.status,
+                    }
+                if res.files:
+                    state.partitions[task.participant] = {"key": res.key, "files": res.files}
+                    if res.rewritten:
+                        written.extend(res.files.values())
+                        summary.partitions_written += 1
+                else:
+                    departed.append(task.participant)
+                if time.monotonic() - last_save > STATE_SAVE_INTERVAL_S:
+                    state.save(written)
+                    written, last_save = [], time.monotonic()
+                if bar is not None:
+                    bar.update(len(task.trials))
         except BaseException:
             if ex is not None:
                 ex.close()
@@ -538,32 +522,34 @@ def run(
             if bar is not None:
                 bar.close()
 
-        _refuse_duplicate_ids(out, state, outcomes)
-        state.save()
+        # 4. the state (barrier first), then what no input produces any more
+        gone = {p: state.partitions.pop(p) for p in [*departed, *(set(state.partitions) - set(groups))]
+                if p in state.partitions}
+        state.save(written)
+        written = []
+        for part in gone.values():
+            _remove_files(out, part.get("files", {}).values())
         _sweep_unreferenced(out, state)
-        ordered = [outcomes[str(f)] for f in files]
-        from pipeline.cohort import reduce_cohort
 
-        cohort_key = stage_key(
-            "cohort", __version__, config.params("stats"),
-            sorted(s["keys"]["outputs"] for s in state.trials.values() if "keys" in s),
-        )
-        if cohort_key != state.cohort_key or not (out / "cohort_stats" / "cohort_stats.parquet").is_file():
+        ordered = [outcomes[str(f)] for f in files]
+        ckey = graph.cohort_key([state.partitions[p]["key"] for p in sorted(state.partitions)], config)
+        cohort_path = out / "cohort_stats" / "cohort_stats.parquet"
+        if ckey != state.cohort_key or not cohort_path.is_file():
             t_c = time.perf_counter()
             try:
-                reduce_cohort(out, config, state, ex.map_unordered if ex is not None else None)
+                _write_cohort(out, state, results, config)
             except Exception as exc:
                 summary.cohort_error = f"cohort statistics failed: {type(exc).__name__}: {exc}"
                 ordered.append(
                     TrialOutcome(
                         "(cohort)", "failed", error=summary.cohort_error,
-                        records=[StageRecord("cohort", "failed", time.perf_counter() - t_c, cohort_key,
+                        records=[StageRecord("cohort", "failed", time.perf_counter() - t_c, ckey,
                                              summary.cohort_error)],
                     )
                 )
             else:
-                state.cohort_key = cohort_key
-                state.save()
+                state.cohort_key = ckey
+                state.save(["cohort_stats/cohort_stats.parquet"])
         if ex is not None:
             ex.close()
         summary.manifest = _write_manifest(out, run_id, started, ordered)
@@ -592,6 +578,21 @@ def run(
     return summary
 
 
+def _write_cohort(out: Path, state: RunState, results: dict[str, PartitionResult], config: Config) -> None:
+    """The cohort table from every partition's participant statistics (those of this run's
+    tasks in memory, the others read from their files)."""
+    from pipeline.cohort import cohort_table, read_participant_stats
+    from pipeline.io.tables import atomic_write_table
+
+    parts = []
+    for p in sorted(state.partitions):
+        res = results.get(p)
+        parts.append(res.participant_stats if res is not None and res.participant_stats is not None
+                     else read_participant_stats(out, p))
+    table, meta = cohort_table(parts, config, [state.partitions[p]["key"] for p in sorted(state.partitions)])
+    atomic_write_table(out / "cohort_stats" / "cohort_stats.parquet", table, meta, durable=False)
+
+
 def explain(
     inputs: Sequence[str | os.PathLike[str]],
     out: str | os.PathLike[str],
@@ -599,28 +600,37 @@ def explain(
     *,
     cache_dir: str | os.PathLike[str] | None = None,
     mapping: dict[str, Any] | None = None,
+    tables: Sequence[str] | None = None,
 ) -> list[str]:
     """Per trial and stage: would it be a cache hit or a miss, and why. Computes nothing."""
     config = config or Config.load()
+    extra = set(tables or ()) | {t for t in PER_TRIAL_TABLES if getattr(config.params("outputs"), t, False)}
+    table_set = graph.default_tables(extra)
     out = Path(out)
     cache = Cache(Path(cache_dir) if cache_dir else out / ".cache")
     memo = DigestMemo(cache.root / "digests.json")
     state = RunState(out)
     lines: list[str] = []
     files = discover(inputs)
+    cached = [s.name for s in graph.STAGES if s.codec is not None]
+    plan = graph.KeyPlan(config, mapping, table_set)
     for f in files:
         src = str(f)
-        keys = trial_keys(memo.digest(f), config, mapping)
+        digest = memo.digest(f)
+        keys = plan.keys(digest)
         prev = state.trials.get(src)
         prev_keys = (prev or {}).get("keys", {})
         lines.append(src)
         if prev is None:
             lines.append("  new trial (not in the last run)")
-        elif prev.get("digest") != memo._data.get(str(f.resolve()), {}).get("sha256"):
+        elif prev.get("digest") != digest:
             lines.append("  input file changed since the last run")
-        for stage, key in keys.items():
-            if stage in ("load", "info", "outputs"):
+        elif prev_keys.get("outputs") != keys["outputs"]:
+            lines.append("  its rows will be rewritten (parameters, code or tables changed)")
+        for stage in cached:
+            if stage == "info":
                 continue
+            key = keys[stage]
             if cache.has(stage, key):
                 status, why = "hit", "cached"
             elif prev_keys.get(stage) and prev_keys[stage] != key:

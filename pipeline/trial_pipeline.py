@@ -1,46 +1,44 @@
-"""One trial through every per-trial stage, with the cache, writing that trial's tables.
+"""One trial through the stage graph (:mod:`pipeline.graph`), with the cache.
 
-Used by :func:`pipeline.runner.process_trial` inside a worker. Each stage result is looked up
-in the cache by its key (see :func:`pipeline.runner.trial_keys`); only on a miss is the stage
-computed, and only then are its inputs materialised (so a warm run never opens the MCAP).
+:class:`TrialPipeline` evaluates nodes on demand: a cached node is looked up by its key and
+computed only on a miss, and only then are its inputs evaluated (so a run whose stages all
+hit never opens the MCAP). What a node function reports through its context (notes, a
+partial result) is stored with its cache entry and replayed on a hit, so that a trial's
+outcome does not depend on whether its stages ran or came from the cache.
+
+Nothing here writes an output file: :meth:`TrialPipeline.output_tables` gives the trial's
+rows of each output table (ids prepended, checked against the schema); the partition writer
+(:mod:`pipeline.cohort`) puts them into the participant's files.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
-from collections.abc import Callable
-from dataclasses import replace
-from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import Any
 
 import pyarrow as pa
 
+from pipeline import graph
 from pipeline.cache import Cache
-from pipeline.errors import DataQualityError, TimestampError, TtpipeError
-from pipeline.io.tables import (
-    ID_COLUMNS,
-    atomic_write_table,
-    conform,
-    dictionary_column,
-    safe_component,
-)
-from pipeline.io.trial import TrialInfo
-from pipeline.mapping import MarkerMapping
+from pipeline.errors import CacheError, TtpipeError
+from pipeline.io.tables import ID_COLUMNS, conform, dictionary_column, safe_component
+from pipeline.records import StageRecord, TrialOutcome, TrialTask
 
-if TYPE_CHECKING:
-    from pipeline.runner import TrialOutcome, TrialTask
+__all__ = ["TrialPipeline", "ids_of", "with_ids"]
 
-T = TypeVar("T")
 _MISSING = object()
+#: Schema metadata key of the notes and partial flag stored with a cache entry.
+_META = b"ttpipe.node"
+#: Errors of an entry whose bytes are sound but whose content is not the stage's result.
+_BAD_ENTRY = (TtpipeError, ValueError, KeyError, TypeError, IndexError, pa.ArrowException)
 
 
 def with_ids(table: pa.Table, ids: dict[str, Any]) -> pa.Table:
     """Prepend the trial id columns to a stage table (replacing any already there).
 
     The string ids are dictionary arrays of one entry: no per-row strings are built, and the
-    Parquet writer stores them as one dictionary page (see ``atomic_write_table``)."""
+    Parquet writer stores them as dictionary pages (see :class:`~pipeline.io.tables.ParquetStream`)."""
     n = table.num_rows
     for name in ID_COLUMNS:
         if name in table.column_names:
@@ -54,291 +52,194 @@ def with_ids(table: pa.Table, ids: dict[str, Any]) -> pa.Table:
     return table
 
 
+def ids_of(info: Any, source: str) -> dict[str, Any]:
+    """The id columns of a trial from its :class:`~pipeline.io.trial.TrialInfo`; ids that
+    become path components are refused if unsafe (:class:`~pipeline.errors.UnsafeNameError`)."""
+    return {
+        "participant": safe_component(info.participant, "participant", source),
+        "session": safe_component(info.session, "session", source),
+        "trial": safe_component(info.trial, "trial", source),
+        "sprint": int(info.sprint),
+        "side": info.side,
+    }
+
+
 class TrialPipeline:
-    """Lazy, cached evaluation of one trial's stage graph."""
+    """Lazy, cached evaluation of one trial's nodes.
 
-    def __init__(self, task: TrialTask, outcome: TrialOutcome) -> None:
-        from pipeline.runner import trial_keys
+    Parameters
+    ----------
+    task
+        The trial (source, digest, configuration, cache folder, run-time mapping, tables).
+    outcome
+        Filled as nodes are evaluated: a :class:`StageRecord` per recorded node, notes,
+        ``partial``.
+    keys
+        The trial's keys (:func:`pipeline.graph.trial_keys`) if the caller has them.
+    """
 
+    def __init__(self, task: TrialTask, outcome: TrialOutcome, keys: dict[str, str] | None = None) -> None:
         self.task = task
         self.outcome = outcome
         self.cache = Cache(task.cache_dir)
         self.config = task.config
-        self.keys = trial_keys(task.digest, task.config, task.mapping)
+        self.keys = keys or task.keys or graph.trial_keys(task.digest, task.config, task.mapping, task.tables or None)
         outcome.keys = dict(self.keys)
-        self._memo: dict[str, Any] = {}
-        self._tables: dict[str, pa.Table] = {}  # each stage's table as cached (read or written)
-        self._accounted = 0.0  # seconds of the stages timed so far (for exclusive timings)
+        self._values: dict[str, Any] = {}
+        self._entries: dict[str, pa.Table] = {}
+        self._accounted = 0.0  # seconds of the nodes timed so far (for exclusive timings)
 
-    # -- cache plumbing ----------------------------------------------------------------
-    def _cached(
-        self,
-        stage: str,
-        compute: Callable[[], T],
-        to_table: Callable[[T], pa.Table],
-        from_table: Callable[[pa.Table], T],
-    ) -> T:
-        if stage in self._memo:
-            return self._memo[stage]
-        from pipeline.runner import StageRecord
+    # -- evaluation --------------------------------------------------------------------
+    def value(self, name: str) -> Any:
+        """The result of node ``name``: from the cache, or computed (with its inputs)."""
+        if name in self._values:
+            return self._values[name]
+        s = graph.stage(name)
+        if s.codec is not None:
+            entry = self._lookup(s)
+            if entry is not None:
+                return self._values[name]
+        return self._compute(s)
 
-        key = self.keys[stage]
-        # stage seconds are exclusive: time spent computing an upstream stage on demand is
-        # that stage's, not counted twice (self._accounted sums the stages already timed)
+    def entry(self, name: str) -> pa.Table:
+        """The stored (cache) form of node ``name``, computing the node on a miss."""
+        if name not in self._entries:
+            s = graph.stage(name)
+            if s.codec is None:
+                raise KeyError(f"node {name} has no cache form")
+            if self._lookup(s, decode=False) is None:
+                self._compute(s)
+        return self._entries[name]
+
+    def ensure(self, names: tuple[str, ...]) -> None:
+        """Make every node of ``names`` present in the cache (computing the missing ones)
+        without reading the entries that exist: what a warm-up pass on a pool needs (the
+        partition pass reads them, verified, and replays their notes)."""
+        for name in names:
+            s = graph.stage(name)
+            if s.codec is not None and name not in self._entries and self.cache.has(name, self.keys[name]):
+                self._record(StageRecord(name, "hit", 0.0, self.keys[name], "cached"))
+                continue
+            self.value(name)
+
+    def _lookup(self, s: graph.Stage, decode: bool = True) -> pa.Table | None:
+        """Read node ``s`` from the cache; record a hit and keep its entry (and its decoded
+        value if ``decode``). A damaged entry, or one whose content is not this stage's, is
+        discarded: None (the caller computes)."""
+        key = self.keys[s.name]
         before = self._accounted
         t0 = time.perf_counter()
-        table = self.cache.get(stage, key)
-        value: Any = _MISSING
-        if table is not None:
-            try:
-                value = from_table(table)
-            except (TtpipeError, ValueError, KeyError, TypeError, IndexError, pa.ArrowException):
-                # an entry whose bytes match its sidecar but whose content is not this
-                # stage's result (e.g. copied over): discard it and recompute
-                self.cache.discard(stage, key)
-                value = _MISSING
-        if value is not _MISSING:
-            self._tables[stage] = table
-            self.outcome.records.append(StageRecord(stage, "hit", time.perf_counter() - t0, key))
-            self._accounted = before + (time.perf_counter() - t0)
-        else:
-            try:
-                value = compute()
-            except Exception as exc:
-                # the failure belongs to the innermost stage that failed (an upstream stage
-                # computed on demand records its own); the callers above it only propagate
-                if not any(r.status == "failed" for r in self.outcome.records):
-                    self.outcome.records.append(
-                        StageRecord(stage, "failed", time.perf_counter() - t0, key, str(exc))
-                    )
-                raise
-            t1 = time.perf_counter()
-            own = (t1 - t0) - (self._accounted - before)
-            self._tables[stage] = to_table(value)
-            self.cache.put(stage, key, self._tables[stage])
-            self._accounted = before + (time.perf_counter() - t0)
-            self.outcome.records.append(
-                StageRecord(stage, "miss", own, key, "computed")
-            )
-        self._memo[stage] = value
+        table = self.cache.get(s.name, key)
+        if table is None:
+            return None
+        schema_meta = dict(table.schema.metadata or {})
+        meta = json.loads(schema_meta.pop(_META, b"{}"))
+        if not isinstance(meta, dict):
+            meta = {}
+        table = table.replace_schema_metadata(schema_meta or None)  # the form encode gave
+        try:
+            if decode:
+                assert s.codec is not None
+                ctx = self._context(s)
+                needs = {n: self.value(n) for n in s.codec.needs}
+                value = s.codec.decode(table, ctx, **needs)
+        except _BAD_ENTRY:
+            self.cache.discard(s.name, key)
+            return None
+        if decode:
+            self._values[s.name] = value
+        self._entries[s.name] = table
+        self._replay(meta)
+        own = (time.perf_counter() - t0) - (self._accounted - before)
+        self._accounted = before + (time.perf_counter() - t0)
+        if s.recorded:
+            self._record(StageRecord(s.name, "hit", own, key))
+        return table
+
+    def _compute(self, s: graph.Stage) -> Any:
+        key = self.keys[s.name]
+        # seconds are exclusive: time spent computing an upstream node on demand is that
+        # node's, not counted twice (self._accounted sums the nodes already timed)
+        before = self._accounted
+        t0 = time.perf_counter()
+        ctx = self._context(s)
+        try:
+            inputs = {n: self.value(n) for n in s.inputs}
+            value = s.function(ctx, **inputs)
+        except Exception as exc:
+            # the failure belongs to the innermost node that failed (an upstream node
+            # computed on demand records its own); the callers above it only propagate
+            if not any(r.status == "failed" for r in self.outcome.records):
+                self.outcome.records.append(StageRecord(s.name, "failed", time.perf_counter() - t0, key, str(exc)))
+            raise
+        own = (time.perf_counter() - t0) - (self._accounted - before)
+        if s.codec is not None:
+            table = s.codec.encode(value)
+            meta = dict(table.schema.metadata or {})
+            meta[_META] = json.dumps({"notes": ctx.notes, "partial": ctx.partial}).encode()
+            self.cache.put(s.name, key, table.replace_schema_metadata(meta), compress=s.codec.compress)
+            self._entries[s.name] = table
+        self._accounted = before + (time.perf_counter() - t0)
+        self._values[s.name] = value
+        self._replay({"notes": ctx.notes, "partial": ctx.partial})
+        if s.recorded:
+            self._record(StageRecord(s.name, "miss", own, key, "computed" if s.codec else "read"))
         return value
 
-    # -- stages ------------------------------------------------------------------------
-    def trial(self):
-        if "load" not in self._memo:
-            from pipeline.runner import StageRecord
-            from pipeline.stages import load
+    def _context(self, s: graph.Stage) -> graph.Context:
+        params = None
+        if s.section:
+            params = self.config.params(s.section)
+        return graph.Context(params, self.task.source, self.task.mapping)
 
-            t0 = time.perf_counter()
-            try:
-                trial = load.run(
-                    self.task.source, strict=self.config.params("run").strict, mapping=self.task.mapping
-                )
-            except Exception as exc:
-                self.outcome.records.append(
-                    StageRecord("load", "failed", time.perf_counter() - t0, self.keys["load"], str(exc))
-                )
-                raise
-            dt = time.perf_counter() - t0
-            self._accounted += dt
-            self.outcome.records.append(StageRecord("load", "miss", dt, self.keys["load"], "read"))
-            self._memo["load"] = trial
-            if trial.partial:
-                self.outcome.status = "partial"
-            self.outcome.notes.extend(trial.notes)
-        return self._memo["load"]
-
-    def info(self) -> tuple[TrialInfo, bool, list[str]]:
-        """The trial record, whether the read was partial, and the reader's notes: cached
-        under the load key, so a run whose stages all hit never opens the MCAP."""
-
-        def compute() -> tuple[TrialInfo, bool, list[str]]:
-            t = self.trial()
-            return t.info, bool(t.partial), list(t.notes)
-
-        def to_table(v: tuple[TrialInfo, bool, list[str]]) -> pa.Table:
-            info, partial, notes = v
-            return pa.table(
-                {
-                    "record": [json.dumps(info.to_record(), sort_keys=True)],
-                    "partial": [partial],
-                    "notes": [json.dumps(notes)],
-                }
-            )
-
-        def from_table(t: pa.Table) -> tuple[TrialInfo, bool, list[str]]:
-            row = t.to_pylist()[0]
-            info = TrialInfo.from_record(json.loads(row["record"]), self.task.source)
-            return info, bool(row["partial"]), list(json.loads(row["notes"]))
-
-        value = self._cached("info", compute, to_table, from_table)
-        _info, partial, notes = value
-        if partial:
+    def _replay(self, meta: dict[str, Any]) -> None:
+        for n in meta.get("notes", ()):
+            self.outcome.note(str(n))
+        if meta.get("partial") and self.outcome.status != "failed":
             self.outcome.status = "partial"
-        for n in notes:
-            if n not in self.outcome.notes:
-                self.outcome.notes.append(n)
-        return value
 
-    def mapping(self) -> MarkerMapping:
-        trial = self.trial()
-        m = MarkerMapping.from_dict(trial.info.mapping, trial.source)
-        m.check(trial.markers.labels, trial.source)
-        return m
+    def _record(self, record: StageRecord) -> None:
+        """Keep one record per node: a miss replaces the hit of an earlier (warm-up) pass."""
+        for i, r in enumerate(self.outcome.records):
+            if r.stage == record.stage:
+                if record.status != "hit":
+                    self.outcome.records[i] = record
+                return
+        self.outcome.records.append(record)
 
-    def sync(self) -> Any:
-        """The sync stage; a SmartWheel stream that cannot be used (implausible rate, clock
-        jumping back) is dropped with a note instead of failing the trial: the angles stay,
-        that wheel's phases are unavailable and the trial is marked partial."""
-        from pipeline.stages import sync
+    # -- the trial's results -------------------------------------------------------------
+    def info(self) -> Any:
+        """The trial record (:class:`~pipeline.io.trial.TrialInfo`)."""
+        return self.value("info")
 
-        def compute() -> tuple[Any, list[str]]:
-            trial, mapping = self.trial(), self.mapping()
-            dropped: list[str] = []
-            while True:
-                try:
-                    return sync.run(trial, mapping, self.config.params("sync")), dropped
-                except (DataQualityError, TimestampError) as exc:
-                    side = (exc.channel or "").removeprefix("/smartwheel/")
-                    if side not in trial.wheels:
-                        raise
-                    dropped.append(f"SmartWheel {side} dropped: {exc}")
-                    trial = replace(trial, wheels={s: w for s, w in trial.wheels.items() if s != side})
-
-        def to_table(v: tuple[Any, list[str]]) -> pa.Table:
-            result, dropped = v
-            t = result.to_table()
-            meta = dict(t.schema.metadata or {})
-            meta[b"ttpipe.dropped_wheels"] = json.dumps(dropped).encode()
-            return t.replace_schema_metadata(meta)
-
-        def from_table(t: pa.Table) -> tuple[Any, list[str]]:
-            raw = (t.schema.metadata or {}).get(b"ttpipe.dropped_wheels", b"[]")
-            return sync.SyncResult.from_table(t), list(json.loads(raw))
-
-        result, dropped = self._cached("sync", compute, to_table, from_table)
-        for note in dropped:
-            if note not in self.outcome.notes:
-                self.outcome.notes.append(note)
-        return result
-
-    def landmarks(self):
-        from pipeline.stages import landmarks
-
-        return self._cached(
-            "landmarks",
-            lambda: landmarks.run(self.trial(), self.mapping(), self.config.params("landmarks")),
-            lambda v: v.to_table(),
-            landmarks.Landmarks.from_table,
-        )
-
-    def frames(self):
-        from pipeline.stages import frames
-
-        def compute():
-            info = self.info()[0]
-            trunk = MarkerMapping.from_dict(info.mapping, self.task.source).trunk
-            return frames.run(
-                self.landmarks(),
-                trunk,
-                info.inter_acromial_distance_m,
-                self.config.params("frames"),
-            )
-
-        return self._cached("frames", compute, lambda v: v.to_table(), frames.Frames.from_table)
-
-    def angles(self) -> pa.Table:
-        from pipeline.stages import angles
-
-        return self._cached(
-            "angles",
-            lambda: angles.run(self.frames(), self.landmarks(), self.config.params("angles")),
-            lambda v: v,
-            lambda t: t,
-        )
-
-    def phases(self):
-        from pipeline.stages import phases
-
-        def compute():
-            info = self.info()[0]
-            return phases.run_from_angles(
-                self.sync(), info.side, self.angles(), self.config.params("phases")
-            )
-
-        return self._cached("phases", compute, lambda v: v.to_table(), phases.Phases.from_table)
-
-    def labelled_angles(self) -> pa.Table:
-        """The angles table with phase, cycle and included (cheap; computed once per run)."""
-        if "labelled" not in self._memo:
-            from pipeline.stages import phases
-
-            self._memo["labelled"] = phases.label_angles(self.angles(), self.phases())
-        return self._memo["labelled"]
-
-    def trial_stats(self) -> pa.Table:
-        from pipeline.stages import stats
-
-        def compute() -> pa.Table:
-            return stats.trial_stats_table(
-                self.labelled_angles(), self.phases(), self.config.params("stats")
-            )
-
-        return self._cached("trial_stats", compute, lambda v: v, lambda t: t)
-
-    # -- outputs -------------------------------------------------------------------------
     def ids(self) -> dict[str, Any]:
-        info, src = self.info()[0], self.task.source
-        return {
-            "participant": safe_component(info.participant, "participant", src),
-            "session": safe_component(info.session, "session", src),
-            "trial": safe_component(info.trial, "trial", src),
-            "sprint": int(info.sprint),
-            "side": info.side,
-        }
+        return ids_of(self.info(), self.task.source)
 
-    def execute(self) -> None:
-        from pipeline.runner import provenance
-        from pipeline.stages import stats
-
-        out = Path(self.task.out_dir)
+    def output_tables(self, tables: tuple[str, ...]) -> dict[str, pa.Table]:
+        """The trial's rows of each of ``tables`` (ids prepended, conformed to its schema,
+        ``participant`` dropped: it is the partition); sets the outcome's ids and frames."""
         ids = self.ids()
         self.outcome.ids = ids
-        self.outcome.status = "partial" if self.info()[1] else "ok"
-        lm = self.landmarks()
-        sync_result = self.sync()
-        ph = self.phases()
-        labelled = self.labelled_angles()
-        tstats = self.trial_stats()
-        self.outcome.n_frames = int(lm.positions.shape[0])
-        if any(n.startswith("SmartWheel ") for n in self.outcome.notes):
-            self.outcome.status = "partial"
-        if ph.unavailable_reason:
-            self.outcome.notes.append(f"phases unavailable: {ph.unavailable_reason}")
-        saturated = sorted(
-            {part.strip() for r in ph.excluded_reason if r for part in r.split(";") if "saturated" in part}
-        )
-        for r in saturated:
-            self.outcome.notes.append(f"SmartWheel {ph.side}: {r}; phases overlapping it excluded")
+        built: dict[str, pa.Table] = {}
+        for name in tables:
+            built[name] = conform(with_ids(self._build(graph.output(name)), ids), name).drop(["participant"])
+        from pipeline.stages.angles import METHODS
 
-        tables = {
-            "angles": labelled,
-            "landmarks": self._tables["landmarks"],  # = lm.to_table(), built once
-            "sync": sync_result.summary_table(),
-            "cycles": ph.cycles_table(),
-            "phase_stats": stats.phase_stats_from_trial_stats(tstats),
-            "profiles": stats.profiles_from_trial_stats(tstats),
-        }
-        # the source path's digest keeps two recordings claiming the same ids apart on disk,
-        # so the runner can refuse the duplicate without either overwriting the other
-        tag = hashlib.sha256(self.task.source.encode()).hexdigest()[:8]
-        stem = f"{ids['session']}_{ids['trial']}_{tag}"
-        params = {s: self.config.params(s) for s in self.config.sections}
-        meta = provenance(params, self.keys, self.task.digest, self.task.source)
-        for name, table in tables.items():
-            table = conform(with_ids(table, ids), name)
-            rel = f"{name}/participant={ids['participant']}/{stem}.parquet"
-            # not fsynced one by one: the runner's durability barrier (one syncfs) precedes
-            # the state save that lists these files
-            atomic_write_table(out / rel, table.drop(["participant"]), meta, durable=False)
-            self.outcome.outputs[name] = rel
+        self.outcome.n_frames = int(self.value("angles").num_rows // len(METHODS))
+        return built
+
+    def _build(self, out: graph.Output) -> pa.Table:
+        for attempt in (0, 1):
+            args = {n: (self.entry(n) if n in out.entries else self.value(n)) for n in out.inputs}
+            try:
+                return out.build(**args)
+            except _BAD_ENTRY as exc:
+                # a stored form that is not the stage's (its bytes are sound): recompute it
+                if attempt or not out.entries:
+                    raise CacheError(f"{self.task.source}: table {out.name} cannot be built ({exc})") from exc
+                for n in out.entries:
+                    self.cache.discard(n, self.keys[n])
+                    self._entries.pop(n, None)
+                    self._values.pop(n, None)
+                    self._compute(graph.stage(n))
+        raise AssertionError("unreachable")

@@ -34,7 +34,17 @@ from tests.mcap_helpers import build_file, frames_of, marker_payload
 
 GOOD = FIXTURES / "sim" / "P01" / "P01_sprint1.mcap"
 GOOD2 = FIXTURES / "sim" / "P02" / "P02_sprint1.mcap"
-PER_TRIAL = ("angles", "landmarks", "sync", "cycles", "phase_stats", "profiles")
+PER_TRIAL = ("angles", "sync", "cycles", "phase_stats", "profiles")
+
+
+def rows_of(out: Path, table: str, trial: str):
+    """The rows of trial id ``trial`` (each case has its own) in an output table (a DataFrame;
+    every participant's file read)."""
+    files = sorted((out / table).rglob("*.parquet"))
+    if not files:
+        return None
+    df = pq.ParquetDataset(files).read().to_pandas()
+    return df[df["trial"].astype(str) == trial]
 
 
 # ------------------------------------------------------------------------------ builders
@@ -286,8 +296,9 @@ def test_failed_case_names_file_channel_and_problem(catalogue, case):
     # the summary printed by `ttpipe run` carries the same message
     assert any(src == str(path) and reason == err for src, err in summary.failures)
     # and no table holds a row of it
-    assert not _outcome(summary, path).outputs
-    assert not list(out.rglob(f"*_{case.name}.parquet"))
+    for table in PER_TRIAL:
+        rows = rows_of(out, table, case.name)
+        assert rows is None or rows.empty, table
 
 
 def test_truncated_file_is_partial_with_tables(catalogue):
@@ -297,9 +308,9 @@ def test_truncated_file_is_partial_with_tables(catalogue):
     assert summary.partial == 2  # this one and the dropped 24 Hz SmartWheel
     o = _outcome(summary, paths["truncated"])
     assert any("truncated" in n for n in o.notes)
-    angles = pq.read_table(out / o.outputs["angles"])
+    angles = rows_of(out, "angles", "truncated")
     full = base_trial().markers.n_frames
-    assert 0 < angles.num_rows // 2 < full  # one row per frame and method, fewer frames
+    assert 0 < len(angles) // 2 < full  # one row per frame and method, fewer frames
 
 
 def test_manifest_says_why_a_trial_is_partial(catalogue):
@@ -327,9 +338,9 @@ def test_missing_smartwheel_gives_angles_but_no_cycles(catalogue):
     path = paths["no_wheel"]
     assert set(_rows(manifest, path).trial_status) == {"ok"}
     o = _outcome(summary, path)
-    assert pq.read_table(out / o.outputs["angles"]).num_rows == 2 * base_trial().markers.n_frames
-    assert pq.read_table(out / o.outputs["cycles"]).num_rows == 0
-    assert pq.read_table(out / o.outputs["sync"]).num_rows == 0
+    assert o.n_frames == base_trial().markers.n_frames
+    assert len(rows_of(out, "angles", "no_wheel")) == 2 * base_trial().markers.n_frames
+    assert rows_of(out, "cycles", "no_wheel").empty and rows_of(out, "sync", "no_wheel").empty
     assert any("phases unavailable" in n and "no SmartWheel" in n for n in o.notes)
 
 
@@ -342,7 +353,7 @@ def test_manifest_says_phases_unavailable(catalogue):
 def test_saturated_wheel_is_flagged(catalogue):
     _, out, summary, _, paths = catalogue
     o = _outcome(summary, paths["wheel_saturated"])
-    cycles = pq.read_table(out / o.outputs["cycles"]).to_pandas()
+    cycles = rows_of(out, "cycles", "wheel_saturated")
     assert any("saturat" in n for n in o.notes)
     assert cycles.excluded_reason.fillna("").str.contains("saturat").any()
 
@@ -357,15 +368,14 @@ def test_good_trials_are_unaffected_by_the_bad_ones(catalogue, tmp_path):
     clean = runner.run([clean_in], tmp_path / "out", jobs=1)
     assert clean.exit_code == 0
     for g in ("good_P01.mcap", "good_P02.mcap"):
-        a = _outcome(summary, (inputs / g).resolve()).outputs
-        b = _outcome(clean, (clean_in / g).resolve()).outputs
-        assert a.keys() == b.keys()  # file names carry a digest of the source path
-        for table, rel in a.items():
-            ta = pq.read_table(out / rel).to_pandas()
-            tb = pq.read_table(tmp_path / "out" / b[table]).to_pandas()
+        trial = _outcome(clean, (clean_in / g).resolve()).ids["trial"]
+        assert _outcome(summary, (inputs / g).resolve()).ids["trial"] == trial
+        for table in PER_TRIAL:
+            ta = rows_of(out, table, trial).reset_index(drop=True)
+            tb = rows_of(tmp_path / "out", table, trial).reset_index(drop=True)
             if "representative" in ta.columns:  # depends on the participant's other trials
                 ta, tb = ta.drop(columns="representative"), tb.drop(columns="representative")
-            assert ta.equals(tb), table
+            assert ta.equals(tb) and len(ta), table
 
 
 def test_two_files_with_the_same_ids_are_refused(tmp_path):
@@ -414,8 +424,8 @@ def test_unusable_smartwheel_is_dropped_and_the_angles_kept(catalogue):
     note = next(n for n in o.notes if n.startswith("SmartWheel right dropped"))
     for fragment in (str(path), "channel /smartwheel/right", "implausible sample rate", "24 Hz"):
         assert fragment in note, (fragment, note)
-    assert pq.read_table(out / o.outputs["angles"]).num_rows == 2 * base_trial().markers.n_frames
-    assert pq.read_table(out / o.outputs["cycles"]).num_rows == 0
+    assert len(rows_of(out, "angles", "wheel_24hz")) == 2 * base_trial().markers.n_frames
+    assert rows_of(out, "cycles", "wheel_24hz").empty
     rows = _rows(manifest, path)
     assert set(rows.trial_status) == {"partial"}
     assert rows.reason.str.contains("implausible sample rate").any()

@@ -6,8 +6,9 @@ Two ways of killing:
   ``os.replace`` is wrapped (every file the pipeline writes, cache entries, output tables,
   state, manifest, goes through an atomic temp-file + ``os.replace``); the child SIGKILLs
   itself just before or just after the k-th rename, chosen from a trace of a clean run
-  (first cache entry, between a cache entry and its sidecar, the first output table,
-  mid-trial, the state file, the cohort tables, the manifest);
+  (before and after the first cache entry, the first partition file, mid-partition, the
+  state file, the second partition, the participant statistics, the cohort table, the
+  manifest);
 * from outside: ``sys.executable -m pipeline.cli run`` is SIGKILLed as soon as the first
   cache entry, the first output table or the state file appears (also with ``-j 2``,
   killing the whole process group).
@@ -32,12 +33,12 @@ import warnings
 from pathlib import Path
 
 import pandas as pd
-import pyarrow.feather as feather
+import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 import pytest
 
 from pipeline import runner
-from pipeline.cache import Cache
+from pipeline.cache import Cache, payload_of
 from tests.conftest import FIXTURES, ROOT
 
 pytestmark = pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="needs POSIX signals")
@@ -190,24 +191,27 @@ def crash_points(trace: list[Path]) -> list[tuple[str, str, int]]:
     def under(name):  # an output table (the cache has folders of the same names)
         return lambda p: name in p.parts and ".cache" not in p.parts
 
+    def entry(p):
+        return ".cache" in p.parts and p.suffix == ".entry"
+
     points = [
-        ("first-cache-entry", "kill-before", _first(trace, lambda p: ".cache" in p.parts and p.suffix == ".arrow")),
-        ("cache-entry-without-sidecar", "kill-after", _first(trace, lambda p: ".cache" in p.parts and p.suffix == ".arrow")),
+        ("first-cache-entry", "kill-before", _first(trace, entry)),
+        ("after-first-cache-entry", "kill-after", _first(trace, entry)),
         ("first-output-table", "kill-before", _first(trace, under("angles"))),
-        ("mid-trial-outputs", "kill-after", _first(trace, under("cycles"))),
+        ("mid-partition-outputs", "kill-after", _first(trace, under("cycles"))),
         ("first-state-save", "kill-before", _first(trace, lambda p: p.name == "state.json")),
-        ("second-trial-outputs", "kill-after", _first(trace, under("profiles"), 1)),
+        ("second-partition-outputs", "kill-after", _first(trace, under("profiles"), 1)),
         ("participant-stats", "kill-before", _first(trace, under("participant_stats"))),
-        ("cohort-profiles-rewrite", "kill-after", _first(trace, lambda p: "profiles" in p.parts, 4)),
+        ("second-participant-stats", "kill-after", _first(trace, under("participant_stats"), 1)),
         ("cohort-stats", "kill-before", _first(trace, under("cohort_stats"))),
         ("manifest", "kill-before", _first(trace, under("runs"))),
     ]
     return [(n, m, k) for n, m, k in points if k]
 
 
-POINT_NAMES = ("first-cache-entry", "cache-entry-without-sidecar", "first-output-table",
-               "mid-trial-outputs", "first-state-save", "second-trial-outputs",
-               "participant-stats", "cohort-profiles-rewrite", "cohort-stats", "manifest")
+POINT_NAMES = ("first-cache-entry", "after-first-cache-entry", "first-output-table",
+               "mid-partition-outputs", "first-state-save", "second-partition-outputs",
+               "participant-stats", "second-participant-stats", "cohort-stats", "manifest")
 
 
 # ------------------------------------------------------------------------------ tests
@@ -271,7 +275,7 @@ def test_external_sigkill_then_rerun(cohort, tmp_path, when, jobs):
     proc = subprocess.Popen(cmd, env=env(), cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
     pred = {
-        "cache-entry": _any(out, ".cache/*/*/*.json"),
+        "cache-entry": _any(out, ".cache/*/*/*.entry"),
         "output-table": _any(out, "angles/*/*.parquet"),
         "state-file": lambda: (out / ".ttpipe" / "state.json").exists(),
     }[when]
@@ -289,13 +293,34 @@ def test_external_sigkill_then_rerun(cohort, tmp_path, when, jobs):
 
 
 # ------------------------------------------------------------------------------ damaged cache
-def _entry(cache: Cache, stage: str, trial_key: str) -> tuple[Path, Path]:
-    return cache._paths(stage, trial_key)
-
-
 def _keys_by_source(clean_out: Path) -> dict[str, dict[str, str]]:
     state = json.loads((clean_out / ".ttpipe" / "state.json").read_text())
     return {Path(src).name: t["keys"] for src, t in state["trials"].items()}
+
+
+def _damage(cache: Cache, damage: dict[tuple[str, str], str], keys: dict[str, dict[str, str]]) -> dict:
+    """Damage entries as told ((file, stage) -> flip | truncate | swap); returns their
+    original tables. ``swap`` copies another trial's (valid) entry file over this one."""
+    names = sorted(keys)
+    originals = {}
+    for (name, stage), how in damage.items():
+        data = cache.path(stage, keys[name][stage])
+        blob = data.read_bytes()
+        originals[(name, stage)] = ipc.open_file(payload_of(data)).read_all()  # Arrow IPC after the header
+        if how == "flip":
+            b = bytearray(blob)
+            b[len(b) // 2] ^= 0xFF
+            data.write_bytes(bytes(b))
+        elif how == "truncate":
+            data.write_bytes(blob[: len(blob) // 3])
+        else:
+            data.write_bytes(cache.path(stage, keys[names[0]][stage]).read_bytes())
+    return originals
+
+
+def _recomputed(summary: runner.RunSummary) -> dict[str, set[str]]:
+    return {Path(o.source).name: {r.stage for r in o.records if r.status == "miss" and r.stage != "load"}
+            for o in summary.outcomes}
 
 
 def test_damaged_cache_entries_are_recomputed(cohort, tmp_path):
@@ -308,33 +333,18 @@ def test_damaged_cache_entries_are_recomputed(cohort, tmp_path):
     names = sorted(keys)
     damage = {  # (file, stage) -> how
         (names[0], "angles"): "flip",
-        (names[1], "landmarks"): "truncate",
-        (names[2], "sync"): "swap",  # another valid entry's bytes, sidecar unchanged
+        (names[1], "trial_stats"): "truncate",
+        (names[2], "sync"): "swap",  # another trial's valid entry file: its digest binds its key
         (names[3], "phases"): "flip",
     }
-    originals = {}
-    for (name, stage), how in damage.items():
-        data, _side = _entry(cache, stage, keys[name][stage])
-        blob = data.read_bytes()
-        originals[(name, stage)] = feather.read_table(data)  # an Arrow IPC file
-        if how == "flip":
-            b = bytearray(blob)
-            b[len(b) // 2] ^= 0xFF
-            data.write_bytes(bytes(b))
-        elif how == "truncate":
-            data.write_bytes(blob[: len(blob) // 3])
-        else:
-            other = _entry(cache, stage, keys[names[0]][stage])[0].read_bytes()
-            data.write_bytes(other)
+    originals = _damage(cache, damage, keys)
     out = tmp_path / "out"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         summary = runner.run([inputs], out, jobs=1, cache_dir=cache_dir)
     assert summary.exit_code == 0, summary.format()
-    for o in summary.outcomes:  # exactly the damaged entries were recomputed
-        name = Path(o.source).name
-        missed = {r.stage for r in o.records if r.status == "miss" and r.stage != "load"}
-        assert missed == {s for (n, s) in damage if n == name}, (name, o.records)
+    # exactly the damaged entries were recomputed
+    assert _recomputed(summary) == {n: {s for (m, s) in damage if m == n} for n in names}
     assert_same_tables(out, reference)
     for (name, stage), table in originals.items():  # the entries were rewritten, verified
         got = cache.get(stage, keys[name][stage])
@@ -342,7 +352,23 @@ def test_damaged_cache_entries_are_recomputed(cohort, tmp_path):
         pd.testing.assert_frame_equal(got.to_pandas(), table.to_pandas(), check_exact=True)
 
 
-def test_wrong_table_under_a_valid_sidecar_is_recomputed(cohort, tmp_path):
+def test_a_damaged_entry_is_found_when_it_is_needed(cohort, tmp_path):
+    # a default run needs no landmarks entry once angles are cached; asking for the landmarks
+    # table reads it, finds it damaged and recomputes it (and nothing else)
+    root, inputs, _, _ = cohort
+    clean = root / "clean"
+    cache_dir = tmp_path / "cache"
+    shutil.copytree(clean / ".cache", cache_dir)
+    cache = Cache(cache_dir)
+    keys = _keys_by_source(clean)
+    name = sorted(keys)[1]
+    _damage(cache, {(name, "landmarks"): "truncate"}, keys)
+    summary = runner.run([inputs], tmp_path / "out", jobs=1, cache_dir=cache_dir, tables=["landmarks"])
+    assert summary.exit_code == 0, summary.format()
+    assert _recomputed(summary) == {n: ({"landmarks"} if n == name else set()) for n in keys}
+
+
+def test_wrong_table_under_a_valid_digest_is_recomputed(cohort, tmp_path):
     root, inputs, reference, _ = cohort
     clean = root / "clean"
     cache_dir = tmp_path / "cache"
@@ -350,9 +376,13 @@ def test_wrong_table_under_a_valid_sidecar_is_recomputed(cohort, tmp_path):
     cache = Cache(cache_dir)
     keys = _keys_by_source(clean)
     name = sorted(keys)[0]
-    # a frames table stored (with a matching sidecar) under a landmarks key
-    cache.put("landmarks", keys[name]["landmarks"], cache.get("frames", keys[name]["frames"]))
+    # a frames table stored (validly) under a phases key and under a sync key: the phases
+    # decoder and the sync table's builder refuse them, and both are recomputed
+    frames = cache.get("frames", keys[name]["frames"])
+    cache.put("phases", keys[name]["phases"], frames)
+    cache.put("sync", keys[name]["sync"], frames)
     out = tmp_path / "out"
     summary = runner.run([inputs], out, jobs=1, cache_dir=cache_dir)
     assert summary.exit_code == 0, summary.format()
+    assert _recomputed(summary)[name] == {"phases", "sync"}
     assert_same_tables(out, reference)

@@ -22,7 +22,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline import runner
+from pipeline import graph, runner
 from pipeline.cli import main
 from pipeline.config import Config
 
@@ -105,12 +105,8 @@ def _stage_keys(manifest: str | Path) -> set[tuple[str, str]]:
 
 
 def _cache_on_disk(cache: Path) -> set[tuple[str, str]]:
-    """(stage, key) of every cache entry present on disk (data file and sidecar)."""
-    found = set()
-    for data in cache.glob("*/*/*.arrow"):
-        if data.with_suffix(".json").is_file():
-            found.add((data.parent.parent.name, data.stem))
-    return found
+    """(stage, key) of every cache entry present on disk (one file each)."""
+    return {(data.parent.parent.name, data.stem) for data in cache.glob("*/*/*.entry")}
 
 
 # ------------------------------------------------------------------------------ fixtures
@@ -138,7 +134,8 @@ def test_local_pool_of_two_workers_matches_inline(cohort, inline_run, tmp_path):
     assert summary.frames == ref.frames > 0
     assert _manifest_keys(summary) == _manifest_keys(ref)
     n = assert_same_outputs(ref_out, out)
-    assert n >= 4 * len(runner.PER_TRIAL_TABLES)
+    default = [o.name for o in graph.OUTPUTS if o.default]
+    assert n == 2 * (len(default) + 1) + 1  # per participant: its tables and statistics; the cohort
     # the inputs were hashed on the workers: the remembered digests are the files' SHA-256
     import hashlib
     import json
@@ -148,6 +145,21 @@ def test_local_pool_of_two_workers_matches_inline(cohort, inline_run, tmp_path):
     assert sorted(memo) == sorted(str(f.resolve()) for f in files)
     for f in files:
         assert memo[str(f.resolve())]["sha256"] == hashlib.sha256(f.read_bytes()).hexdigest()
+
+
+def test_one_partition_on_two_workers_computes_its_trials_in_parallel(cohort, tmp_path):
+    # fewer partitions than workers: the trials' stages are computed on the pool first (a
+    # warm-up pass), then the partition is written from the cache; the same tables as inline
+    one = tmp_path / "in"
+    shutil.copytree(Path(cohort) / "P01", one / "P01")
+    ref = runner.run([one], tmp_path / "inline", jobs=1)
+    summary = runner.run([one], tmp_path / "pool", jobs=2, executor="local")
+    assert summary.exit_code == 0 == ref.exit_code, summary.format()
+    assert (summary.trials, summary.ok, summary.misses) == (ref.trials, ref.ok, ref.misses) == (2, 2, ref.misses)
+    assert _manifest_keys(summary) == _manifest_keys(ref)
+    ran = {o.source: {r.stage for r in o.records if r.status == "miss"} for o in summary.outcomes}
+    assert all("landmarks" in stages and "trial_stats" in stages for stages in ran.values())
+    assert assert_same_outputs(tmp_path / "inline", tmp_path / "pool") == 7
 
 
 @pytest.mark.slow

@@ -458,8 +458,9 @@ def test_ttpipe_ingest_and_run_racing(shared_data, tmp_path):
     assert rc == 0 and mcap.is_file()
     out = tmp_path / "out"
     assert main(["run", str(mcap.parent), "--out", str(out), "--jobs", "1", "--quiet"]) == 0
-    (f,) = (out / "angles" / "participant=RC01").glob("1_full_*.parquet")  # <session>_<trial>_<tag>
+    (f,) = (out / "angles" / "participant=RC01").glob("*.parquet")  # one file per participant
     angles = pq.read_table(f)
+    assert set(angles.column("trial").to_pylist()) == {"full"}
     assert angles.num_rows == 2 * 700
     assert set(angles.column("reference_frame").to_pylist()) == {"wheelchair"}
 

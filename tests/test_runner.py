@@ -18,7 +18,8 @@ from pipeline.errors import LockError
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 
-TABLES = ("angles", "landmarks", "sync", "cycles", "phase_stats", "profiles", "participant_stats")
+#: The tables a default run writes (landmarks is opt-in), one file per participant each.
+TABLES = ("angles", "sync", "cycles", "phase_stats", "profiles", "participant_stats")
 
 
 def _copy_cohort(dst: Path) -> Path:
@@ -53,11 +54,27 @@ def test_cold_run_writes_every_table(cold):
     assert summary.trials == 4 and summary.ok == 4 and summary.failed == 0
     assert summary.frames > 0
     for table in TABLES:
-        files = list((out / table).rglob("*.parquet"))
-        assert files, table
-        assert all(f.parent.name.startswith("participant=") for f in files)
+        files = sorted(f.relative_to(out).as_posix() for f in (out / table).rglob("*.parquet"))
+        assert files == [f"{table}/participant={p}/{table}.parquet" for p in ("P01", "P02")], table
+    assert not (out / "landmarks").exists()  # opt-in
     assert (out / "cohort_stats" / "cohort_stats.parquet").is_file()
     assert list((out / "runs").glob("run-*.parquet"))
+
+
+def test_landmarks_table_is_opt_in(cold, tmp_path):
+    inputs, out, summary = cold
+    work = tmp_path / "out"
+    shutil.copytree(out, work)
+    with_lm = runner.run([inputs], work, jobs=1, tables=["landmarks"])
+    assert with_lm.exit_code == 0 and with_lm.misses == 0  # from the cache: only rows rewritten
+    lm = pd.read_parquet(work / "landmarks")
+    assert sorted(set(lm["participant"].astype(str))) == ["P01", "P02"]
+    assert lm.groupby("trial").size().sum() == len(lm) and len(lm) % summary.frames == 0
+    before = _snapshot(work)
+    again = runner.run([inputs], work, Config.from_mapping({"outputs": {"landmarks": True}}), jobs=1)
+    assert again.unchanged == 4 and _snapshot(work) == before  # [outputs] landmarks = true: the same
+    without = runner.run([inputs], work, jobs=1)
+    assert without.exit_code == 0 and not (work / "landmarks").exists()  # asked no more: removed
 
 
 def test_outputs_carry_provenance(cold):
@@ -67,8 +84,10 @@ def test_outputs_carry_provenance(cold):
     import json
 
     prov = json.loads(meta[b"ttpipe"])
-    assert prov["version"] and len(prov["input_sha256"]) == 64
-    assert "landmarks" in prov["parameters"] and prov["keys"]["angles"]
+    assert prov["version"] and "landmarks" in prov["parameters"]
+    trials = prov["trials"]  # the partition's trials, in the order of their rows
+    assert [t["input_name"] for t in trials] == ["P01_sprint1.mcap", "P01_sprint2.mcap"]
+    assert all(len(t["input_sha256"]) == 64 and t["keys"]["angles"] for t in trials)
 
 
 def test_duckdb_and_pandas_read_the_angles_dataset(cold):
@@ -141,7 +160,7 @@ def test_incremental_add_modify_delete(cold, tmp_path):
     assert status["P01_sprint2.mcap"] == "unchanged" and status["P02_sprint1.mcap"] == "unchanged"
     assert summary.removed == 1
     con = duckdb.connect()
-    for table in ("angles", "cycles", "phase_stats", "profiles", "landmarks", "sync"):
+    for table in ("angles", "cycles", "phase_stats", "profiles", "sync"):
         rows = con.execute(
             f"SELECT DISTINCT participant, trial FROM read_parquet('{out}/{table}/*/*.parquet', "
             "hive_partitioning = true) ORDER BY 1, 2"
@@ -155,6 +174,30 @@ def test_incremental_add_modify_delete(cold, tmp_path):
     manifest = pq.read_table(sorted((out / "runs").glob("*.parquet"))[-1]).to_pandas()
     ran = manifest[manifest.status == "miss"]
     assert set(ran.source.map(lambda s: Path(s).name)) == {"P03_sprint1.mcap", "P01_sprint1.mcap"}
+    for table in TABLES:  # still one file per table and participant
+        assert len(list((out / table).rglob("*.parquet"))) == 3, table
+
+
+def test_an_incremental_run_rewrites_only_the_changed_partition(cold, tmp_path):
+    inputs0, out0, _ = cold
+    inputs = tmp_path / "in"
+    shutil.copytree(inputs0, inputs)
+    out = tmp_path / "out"
+    runner.run([inputs], out, jobs=1)
+    before = _snapshot(out)
+    from pipeline.io import write_trial
+    from pipeline.simulate import simulate_trial
+
+    write_trial(inputs / "P02" / "P02_sprint1.mcap", simulate_trial("P02", 1, "right", seed=77).trial)
+    summary = runner.run([inputs], out, jobs=1)
+    assert summary.exit_code == 0 and summary.partitions_written == 1
+    after = _snapshot(out)
+    assert sorted(after) == sorted(before)
+    changed = {rel for rel in after if after[rel] != before[rel]}
+    assert changed == {f"{t}/participant=P02/{t}.parquet" for t in TABLES} | {"cohort_stats/cohort_stats.parquet"}
+    status = {Path(o.source).name: o.status for o in summary.outcomes}
+    assert status == {"P01_sprint1.mcap": "unchanged", "P01_sprint2.mcap": "unchanged",
+                      "P02_sprint1.mcap": "ok", "P02_sprint2.mcap": "unchanged"}
 
 
 def test_one_bad_trial_does_not_stop_the_others(cold, tmp_path):

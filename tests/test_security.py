@@ -89,7 +89,7 @@ def test_unsafe_id_fails_that_trial_with_unsafe_name_error(hostile, field, value
     assert err.startswith(f"{path}: channel {field}: {field} {value!r}"), err
     assert "it cannot become a path" in err
     o = next(o for o in summary.outcomes if o.source == str(path))
-    assert o.status == "failed" and not o.outputs
+    assert o.status == "failed" and not o.n_frames  # its ids were refused before any work
 
 
 def test_unsafe_id_message_is_in_the_manifest(hostile):

@@ -108,9 +108,10 @@ def test_dictionary_strings_are_written_as_plain_strings(tmp_path):
     assert pd.read_parquet(tmp_path / "ours.parquet")["s"].tolist() == ["P01"] * n
 
 
-def test_trial_tables_skip_fsync_and_the_state_save_is_a_barrier(tmp_path, monkeypatch):
-    # the durability protocol: per-trial tables are written without fsync; RunState.save
-    # flushes the filesystem (syncfs) before it writes the state that lists them
+def test_partition_tables_skip_fsync_and_the_state_save_is_a_barrier(tmp_path, monkeypatch):
+    # the durability protocol: partition tables are written without fsync; RunState.save
+    # makes a barrier for the files written since the last save (syncfs, or an fsync of each
+    # of them) before it writes the state that lists them, fsynced
     import os
 
     from pipeline import runner
@@ -119,11 +120,72 @@ def test_trial_tables_skip_fsync_and_the_state_save_is_a_barrier(tmp_path, monke
     events: list[str] = []
     real_fsync = os.fsync
     monkeypatch.setattr(os, "fsync", lambda fd: (events.append("fsync"), real_fsync(fd))[1])
-    monkeypatch.setattr(runner, "sync_filesystem", lambda p: events.append(f"syncfs {p}"))
+    monkeypatch.setattr(runner, "sync_filesystem", lambda p, files: events.append(f"barrier {p} {sorted(files)}"))
     t = pa.table({"x": [1.0, 2.0]})
     tables.atomic_write_table(tmp_path / "a" / "t.parquet", t, durable=False)
     assert events == [] and pq.read_table(tmp_path / "a" / "t.parquet").equals(t)
     state = runner.RunState(tmp_path)
-    state.save()
-    assert events == [f"syncfs {tmp_path}", "fsync"]  # barrier first, then the durable state
-    tables.sync_filesystem(tmp_path)  # the real barrier runs here (syncfs or os.sync)
+    state.save(["a/t.parquet"])
+    assert events == [f"barrier {tmp_path} {[tmp_path / 'a' / 't.parquet']}", "fsync"]
+    events.clear()
+    state.save()  # nothing changed, nothing written: no barrier, no rewrite
+    assert events == []
+    assert tables.sync_filesystem(tmp_path, [tmp_path / "a" / "t.parquet"]) in ("syncfs", "fsync")
+
+
+def test_barrier_without_syncfs_fsyncs_each_file_and_its_folder(tmp_path, monkeypatch):
+    # where the C library has no syncfs (macOS, Windows, ...) the barrier fsyncs every file
+    # it is given and, on POSIX, their folders (so that the renames are durable too)
+    import os
+
+    from pipeline.io import tables
+
+    for name in ("a/x.parquet", "a/y.parquet", "b/z.parquet"):
+        tables.atomic_write_bytes(tmp_path / name, b"data", durable=False)
+    synced: list[str] = []
+    real_fsync, real_open = os.fsync, os.open
+    opened: dict[int, str] = {}
+
+    def spy_open(path, flags, *args, **kwargs):
+        fd = real_open(path, flags, *args, **kwargs)
+        opened[fd] = os.path.relpath(os.fspath(path), tmp_path)
+        return fd
+
+    monkeypatch.setattr(tables, "_SYNCFS", False)  # as on a system without syncfs
+    monkeypatch.setattr(os, "open", spy_open)
+    monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(opened[fd]), real_fsync(fd))[1])
+    files = [tmp_path / "a/x.parquet", tmp_path / "b/z.parquet", tmp_path / "gone.parquet"]
+    assert tables.sync_filesystem(tmp_path, files) == "fsync"
+    expected = ["a/x.parquet", "b/z.parquet"] + (["a", "b"] if os.name == "posix" else [])
+    assert synced == expected  # a file removed since (gone.parquet) is skipped
+
+
+def test_parquet_stream_of_many_tables_reads_as_their_concatenation(tmp_path):
+    # a participant's trials streamed into one file: the same rows, types and metadata as
+    # pyarrow's writer gives for the concatenated plain table; dictionaries of the trials'
+    # id columns unified; one row group per ~row_group_rows rows
+    from pipeline.io.tables import ParquetStream, dictionary_column
+
+    schema = pa.schema([pa.field("trial", pa.string(), False), pa.field("v", pa.float64())])
+    dict_schema = schema.set(0, schema.field("trial").with_type(pa.dictionary(pa.int32(), pa.string())))
+    parts = [pa.table([dictionary_column(f"t{i}", 7 + i), pa.array(np.arange(7 + i, dtype=np.float64) * i)],
+                      schema=dict_schema) for i in range(6)]
+    stream = ParquetStream(tmp_path / "p" / "angles.parquet", {"prov": "x"}, row_group_rows=20)
+    for p in parts:
+        stream.write(p)
+    stream.metadata["late"] = "y"  # provenance may be completed until close
+    stream.close()
+    got = pq.read_table(tmp_path / "p" / "angles.parquet")
+    plain = pa.table({"trial": sum(([f"t{i}"] * (7 + i) for i in range(6)), []),
+                      "v": np.concatenate([np.arange(7 + i, dtype=np.float64) * i for i in range(6)])},
+                     schema=schema)
+    assert got.equals(plain) and got.schema.field("trial").type == pa.string()
+    assert got.schema.metadata[b"prov"] == b"x" and got.schema.metadata[b"late"] == b"y"
+    pq.write_table(plain.replace_schema_metadata({"prov": "x", "late": "y"}), tmp_path / "ref.parquet")
+    ours = pq.read_metadata(tmp_path / "p" / "angles.parquet").metadata
+    assert ours == pq.read_metadata(tmp_path / "ref.parquet").metadata  # ARROW:schema included
+    assert pq.ParquetFile(tmp_path / "p" / "angles.parquet").metadata.num_row_groups == 3
+    aborted = ParquetStream(tmp_path / "q.parquet")
+    aborted.write(parts[0])
+    aborted.abort()
+    assert not list(tmp_path.glob("q.parquet")) and not list(tmp_path.glob(".q.parquet*"))

@@ -20,6 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-wait", action="store_true", help="exit with code 3 instead of waiting if OUT is locked")
     parser.add_argument("--rehash", action="store_true", help="re-read every input for its digest (ignore size/mtime memo)")
     parser.add_argument("--explain", action="store_true", help="print per trial and stage: cache hit or miss and why; compute nothing")
+    parser.add_argument("--tables", nargs="+", metavar="TABLE", default=(),
+                        help="also write these opt-in tables (landmarks); same as [outputs] TABLE = true")
     parser.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
 
 
@@ -35,7 +37,8 @@ def run(args: argparse.Namespace) -> int:
     mapping = MarkerMapping.from_toml(args.mapping).to_dict() if args.mapping else None
     executor = "dask" if (args.scheduler or args.dask_workers) else args.executor
     if args.explain:
-        for line in runner.explain(args.inputs, args.out, config, cache_dir=args.cache_dir, mapping=mapping):
+        for line in runner.explain(args.inputs, args.out, config, cache_dir=args.cache_dir, mapping=mapping,
+                                   tables=args.tables):
             print(line)
         return 0
     try:
@@ -43,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
             args.inputs, args.out, config, cache_dir=args.cache_dir, jobs=args.jobs,
             executor=executor, scheduler=args.scheduler, dask_workers=args.dask_workers,
             mapping=mapping, wait=not args.no_wait, rehash=args.rehash,
-            progress=not args.quiet and sys.stderr.isatty(),
+            progress=not args.quiet and sys.stderr.isatty(), tables=args.tables,
         )
     except LockError as exc:
         print(f"ttpipe run: {exc}", file=sys.stderr)

@@ -9,45 +9,20 @@ angles     Euler YXY and Tilt-and-Torsion angles (:mod:`.angles`)
 phases     pushes and recoveries from the SmartWheel (:mod:`.phases`)
 stats      per-cycle, per-participant and cohort statistics, profiles (:mod:`.stats`)
 ========== ==================================================================================
+
+How they connect, what each is cached as and what parameters each takes is declared once, in
+:mod:`pipeline.graph`. ``STAGE_VERSIONS`` (node -> code version, from that declaration) is
+kept here for readers of earlier releases.
 """
 
 from __future__ import annotations
 
-import hashlib
-from functools import cache
-from pathlib import Path
-
-#: Manual stage versions: bump one when the meaning of its output changes.
-_MANUAL = {"load": "1", "sync": "1", "landmarks": "1", "frames": "1", "angles": "1", "phases": "1", "stats": "1"}
-
-_HERE = Path(__file__).resolve().parent
+from typing import Any
 
 
-@cache
-def _code_digest(stage: str) -> str:
-    """Digest of the code a stage's result depends on: its module and the kinematics package."""
-    h = hashlib.sha256()
-    files = [_HERE / f"{stage}.py", *sorted((_HERE.parent / "kinematics").glob("*.py"))]
-    if stage == "phases":
-        files.append(_HERE.parent / "offsets.py")
-    if stage == "landmarks":
-        files.append(_HERE.parent / "filters.py")
-    if stage == "sync":
-        files.append(_HERE.parent / "signal.py")
-    for f in files:
-        if f.is_file():
-            h.update(f.name.encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()[:16]
+def __getattr__(name: str) -> Any:
+    if name == "STAGE_VERSIONS":
+        from pipeline import graph
 
-
-class _Versions(dict):
-    """stage -> version string (manual version + code digest), computed on first use."""
-
-    def __missing__(self, stage: str) -> str:
-        value = f"{_MANUAL[stage]}-{_code_digest(stage)}"
-        self[stage] = value
-        return value
-
-
-STAGE_VERSIONS: dict[str, str] = _Versions()
+        return {s.name: graph.stage_version(s.name) for s in graph.STAGES}
+    raise AttributeError(f"module 'pipeline.stages' has no attribute {name!r}")

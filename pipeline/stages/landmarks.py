@@ -69,15 +69,16 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
-from scipy.linalg import solve_banded
 
 from pipeline.errors import DataQualityError, ShapeError
 from pipeline.filters import finite_runs, lowpass
 from pipeline.io.trial import Trial
 from pipeline.kinematics.frames import median_plane, mirror
 from pipeline.kinematics.rigid import fit_rigid_cm, reference_from_frames_cm
+from pipeline.lazy import lazy_module
 from pipeline.mapping import LANDMARKS, Cluster, MarkerMapping
+
+pc = lazy_module("pyarrow.compute")  # on first use: reading the parameters needs none
 
 __all__ = [
     "MISSING",
@@ -680,6 +681,8 @@ def _spline_at(x: np.ndarray, y: np.ndarray, at: np.ndarray) -> np.ndarray:
     tridiagonal slope system, solved by ``solve_banded``, and the same piecewise power
     form), but the polynomial pieces are formed only for the intervals holding ``at``.
     """
+    from scipy.linalg import solve_banded  # here: importing the stage (its parameters) needs none
+
     n = x.size
     dx = np.diff(x)
     slope = np.diff(y, axis=1) / dx

@@ -669,8 +669,9 @@ class Phases:
 
     # ---- Arrow round trip ---------------------------------------------------------------
     def to_table(self) -> pa.Table:
-        """One row per marker frame (time_s, phase, cycle, included); the phase rows, side,
-        reason and parameters in the schema metadata ``ttpipe.phases`` (JSON)."""
+        """The minimal cache form: one row per marker frame with its ``time_s`` only; the
+        phase rows, side, reason and parameters in the schema metadata ``ttpipe.phases``
+        (JSON). The per-frame labels are derived from those (:meth:`from_table`)."""
         rows = {
             "cycle": self.cycle.tolist(),
             "phase": list(self.phase),
@@ -682,15 +683,7 @@ class Phases:
             "excluded_reason": list(self.excluded_reason),
         }
         meta = {"side": self.side, "reason": self.reason, "params": self.params.to_dict(), "rows": rows}
-        cyc = self.frame_cycle
-        table = pa.table(
-            {
-                "time_s": pa.array(self.marker_time_s, pa.float64()),
-                "phase": phase_labels(self._frame_code),  # type: ignore[attr-defined]
-                "cycle": pa.array(cyc, pa.int32(), mask=cyc < 0),
-                "included": pa.array(self.frame_included, pa.bool_()),
-            }
-        )
+        table = pa.table({"time_s": pa.array(self.marker_time_s, pa.float64())})
         # json keeps floats exactly (shortest repr round trip) and writes NaN as NaN
         return table.replace_schema_metadata({"ttpipe.phases": json.dumps(meta)})
 

@@ -33,13 +33,20 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 import pyarrow as pa
-import pyarrow.compute as pc
 
 from pipeline.errors import ShapeError
+from pipeline.lazy import lazy_module
+
+if TYPE_CHECKING:
+    import pandas as pd
+    import pyarrow.compute as pc
+else:  # imported on first use: reading the parameters (config) needs neither
+    pd = lazy_module("pandas")
+    pc = lazy_module("pyarrow.compute")
 
 __all__ = [
     "ANGLES",

@@ -179,6 +179,10 @@ class WheelSync:
         Effective wheel sample rate measured on the marker clock (Hz).
     notes
         Human-readable remarks (fallback reasons, fit diagnostics).
+    clock
+        ``(c, d)`` the samples were put on the marker clock with: ``time_s = c + tw (1 + d)``,
+        ``tw`` the wheel time from its first sample (s; dimensionless). With the trial, it
+        rebuilds every array above exactly (:meth:`SyncResult.from_clock_table`).
     """
 
     side: str
@@ -195,6 +199,7 @@ class WheelSync:
     frame_angle_rad: np.ndarray
     rate_hz: float = float("nan")
     notes: tuple[str, ...] = field(default_factory=tuple)
+    clock: tuple[float, float] = (float("nan"), float("nan"))
 
     @property
     def n_samples(self) -> int:
@@ -309,6 +314,43 @@ class SyncResult:
                 notes=tuple(str(x) for x in h.get("notes", ())),
             )
         return cls(marker_time_s=marker_time, wheels=wheels)
+
+    # -- cache form: the clock model -------------------------------------------------------
+    def to_clock_table(self) -> pa.Table:
+        """The minimal cache form: one row per wheel with the clock model ``c``, ``d`` (see
+        :attr:`WheelSync.clock`) and the ``sync`` output columns; no samples (the trial has
+        them). :meth:`from_clock_table` rebuilds the result bit for bit from it and the trial."""
+        rows = [self.wheels[s] for s in SIDES if s in self.wheels]
+        table = self.summary_table()
+        for name, k in (("clock_c", 0), ("clock_d", 1)):
+            table = table.append_column(name, pa.array([float(w.clock[k]) for w in rows], pa.float64()))
+        return table.append_column("note_list", pa.array([list(w.notes) for w in rows], pa.list_(pa.string())))
+
+    @classmethod
+    def from_clock_table(cls, table: pa.Table, trial: Trial) -> SyncResult:
+        """Inverse of :meth:`to_clock_table` given the trial: each wheel's samples put on the
+        marker clock again with the stored model (the same arithmetic as :func:`run`)."""
+        from pipeline.errors import CacheError
+
+        try:
+            rows = table.select(["wheel", "method", "quality", "clock_c", "clock_d", "note_list"]).to_pylist()
+        except (KeyError, pa.ArrowInvalid) as exc:
+            raise CacheError(f"not a sync clock table ({exc})") from None
+        marker_time = trial.markers.time_s()
+        wheels: dict[str, WheelSync] = {}
+        for r in rows:
+            wheel = trial.wheels.get(r["wheel"]) if trial.wheels else None
+            if wheel is None:
+                raise CacheError(f"sync clock table names a wheel {r['wheel']!r} the trial lacks")
+            wheels[r["wheel"]] = _apply(trial, wheel, marker_time, r["method"], r["clock_c"], r["clock_d"],
+                                        r["quality"], tuple(r["note_list"]))
+        return cls(marker_time_s=marker_time, wheels=wheels)
+
+    @staticmethod
+    def summary_from_clock_table(table: pa.Table) -> pa.Table:
+        """The :meth:`summary_table` held in a :meth:`to_clock_table` (no trial needed)."""
+        return table.select(["wheel", "method", "offset_s", "drift_ppm", "quality", "n_samples", "rate_hz",
+                             "notes"])
 
     # -- output table ----------------------------------------------------------------------
     def summary_table(self) -> pa.Table:
@@ -494,6 +536,7 @@ def _apply(
         frame_angle_rad=np.ascontiguousarray(angle),
         rate_hz=(wheel.n_samples - 1) / span if span > 0 else float("nan"),
         notes=notes,
+        clock=(float(c), float(d)),
     )
 
 

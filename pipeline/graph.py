@@ -1,0 +1,650 @@
+"""The stage graph, declared once: every node of a trial, its inputs, parameters and cache form.
+
+Per trial::
+
+    load ── info ───────────────────────────────────────┐
+      ├── mapping ─┬─ sync ──────────────────────────────┼─ phases ─┬─ labelled ─ trial_stats
+      │            └─ landmarks ── frames ── angles ─────┘          │
+      └────────────────────────────────────────────────────────────┘
+
+A :class:`Stage` names its ``inputs`` (other nodes), its parameter ``section`` of the
+configuration (``[sync]``, ... ; the frozen ``*Params`` dataclass of its module), the
+``function`` that computes it (``function(ctx, **inputs)``, ``ctx`` a :class:`Context`) and,
+if its result is cached, the :class:`Codec` that stores it. Everything else is derived from
+this list: the configuration sections (:data:`SECTIONS`), the cache keys
+(:func:`trial_keys`), the code version of each stage (a digest of the modules its function
+imports, :func:`stage_version`), the evaluation of one trial
+(:class:`pipeline.trial_pipeline.TrialPipeline`) and the output tables (:data:`OUTPUTS`,
+each built from node results). Adding a stage means adding its module, one
+:class:`Stage` here, its table schema (if it has an output) and its tests.
+
+This module imports no stage: functions and codecs import their stage module when called,
+so that reading the graph (e.g. to check that a run has nothing to do) stays cheap.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import json
+import re
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from pipeline.cache import canonical, stage_key
+
+if TYPE_CHECKING:
+    import pyarrow as pa
+
+    from pipeline.config import Config
+
+__all__ = [
+    "OUTPUTS",
+    "SECTIONS",
+    "STAGES",
+    "Codec",
+    "Context",
+    "KeyPlan",
+    "Output",
+    "Stage",
+    "cached_inputs",
+    "outputs_key",
+    "stage",
+    "stage_version",
+    "trial_keys",
+]
+
+_PACKAGE = Path(__file__).resolve().parent
+
+
+# ------------------------------------------------------------------------------ declarations
+class Context:
+    """What a stage function gets beside its inputs.
+
+    Attributes
+    ----------
+    params
+        The stage's parameter object (its section of the configuration), or None.
+    source
+        The trial's MCAP path (for messages).
+    mapping
+        The run-time marker mapping (JSON-compatible) overriding the file's, or None.
+    notes, partial
+        What the function reported through :meth:`note` and :meth:`mark_partial`; the
+        trial pipeline stores both with a cached result and replays them on a cache hit.
+    """
+
+    def __init__(self, params: Any, source: str, mapping: dict[str, Any] | None) -> None:
+        self.params = params
+        self.source = source
+        self.mapping = mapping
+        self.notes: list[str] = []
+        self.partial = False
+
+    def note(self, text: str) -> None:
+        """A remark for the trial's manifest rows and the run summary."""
+        if text not in self.notes:
+            self.notes.append(text)
+
+    def mark_partial(self) -> None:
+        """The result stands on part of the input only: the trial becomes ``partial``."""
+        self.partial = True
+
+
+@dataclass(frozen=True)
+class Codec:
+    """How a stage result is stored in the cache: an Arrow table (one IPC file per entry).
+
+    ``encode(value) -> pa.Table``; ``decode(table, ctx, **needs) -> value`` raises on a table
+    that is not this stage's (the entry is then recomputed); ``needs`` are nodes ``decode``
+    takes beside the table (sync re-applies its clock model to the load's samples).
+    ``compress``: LZ4 for tables that shrink (labels, flags); off for noisy float64, which
+    LZ4 only slows down.
+    """
+
+    encode: Callable[[Any], pa.Table]
+    decode: Callable[..., Any]
+    needs: tuple[str, ...] = ()
+    compress: bool = True
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One node of the per-trial graph.
+
+    Attributes
+    ----------
+    name
+        Node name (cache folder, manifest ``stage``).
+    inputs
+        Names of the nodes the function takes (keyword arguments of the same names).
+    function
+        ``function(ctx, **inputs) -> value``.
+    modules
+        The modules holding the stage's code; with every ``pipeline`` module they import,
+        and the source of ``function`` and the codec, they make the stage's code version.
+    section
+        Configuration section of its parameters (``ctx.params``), or None.
+    params_class
+        ``"module:Class"`` of the section's frozen dataclass (stage sections only).
+    codec
+        Its cache form; None for a node recomputed whenever needed (cheap derivations).
+    version
+        Manual version: bump when the meaning of the result changes without its code.
+    recorded
+        Listed per trial in the run manifest (cached stages and the load).
+    """
+
+    name: str
+    inputs: tuple[str, ...]
+    function: Callable[..., Any]
+    modules: tuple[str, ...] = ()
+    section: str | None = None
+    params_class: str | None = None
+    codec: Codec | None = None
+    version: str = "1"
+    recorded: bool = True
+
+
+@dataclass(frozen=True)
+class Output:
+    """A per-trial output table (``schemas/tables/<name>.json``), built from node results.
+
+    ``build(**inputs) -> pa.Table`` without the trial id columns; ``entries`` are inputs
+    given in their stored (cache) form instead of their decoded value, so that a table can
+    be rebuilt without what decoding needs (the sync table needs the clock model only, not
+    the samples it is applied to). ``default`` tables are written unless opted out;
+    ``landmarks`` is opt-in (``[outputs] landmarks = true`` or ``ttpipe run --tables``).
+    """
+
+    name: str
+    inputs: tuple[str, ...]
+    build: Callable[..., pa.Table]
+    modules: tuple[str, ...] = ()
+    entries: tuple[str, ...] = ()
+    default: bool = True
+
+
+# ------------------------------------------------------------------------------ functions
+def _load(ctx: Context) -> Any:
+    from pipeline.stages import load
+
+    return load.run(ctx.source, strict=ctx.params.strict, mapping=ctx.mapping)
+
+
+def _info(ctx: Context, load: Any) -> Any:
+    if load.partial:
+        ctx.mark_partial()
+    for n in load.notes:
+        ctx.note(n)
+    return load.info
+
+
+def _mapping(ctx: Context, load: Any) -> Any:
+    from pipeline.mapping import MarkerMapping
+
+    m = MarkerMapping.from_dict(load.info.mapping, load.source)
+    m.check(load.markers.labels, load.source)
+    return m
+
+
+def _sync(ctx: Context, load: Any, mapping: Any) -> Any:
+    """A SmartWheel stream that cannot be used (implausible rate, clock jumping back) is
+    dropped with a note instead of failing the trial: the angles stay, that wheel's phases
+    are unavailable and the trial is partial."""
+    from dataclasses import replace
+
+    from pipeline.errors import DataQualityError, TimestampError
+    from pipeline.stages import sync
+
+    trial = load
+    while True:
+        try:
+            return sync.run(trial, mapping, ctx.params)
+        except (DataQualityError, TimestampError) as exc:
+            side = (exc.channel or "").removeprefix("/smartwheel/")
+            if side not in trial.wheels:
+                raise
+            ctx.note(f"SmartWheel {side} dropped: {exc}")
+            ctx.mark_partial()
+            trial = replace(trial, wheels={s: w for s, w in trial.wheels.items() if s != side})
+
+
+def _landmarks(ctx: Context, load: Any, mapping: Any) -> Any:
+    from pipeline.stages import landmarks
+
+    return landmarks.run(load, mapping, ctx.params)
+
+
+def _frames(ctx: Context, landmarks: Any, info: Any) -> Any:
+    from pipeline.mapping import MarkerMapping
+    from pipeline.stages import frames
+
+    trunk = MarkerMapping.from_dict(info.mapping, ctx.source).trunk
+    return frames.run(landmarks, trunk, info.inter_acromial_distance_m, ctx.params)
+
+
+def _angles(ctx: Context, frames: Any, landmarks: Any) -> Any:
+    from pipeline.stages import angles
+
+    return angles.run(frames, landmarks, ctx.params)
+
+
+def _phases(ctx: Context, sync: Any, info: Any, angles: Any) -> Any:
+    from pipeline.stages import phases
+
+    ph = phases.run_from_angles(sync, info.side, angles, ctx.params)
+    if ph.unavailable_reason:
+        ctx.note(f"phases unavailable: {ph.unavailable_reason}")
+    saturated = sorted(
+        {part.strip() for r in ph.excluded_reason if r for part in r.split(";") if "saturated" in part}
+    )
+    for r in saturated:
+        ctx.note(f"SmartWheel {ph.side}: {r}; phases overlapping it excluded")
+    return ph
+
+
+def _labelled(ctx: Context, angles: Any, phases: Any) -> Any:
+    from pipeline.stages import phases as ph
+
+    return ph.label_angles(angles, phases)
+
+
+def _trial_stats(ctx: Context, labelled: Any, phases: Any) -> Any:
+    from pipeline.stages import stats
+
+    return stats.trial_stats_table(labelled, phases, ctx.params)
+
+
+# ------------------------------------------------------------------------------ codecs
+def _table_codec(compress: bool = True) -> Codec:
+    """A stage whose result is an Arrow table already: stored as it is."""
+    return Codec(encode=_same, decode=_same_table, compress=compress)
+
+
+def _same(value: Any) -> Any:
+    return value
+
+
+def _same_table(table: pa.Table, ctx: Context) -> pa.Table:
+    return table
+
+
+def _info_encode(info: Any) -> pa.Table:
+    import pyarrow as pa
+
+    return pa.table({"record": [json.dumps(info.to_record(), sort_keys=True)]})
+
+
+def _info_decode(table: pa.Table, ctx: Context) -> Any:
+    from pipeline.io.trial import TrialInfo
+
+    return TrialInfo.from_record(json.loads(table.column("record")[0].as_py()), ctx.source)
+
+
+def _sync_encode(result: Any) -> pa.Table:
+    return result.to_clock_table()
+
+
+def _sync_decode(table: pa.Table, ctx: Context, load: Any) -> Any:
+    from pipeline.stages.sync import SyncResult
+
+    return SyncResult.from_clock_table(table, load)
+
+
+def _landmarks_encode(lm: Any) -> pa.Table:
+    """Frame-major: (N,) frame and time, (N, L x 3) positions and (N, L) status as fixed-size
+    lists (no repeated frame or time per landmark); names and scalars as metadata."""
+    import pyarrow as pa
+
+    n, nl = lm.n_frames, len(lm.names)
+    meta = {"stage": "landmarks", "names": list(lm.names), "side": lm.side, "mirrored": lm.mirrored,
+            "source": lm.source, "notes": list(lm.notes)}
+    return pa.table(
+        {
+            "frame": pa.array(lm.frame, pa.int64()),
+            "time_s": pa.array(lm.time_s, pa.float64()),
+            "positions": pa.FixedSizeListArray.from_arrays(
+                pa.array(lm.positions.reshape(n * nl * 3), pa.float64()), nl * 3),
+            "status": pa.FixedSizeListArray.from_arrays(pa.array(lm.status.reshape(n * nl), pa.int8()), nl),
+        }
+    ).replace_schema_metadata({"ttpipe.landmarks": json.dumps(meta)})
+
+
+def _landmarks_decode(table: pa.Table, ctx: Context) -> Any:
+    from pipeline.errors import CacheError
+    from pipeline.stages.landmarks import Landmarks
+
+    raw = (table.schema.metadata or {}).get(b"ttpipe.landmarks")
+    meta = json.loads(raw) if raw else {}
+    if meta.get("stage") != "landmarks":
+        raise CacheError("not a landmarks cache entry")
+    names = tuple(meta["names"])
+    n, nl = table.num_rows, len(names)
+
+    def values(name: str) -> Any:
+        col = table.column(name).combine_chunks()
+        return col.flatten().to_numpy(zero_copy_only=False)
+
+    return Landmarks(
+        names=names,
+        positions=values("positions").reshape(n, nl, 3),
+        status=values("status").reshape(n, nl),
+        frame=table.column("frame").to_numpy(),
+        time_s=table.column("time_s").to_numpy(),
+        side=meta["side"],
+        mirrored=meta["mirrored"],
+        source=meta.get("source", ctx.source),
+        notes=tuple(meta.get("notes", ())),
+    )
+
+
+def _frames_encode(fr: Any) -> pa.Table:
+    return fr.to_table()
+
+
+def _frames_decode(table: pa.Table, ctx: Context) -> Any:
+    from pipeline.stages.frames import Frames
+
+    return Frames.from_table(table)
+
+
+def _phases_encode(ph: Any) -> pa.Table:
+    return ph.to_table()
+
+
+def _phases_decode(table: pa.Table, ctx: Context) -> Any:
+    from pipeline.stages.phases import Phases
+
+    return Phases.from_table(table)
+
+
+# ------------------------------------------------------------------------------ outputs
+def _angles_table(labelled: pa.Table) -> pa.Table:
+    return labelled
+
+
+def _landmarks_table(landmarks: Any) -> pa.Table:
+    return landmarks.to_table()
+
+
+def _sync_table(sync: pa.Table) -> pa.Table:
+    from pipeline.stages.sync import SyncResult
+
+    return SyncResult.summary_from_clock_table(sync)
+
+
+def _cycles_table(phases: Any) -> pa.Table:
+    return phases.cycles_table()
+
+
+def _phase_stats_table(trial_stats: pa.Table) -> pa.Table:
+    from pipeline.stages import stats
+
+    return stats.phase_stats_from_trial_stats(trial_stats)
+
+
+def _profiles_table(trial_stats: pa.Table) -> pa.Table:
+    from pipeline.stages import stats
+
+    return stats.profiles_from_trial_stats(trial_stats)
+
+
+# ------------------------------------------------------------------------------ the graph
+_S = "pipeline.stages."
+
+#: Every per-trial node, in an order where inputs come first.
+STAGES: tuple[Stage, ...] = (
+    Stage("load", (), _load, (_S + "load",), section="run"),
+    Stage("info", ("load",), _info, ("pipeline.io.trial",),
+          codec=Codec(_info_encode, _info_decode)),
+    Stage("mapping", ("load",), _mapping, ("pipeline.mapping",), recorded=False),
+    Stage("sync", ("load", "mapping"), _sync, (_S + "sync",), "sync", _S + "sync:SyncParams",
+          Codec(_sync_encode, _sync_decode, needs=("load",))),
+    Stage("landmarks", ("load", "mapping"), _landmarks, (_S + "landmarks",), "landmarks",
+          _S + "landmarks:LandmarkParams", Codec(_landmarks_encode, _landmarks_decode, compress=False)),
+    Stage("frames", ("landmarks", "info"), _frames, (_S + "frames", "pipeline.mapping"), "frames",
+          _S + "frames:FrameParams", Codec(_frames_encode, _frames_decode, compress=False)),
+    Stage("angles", ("frames", "landmarks"), _angles, (_S + "angles",), "angles",
+          _S + "angles:AngleParams", _table_codec()),
+    Stage("phases", ("sync", "info", "angles"), _phases, (_S + "phases",), "phases",
+          _S + "phases:PhaseParams", Codec(_phases_encode, _phases_decode)),
+    Stage("labelled", ("angles", "phases"), _labelled, (_S + "phases",), recorded=False),
+    Stage("trial_stats", ("labelled", "phases"), _trial_stats, (_S + "stats",), "stats",
+          _S + "stats:StatsParams", _table_codec()),
+)
+
+#: The per-trial output tables, in the order they are written.
+OUTPUTS: tuple[Output, ...] = (
+    Output("angles", ("labelled",), _angles_table),
+    Output("landmarks", ("landmarks",), _landmarks_table, (_S + "landmarks",), default=False),
+    Output("sync", ("sync",), _sync_table, (_S + "sync",), entries=("sync",)),
+    Output("cycles", ("phases",), _cycles_table, (_S + "phases",)),
+    Output("phase_stats", ("trial_stats",), _phase_stats_table, (_S + "stats",)),
+    Output("profiles", ("trial_stats",), _profiles_table, (_S + "stats",)),
+)
+
+#: Tables written per participant partition from the trials' tables, and for the cohort.
+PARTICIPANT_TABLES = ("participant_stats",)
+COHORT_TABLES = ("cohort_stats",)
+
+_BY_NAME = {s.name: s for s in STAGES}
+_OUTPUT_BY_NAME = {o.name: o for o in OUTPUTS}
+
+#: config section -> "module:Class" of its parameters, in pipeline order.
+SECTIONS: dict[str, str] = {s.section: s.params_class for s in STAGES if s.params_class and s.section}
+
+
+def stage(name: str) -> Stage:
+    """The declaration of node ``name`` (KeyError if there is none)."""
+    return _BY_NAME[name]
+
+
+def output(name: str) -> Output:
+    """The declaration of output table ``name``."""
+    return _OUTPUT_BY_NAME[name]
+
+
+def default_tables(extra: Iterable[str] = ()) -> tuple[str, ...]:
+    """The per-trial tables of a run: the default ones plus ``extra`` (opt-in), in order."""
+    wanted = set(extra)
+    unknown = wanted - set(_OUTPUT_BY_NAME)
+    if unknown:
+        from pipeline.errors import ConfigError
+
+        raise ConfigError("tables", f"unknown table(s) {', '.join(sorted(unknown))} "
+                          f"(known: {', '.join(_OUTPUT_BY_NAME)})")
+    return tuple(o.name for o in OUTPUTS if o.default or o.name in wanted)
+
+
+def cached_inputs(tables: tuple[str, ...]) -> tuple[str, ...]:
+    """The cached nodes the per-trial ``tables`` are built from (through uncached nodes),
+    ``info`` (the ids) first: what a trial must have in the cache for its rows."""
+    found: list[str] = ["info"]
+    todo = [i for t in tables for i in output(t).inputs]
+    while todo:
+        name = todo.pop(0)
+        s = stage(name)
+        if s.codec is None:
+            todo.extend(s.inputs)
+        elif name not in found:
+            found.append(name)
+    return tuple(found)
+
+
+# ------------------------------------------------------------------------------ code versions
+_IMPORT = re.compile(
+    r"^[ \t]*(?:from[ \t]+(pipeline(?:\.\w+)*)[ \t]+import[ \t]+(\([^)]*\)|[^\n]*)"
+    r"|import[ \t]+(pipeline(?:\.\w+)*))",
+    re.MULTILINE,
+)
+
+
+@cache
+def _module_file(module: str) -> Path | None:
+    parts = module.split(".")[1:]
+    base = _PACKAGE.joinpath(*parts)
+    for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+@cache
+def _imports(file: Path) -> tuple[str, ...]:
+    """The ``pipeline`` modules ``file`` imports (anywhere in it, statically)."""
+    text = file.read_text(encoding="utf-8")
+    found: list[str] = []
+    for m in _IMPORT.finditer(text):
+        module = m.group(1) or m.group(3)
+        if m.group(2):  # `from pipeline.x import a, b as c`: a and b may be modules
+            names = "\n".join(line.split("#")[0] for line in m.group(2).strip("()").splitlines())
+            for item in names.split(","):
+                name = item.split()[0] if item.split() else ""
+                if name and _module_file(f"{module}.{name}") is not None:
+                    found.append(f"{module}.{name}")
+        found.append(module)
+    return tuple(found)
+
+
+def _closure(modules: Iterable[str]) -> list[Path]:
+    """The files of ``modules`` and of every ``pipeline`` module they import, transitively
+    (the package's ``__init__``, which holds only the version, excepted)."""
+    seen: dict[str, Path] = {}
+    todo = list(modules)
+    while todo:
+        module = todo.pop()
+        if module in seen or module == "pipeline":
+            continue
+        f = _module_file(module)
+        if f is None:
+            continue
+        seen[module] = f
+        todo.extend(_imports(f))
+    return sorted(seen.values())
+
+
+@cache
+def _file_digest(file: Path) -> bytes:
+    return hashlib.sha256(file.read_bytes()).digest()
+
+
+def _digest(modules: Iterable[str], functions: Iterable[Callable[..., Any]], extra: Iterable[Path] = ()) -> str:
+    h = hashlib.sha256()
+    for f in [*_closure(modules), *extra]:
+        h.update(f.relative_to(_PACKAGE.parent).as_posix().encode())
+        h.update(_file_digest(f))
+    for fn in functions:
+        h.update(inspect.getsource(fn).encode())
+    return h.hexdigest()[:16]
+
+
+@cache
+def stage_version(name: str) -> str:
+    """``<manual version>-<code digest>`` of node ``name``: the digest covers the stage's
+    modules and every ``pipeline`` module they import, and the source of its function and
+    codec, so that any change to the code a result depends on makes new cache keys."""
+    s = stage(name)
+    fns: list[Callable[..., Any]] = [s.function]
+    if s.codec is not None:
+        fns += [s.codec.encode, s.codec.decode]
+    return f"{s.version}-{_digest(s.modules, fns)}"
+
+
+def _schema_file(name: str) -> Path:
+    from pipeline.io.tables import schema_dir
+
+    return schema_dir() / "tables" / f"{name}.json"
+
+
+@cache
+def output_version(tables: tuple[str, ...]) -> str:
+    """Code version of the per-trial output tables ``tables``: their builders, the table
+    writer and their schema files."""
+    outs = [output(t) for t in tables]
+    mods = ["pipeline.io.tables", "pipeline.trial_pipeline", *(m for o in outs for m in o.modules)]
+    return _digest(mods, [o.build for o in outs], [_schema_file(t) for t in tables])
+
+
+@cache
+def partition_version() -> str:
+    """Code version of a participant partition: the writer of the partition, the
+    participant statistics and the representative cycles (the per-trial tables have their
+    own), and the participant and cohort schemas."""
+    return _digest(("pipeline.cohort", "pipeline.stages.stats"), (),
+                   [_schema_file(t) for t in (*PARTICIPANT_TABLES, *COHORT_TABLES)])
+
+
+# ------------------------------------------------------------------------------ keys
+def _params(s: Stage, config: Config, mapping: Mapping[str, Any] | None) -> Any:
+    if s.name == "load":  # the run-time mapping replaces the file's: part of the load
+        return {"strict": config.params("run").strict, "mapping": mapping}
+    return config.params(s.section) if s.section else {}
+
+
+def _json(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, separators=(",", ":"))
+
+
+class KeyPlan:
+    """The parts of every node's key that do not depend on the trial (name, version,
+    canonical parameters), prepared once per run: a trial's keys are then one SHA-256 per
+    node. Gives exactly :func:`pipeline.cache.stage_key`'s keys."""
+
+    def __init__(self, config: Config, mapping: Mapping[str, Any] | None = None,
+                 tables: tuple[str, ...] | None = None) -> None:
+        self.tables = default_tables() if tables is None else tables
+        nodes = sorted({i for t in self.tables for i in output(t).inputs})
+        self._outputs = (nodes, f',"params":{_json(canonical({"tables": list(self.tables)}))},"stage":"outputs",'
+                         f'"version":{_json(output_version(self.tables))}}}')
+        self._parts = [
+            (s.name, s.inputs,
+             f',"params":{_json(canonical(_params(s, config, mapping)))},"stage":{_json(s.name)},'
+             f'"version":{_json(stage_version(s.name))}}}')
+            for s in STAGES
+        ]
+
+    def keys(self, digest: str) -> dict[str, str]:
+        """Every node's key and ``outputs`` for the input of content digest ``digest``."""
+        keys: dict[str, str] = {}
+        for name, inputs, tail in self._parts:
+            ins = (digest,) if not inputs else [keys[i] for i in inputs]
+            # hex strings: their JSON list needs no escaping
+            keys[name] = hashlib.sha256(('{"inputs":["' + '","'.join(ins) + '"]' + tail).encode()).hexdigest()
+        nodes, tail = self._outputs
+        ins = [keys[n] for n in nodes]
+        keys["outputs"] = hashlib.sha256(('{"inputs":["' + '","'.join(ins) + '"]' + tail).encode()).hexdigest()
+        return keys
+
+
+def trial_keys(digest: str, config: Config, mapping: Mapping[str, Any] | None = None,
+               tables: tuple[str, ...] | None = None) -> dict[str, str]:
+    """Cache key of every node of one trial, from its input digest and the parameters alone
+    (nothing is read), and ``outputs``: the key of its rows in ``tables`` (default: the
+    default tables). Many trials: :class:`KeyPlan`."""
+    return KeyPlan(config, mapping, tables).keys(digest)
+
+
+def outputs_key(keys: Mapping[str, str], tables: tuple[str, ...]) -> str:
+    """Key of one trial's rows in ``tables``: the keys of the nodes they are built from."""
+    nodes = sorted({i for t in tables for i in output(t).inputs})
+    return stage_key("outputs", output_version(tables), {"tables": list(tables)}, [keys[n] for n in nodes])
+
+
+def partition_key(trials: Iterable[tuple[str, str]], tables: tuple[str, ...], config: Config) -> str:
+    """Key of a participant partition from its trials' (source, outputs key) pairs."""
+    return stage_key("partition", partition_version(), {"tables": list(tables), "stats": config.params("stats")},
+                     [f"{src}\x00{key}" for src, key in sorted(trials)])
+
+
+def cohort_key(partitions: Iterable[str], config: Config) -> str:
+    """Key of the cohort table from the participant partitions' keys."""
+    return stage_key("cohort", partition_version(), config.params("stats"), sorted(partitions))
+
+
+def canonical_parameters(config: Config) -> dict[str, Any]:
+    """Every section's parameters in canonical (JSON) form, for provenance."""
+    return {name: canonical(config.params(name)) for name in config.sections}
