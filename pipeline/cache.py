@@ -198,7 +198,6 @@ class Cache:
 
     def __init__(self, root: str | os.PathLike[str]) -> None:
         self.root = Path(root)
-        self._folders: set[Path] = set()  # made already (one mkdir per folder, not per put)
 
     def path(self, stage: str, key: str) -> Path:
         """The file of entry (stage, key)."""
@@ -239,12 +238,8 @@ class Cache:
         with ipc.new_file(sink, table.schema, options=_IPC_LZ4 if compress else _IPC_PLAIN) as writer:
             writer.write_table(table)
         payload = sink.getvalue()
-        folder = path.parent
-        if folder not in self._folders:
-            folder.mkdir(parents=True, exist_ok=True)
-            self._folders.add(folder)
         # no fsync: a torn entry fails its digest check and is recomputed
-        with atomic_file(path, durable=False, make_parents=False) as fh:
+        with atomic_file(path, durable=False) as fh:
             fh.write(MAGIC)
             fh.write(_digest(key, payload))
             fh.write(payload)

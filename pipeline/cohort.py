@@ -20,13 +20,12 @@ import traceback
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from pipeline import __version__, graph
 from pipeline.errors import CacheError, TtpipeError
-from pipeline.io.tables import ParquetStream, atomic_write_table, conform
+from pipeline.io.tables import ParquetStream, atomic_write_table, conform, dictionary_column
 from pipeline.records import PartitionResult, PartitionTask, StageRecord, TrialOutcome, provenance
 from pipeline.trial_pipeline import TrialPipeline
 
@@ -81,9 +80,7 @@ def _with_participant(table: pa.Table, participant: str) -> pa.Table:
     """``table`` with a first ``participant`` column (dictionary-encoded: one value)."""
     if "participant" in table.column_names:
         table = table.drop(["participant"])
-    indices = pa.array(np.zeros(table.num_rows, dtype=np.int32))
-    col = pa.DictionaryArray.from_arrays(indices, pa.array([participant], pa.string()))
-    return table.add_column(0, "participant", col)
+    return table.add_column(0, "participant", dictionary_column(participant, table.num_rows))
 
 
 def _provenance(task: PartitionTask, trials: list[dict[str, Any]]) -> dict[str, str]:

@@ -134,8 +134,9 @@ def conform(table: pa.Table, name: str) -> pa.Table:
     Schema-level metadata of ``table`` is kept.
     """
     schema = load_schema(name)
-    missing = [f.name for f in schema if f.name not in table.column_names]
-    extra = [c for c in table.column_names if c not in schema.names]
+    have, known = set(table.column_names), set(schema.names)
+    missing = [f.name for f in schema if f.name not in have]
+    extra = [c for c in table.column_names if c not in known]
     if missing:
         raise TableSchemaError(name, f"missing column(s) {', '.join(missing)}")
     if extra:
@@ -216,7 +217,7 @@ def atomic_file(
     ``path`` at the end and removed on any error. With ``durable`` the data are fsynced before
     the rename, so a power cut leaves either the old or the new file, never a torn one;
     without it the caller makes a :func:`sync_filesystem` barrier before it relies on them.
-    ``make_parents=False`` skips creating the folder (the caller knows it exists).
+    A missing folder is created (``make_parents=False``: an error instead).
 
     >>> import tempfile, pathlib
     >>> p = pathlib.Path(tempfile.mkdtemp()) / "x.bin"
@@ -226,14 +227,16 @@ def atomic_file(
     b'abc'
     """
     path = Path(path)
-    if make_parents:
-        path.parent.mkdir(parents=True, exist_ok=True)
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | _O_BINARY
     while True:
         tmp = path.parent / f".{path.name}.{os.urandom(5).hex()}.tmp"
         try:
             fd = os.open(tmp, flags, 0o666)
             break
+        except FileNotFoundError:  # the folder is made when first needed, not checked each time
+            if not make_parents:
+                raise
+            path.parent.mkdir(parents=True, exist_ok=True)
         except FileExistsError:  # pragma: no cover - 40 random bits
             continue
     try:
@@ -462,12 +465,20 @@ def float64_array(values: list[float]) -> pa.Array:
 
 
 def dictionary_column(value: str, n: int) -> pa.DictionaryArray:
-    """``value`` repeated ``n`` times as a dictionary array (one dictionary entry, no copies).
+    """``value`` repeated ``n`` times as a dictionary array (one dictionary entry; the indices
+    are a view of one shared, never written, buffer of zeros).
 
     >>> dictionary_column("P01", 3).to_pylist()
     ['P01', 'P01', 'P01']
     """
-    return pa.DictionaryArray.from_arrays(pa.array(np.zeros(n, dtype=np.int32)), pa.array([value], pa.string()))
+    if _ZEROS[0].size < n:
+        _ZEROS[0] = np.zeros(max(n, 2 * _ZEROS[0].size), dtype=np.int32)
+    indices = pa.Array.from_buffers(pa.int32(), n, [None, pa.py_buffer(_ZEROS[0][:n])], null_count=0)
+    return pa.DictionaryArray.from_arrays(indices, string_array([value]))
+
+
+#: The zeros dictionary_column's indices view (arrays made from an older one keep it alive).
+_ZEROS = [np.zeros(1 << 16, dtype=np.int32)]
 
 
 def read_table(path: str | os.PathLike[str]) -> pa.Table:
