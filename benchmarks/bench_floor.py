@@ -8,8 +8,9 @@ unavoidable I/O of that run on the same files, with the tables it produced held 
 
 * **digest**: SHA-256 of each input file (the content key of the cache);
 * **read**: :func:`pipeline.io.mcap_read.read_trial` (read, decompress, CRC, decode);
-* **outputs**: the trial's output tables (``angles``, ``landmarks``, ``sync``, ``cycles``,
-  ``phase_stats``, ``profiles``) written with the pipeline's own writer
+* **outputs**: the run's output tables (``angles``, ``sync``, ``cycles``, ``phase_stats``,
+  ``profiles``, ``participant_stats``: one file per participant each) written with the
+  pipeline's own writer
   (:func:`pipeline.io.tables.atomic_write_table`, no fsync, as the runner does);
 * **cache**: the trial's cache entries written with :meth:`pipeline.cache.Cache.put`.
 
@@ -33,7 +34,7 @@ from pathlib import Path
 
 from benchmarks.bench_pipeline import TARGET_FPS, ensure_cohort, fresh
 
-OUTPUTS = ("angles", "landmarks", "sync", "cycles", "phase_stats", "profiles")
+OUTPUTS = ("angles", "sync", "cycles", "phase_stats", "profiles", "participant_stats")
 
 
 def _timed(fn: Callable[[], None]) -> tuple[float, float]:
@@ -51,11 +52,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeat", type=int, default=3, help="repeats of each floor item (best kept)")
     args = parser.parse_args(argv)
 
-    import pyarrow.feather as feather
+    import pyarrow.ipc as ipc
     import pyarrow.parquet as pq
 
-    from pipeline import runner
-    from pipeline.cache import Cache, file_digest
+    from pipeline import graph, runner
+    from pipeline.cache import Cache, file_digest, payload_of
     from pipeline.config import Config
     from pipeline.io.mcap_read import read_trial
     from pipeline.io.tables import atomic_write_table
@@ -83,7 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     # what the run wrote, held in memory
     tables = {name: [pq.read_table(p) for p in sorted((out / name).rglob("*.parquet"))] for name in OUTPUTS}
     entries = [
-        (p.parent.parent.name, p.stem, feather.read_table(p)) for p in sorted((out / ".cache").rglob("*.arrow"))
+        (p.parent.parent.name, p.stem, ipc.open_file(payload_of(p)).read_all())
+        for p in sorted((out / ".cache").rglob("*.entry"))
     ]
     sources = [str(p) for p in sorted(inputs.rglob("*.mcap"))]
     scratch = fresh(work / "scratch")
@@ -106,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         cache = Cache(scratch / "cache")
         for stage, key, t in entries:
             if only is None or stage == only:
-                cache.put(stage, key, t)
+                cache.put(stage, key, t, compress=graph.stage(stage).codec.compress)
 
     items = {"digest": digest, "read": read, "outputs": write_outputs, "cache": write_cache}
     parts = {  # each item's parts, printed under it

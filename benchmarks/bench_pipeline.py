@@ -9,7 +9,7 @@ marker frames made of ``--duration``-second trials, then runs ``ttpipe run`` log
 
 * the marker frames/s of each stage of the cold run, from the run manifest's per-stage
   seconds (``OUT/runs/*.parquet``), of the cohort reduction (timed by wrapping
-  ``pipeline.cohort.reduce_cohort`` in the subprocess) and of the rest (output tables,
+  participant statistics, representative cycles and cohort table in the subprocess) and of the rest (output tables,
   executor, bookkeeping);
 * the cold end-to-end marker frames/s (target >= 250,000 on one core);
 * the warm re-run time as a fraction of the cold run (target <= 2 %);
@@ -106,20 +106,23 @@ def _child(spec: dict[str, Any]) -> None:
         jobs=spec.get("jobs", 1), executor=spec.get("executor", "local"),
         dask_workers=spec.get("dask_workers"), cache_dir=spec.get("cache_dir"),
     )
-    # instrumentation: time the cohort reduction (the runner imports it at call time)
+    # instrumentation: time the reductions (participant statistics, representative cycles,
+    # cohort table: the runner and the partition writer call them through the module)
     import pipeline.cohort
 
     reduce_seconds = [0.0]
-    original = pipeline.cohort.reduce_cohort
 
-    def timed_reduce(*a: Any, **k: Any) -> None:
-        t0 = time.perf_counter()
-        try:
-            original(*a, **k)
-        finally:
-            reduce_seconds[0] += time.perf_counter() - t0
+    def timed(fn: Any) -> Any:
+        def wrapper(*a: Any, **k: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                reduce_seconds[0] += time.perf_counter() - t0
+        return wrapper
 
-    pipeline.cohort.reduce_cohort = timed_reduce
+    for name in ("_participant_stats", "_marked_profiles", "cohort_table"):
+        setattr(pipeline.cohort, name, timed(getattr(pipeline.cohort, name)))
     profiler = None
     if spec.get("profile"):
         import cProfile
