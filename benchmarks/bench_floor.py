@@ -16,8 +16,9 @@ unavoidable I/O of that run on the same files, with the tables it produced held 
 
 It prints microseconds per marker frame of each, the floor as marker frames/s, and, beside it,
 the cold run's stage computation (run manifest) and total. At the target of 250,000 marker
-frames/s per core one frame may take 4.0 us in all: the floor says how much of that the
-mandated inputs and outputs leave to the computation. CPU time (``process_time``) is printed
+frames/s per core one frame may take 4.0 us in all, at the 60 s trials' target of 150,000
+(``--target``) 6.7 us: the floor says how much of that the mandated inputs and outputs leave
+to the computation. CPU time (``process_time``) is printed
 beside wall time: on a shared machine it is the steadier figure.
 """
 
@@ -32,7 +33,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from benchmarks.bench_pipeline import TARGET_FPS, ensure_cohort, fresh
+from benchmarks.bench_pipeline import ensure_cohort, fresh
 
 OUTPUTS = ("angles", "sync", "cycles", "phase_stats", "profiles", "participant_stats")
 
@@ -50,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=60.0, help="seconds per simulated trial")
     parser.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "ttpipe-bench")
     parser.add_argument("--repeat", type=int, default=3, help="repeats of each floor item (best kept)")
+    parser.add_argument("--target", type=float, default=150_000.0,
+                        help="marker frames/s per core to compare with (default 150,000: the 60 s trial target)")
     args = parser.parse_args(argv)
 
     import pyarrow.ipc as ipc
@@ -84,8 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     # what the run wrote, held in memory
     tables = {name: [pq.read_table(p) for p in sorted((out / name).rglob("*.parquet"))] for name in OUTPUTS}
     entries = [
-        (p.parent.parent.name, p.stem, ipc.open_file(payload_of(p)).read_all())
-        for p in sorted((out / ".cache").rglob("*.entry"))
+        (p.parent.name, p.stem, ipc.open_file(payload_of(p)).read_all())
+        for p in sorted((out / ".cache").glob("*/*.entry"))
     ]
     sources = [str(p) for p in sorted(inputs.rglob("*.mcap"))]
     scratch = fresh(work / "scratch")
@@ -135,9 +138,9 @@ def main(argv: list[str] | None = None) -> int:
     floor_c = sum(c for _, c in best.values())
     print(f"{'floor (sum)':<24} {floor_w * us:>14.2f} {floor_c * us:>13.2f}   "
           f"= {frames / floor_w:,.0f} marker frames/s (wall)")
-    budget = 1e6 / TARGET_FPS
-    print(f"target {TARGET_FPS:,} frames/s = {budget:.2f} us/frame: the floor uses "
-          f"{100 * floor_w * us / budget:.0f} % (wall), leaving {budget - floor_w * us:.2f} us/frame "
+    budget = 1e6 / args.target
+    print(f"target {args.target:,.0f} frames/s = {budget:.2f} us/frame: the floor uses "
+          f"{100 * floor_c * us / budget:.0f} % (cpu), leaving {budget - floor_c * us:.2f} us/frame "
           "for every stage's computation")
     print(f"cold run: {cold_wall * us:.2f} us/frame wall ({cold_cpu * us:.2f} cpu) = "
           f"{frames / cold_wall:,.0f} frames/s; of which stage computation {stage_s * us:.2f} us/frame "

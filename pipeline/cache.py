@@ -10,13 +10,14 @@ file copied over it: the key is part of the digest) is discarded and recomputed.
 
 Layout::
 
-    CACHE/<stage>/<key[:2]>/<key>.entry     b"ttpipe-cache 1\n" + sha256(key + payload) + payload
+    CACHE/<stage>/<key>.entry               b"ttpipe-cache 1\n" + sha256(key + payload) + payload
     CACHE/digests.json                      input-file digests by (path, size, mtime, inode)
 
 ``payload_of(path)`` returns the payload of an entry file, which any Arrow reader opens
-(``pyarrow.ipc.open_file``). Entries of earlier versions (``<key>.arrow`` with a ``.json``
-sidecar, ``<key>.parquet``) are never read; ``gc`` removes them. One file per entry, not a
-data file and a sidecar: a put is one create and one rename, a get one open.
+(``pyarrow.ipc.open_file``). Entries of earlier versions (``<stage>/<key[:2]>/<key>.arrow``
+with a ``.json`` sidecar, ``<key>.parquet``) are never read; ``gc`` removes them. One file per
+entry, not a data file and a sidecar, in one folder per stage (no fan-out folder to create per
+entry): a put is one create and one rename, a get one open.
 
 Examples
 --------
@@ -27,6 +28,7 @@ Examples
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -203,7 +205,7 @@ class Cache:
         """The file of entry (stage, key)."""
         if not key.isalnum() or not stage.replace("_", "").isalnum():
             raise CacheError(f"invalid cache address {stage}/{key}")
-        return self.root / stage / key[:2] / f"{key}{ENTRY_SUFFIX}"
+        return self.root / stage / f"{key}{ENTRY_SUFFIX}"
 
     def has(self, stage: str, key: str) -> bool:
         return self.path(stage, key).is_file()
@@ -247,7 +249,8 @@ class Cache:
 
     def discard(self, stage: str, key: str) -> None:
         path = self.path(stage, key)
-        for p in (path, *(path.with_suffix(s) for s in _LEGACY_SUFFIXES)):
+        legacy = path.parent / key[:2] / path.name
+        for p in (path, *(legacy.with_suffix(s) for s in _LEGACY_SUFFIXES)):
             p.unlink(missing_ok=True)
 
     def entries(self) -> Iterable[tuple[str, str, Path]]:
@@ -256,7 +259,8 @@ class Cache:
             return
         for stage_dir in sorted(p for p in self.root.iterdir() if p.is_dir()):
             found: dict[str, Path] = {}
-            for f in sorted(stage_dir.glob("*/*")):
+            # entries, then the files of the earlier fan-out layout (<stage>/<key[:2]>/...)
+            for f in sorted([*stage_dir.glob(f"*{ENTRY_SUFFIX}"), *stage_dir.glob("*/*")]):
                 if f.name.startswith(".") or f.suffix not in (ENTRY_SUFFIX, *_LEGACY_SUFFIXES):
                     continue
                 if f.stem not in found or f.suffix == ENTRY_SUFFIX:
@@ -299,6 +303,10 @@ class Cache:
                         f.with_suffix(s).unlink(missing_ok=True)
                 removed += 1
         if self.root.is_dir():
-            for tmp in self.root.glob("*/*/.*.tmp"):
+            for tmp in [*self.root.glob("*/.*.tmp"), *self.root.glob("*/*/.*.tmp")]:
                 tmp.unlink(missing_ok=True)
+            for d in self.root.glob("*/*"):  # emptied fan-out folders of the earlier layout
+                if d.is_dir():
+                    with contextlib.suppress(OSError):
+                        d.rmdir()
         return removed

@@ -16,6 +16,7 @@ lists them) is the durability barrier (:func:`pipeline.io.tables.sync_filesystem
 
 from __future__ import annotations
 
+import json
 import traceback
 from pathlib import Path
 from typing import Any
@@ -24,6 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from pipeline import __version__, graph
+from pipeline.cache import canonical
 from pipeline.errors import CacheError, TtpipeError
 from pipeline.io.tables import ParquetStream, atomic_write_table, conform, dictionary_column
 from pipeline.records import PartitionResult, PartitionTask, StageRecord, TrialOutcome, provenance
@@ -202,9 +204,6 @@ def read_participant_stats(out: Path, participant: str) -> pa.Table:
 def cohort_table(participant_stats: list[pa.Table], config: Any, inputs: list[str]) -> tuple[pa.Table, dict[str, str]]:
     """The cohort table (Table 2) from every participant's statistics (in participant order)
     and its provenance metadata (``inputs``: the partitions' keys)."""
-    import json
-
-    from pipeline.cache import canonical
     from pipeline.stages import stats
 
     if participant_stats:

@@ -39,12 +39,22 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import pyarrow as pa
+
 from pipeline import graph
 from pipeline.cache import Cache, DigestMemo, file_digest
+from pipeline.cohort import cohort_table, read_participant_stats, run_trial, write_partition
 from pipeline.config import Config
 from pipeline.errors import ConfigError, MetadataError, TtpipeError
 from pipeline.executors import make_executor
-from pipeline.io.tables import atomic_write_bytes, sync_filesystem
+from pipeline.io.tables import (
+    atomic_write_bytes,
+    atomic_write_table,
+    conform,
+    float64_array,
+    string_array,
+    sync_filesystem,
+)
 from pipeline.lock import output_lock
 from pipeline.records import (
     EXIT_LOCKED,
@@ -58,6 +68,7 @@ from pipeline.records import (
     TrialOutcome,
     TrialTask,
 )
+from pipeline.trial_pipeline import ids_of
 
 __all__ = [
     "EXIT_LOCKED",
@@ -213,9 +224,7 @@ def _sweep_unreferenced(out: Path, state: RunState) -> None:
 
 
 def _write_manifest(out: Path, run_id: str, started: str, outcomes: list[TrialOutcome]) -> str:
-    import pyarrow as pa
 
-    from pipeline.io.tables import atomic_write_table, conform, float64_array, string_array
 
     rows: dict[str, list[Any]] = {
         k: [] for k in ("run_id", "started_utc", "source", "participant", "session", "trial",
@@ -262,7 +271,6 @@ def _ids(src: str, keys: dict[str, str], prev: dict[str, Any] | None, digest: st
          scanned: dict[str, tuple[str | None, str]]) -> dict[str, Any]:
     """A trial's ids: from the last run (same content), the cached trial record, or the
     MCAP's metadata record (read here unless a worker read it while hashing)."""
-    from pipeline.trial_pipeline import ids_of
 
     if prev is not None and prev.get("digest") == digest and prev.get("ids"):
         return dict(prev["ids"])
@@ -470,8 +478,6 @@ def run(
         last_save = time.monotonic()
         try:
             if tasks and ex.workers > len(tasks) and n_trials > len(tasks):
-                from pipeline.cohort import run_trial
-
                 flat = [t for task in tasks for t in task.trials]
                 for i, o in ex.map_unordered(run_trial, flat):
                     warm[flat[i].source] = o
@@ -481,8 +487,6 @@ def run(
                 for s in failed:
                     outcomes[s] = warm[s]
                     state.trials.pop(s, None)
-            from pipeline.cohort import write_partition
-
             for i, res in (ex.map_unordered(write_partition, tasks) if tasks else ()):
                 task = tasks[i]
                 results[task.participant] = res
@@ -581,9 +585,6 @@ def run(
 def _write_cohort(out: Path, state: RunState, results: dict[str, PartitionResult], config: Config) -> None:
     """The cohort table from every partition's participant statistics (those of this run's
     tasks in memory, the others read from their files)."""
-    from pipeline.cohort import cohort_table, read_participant_stats
-    from pipeline.io.tables import atomic_write_table
-
     parts = []
     for p in sorted(state.partitions):
         res = results.get(p)

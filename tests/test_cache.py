@@ -38,7 +38,7 @@ def test_tampered_entry_is_detected_and_removed(tmp_path):
     cache = Cache(tmp_path)
     key = "c" * 64
     cache.put("angles", key, _table())
-    data = next(tmp_path.glob("angles/*/*.entry"))
+    data = next(tmp_path.glob("angles/*.entry"))
     blob = bytearray(data.read_bytes())
     blob[len(blob) // 2] ^= 0xFF
     data.write_bytes(bytes(blob))
@@ -50,7 +50,7 @@ def test_truncated_entry_is_detected(tmp_path):
     cache = Cache(tmp_path)
     key = "d" * 64
     cache.put("angles", key, _table())
-    data = next(tmp_path.glob("angles/*/*.entry"))
+    data = next(tmp_path.glob("angles/*.entry"))
     data.write_bytes(data.read_bytes()[:-10])
     assert cache.get("angles", key) is None
 
@@ -76,7 +76,7 @@ def test_gc_keeps_live_and_recent_entries(tmp_path):
     for k in ("1" * 64, "2" * 64, "3" * 64):
         cache.put("frames", k, _table())
     old = time.time() - 30 * 86400
-    for entry in tmp_path.glob("frames/*/*.entry"):
+    for entry in tmp_path.glob("frames/*.entry"):
         if entry.stem != "3" * 64:
             os.utime(entry, (old, old))
     removed = cache.gc({"1" * 64}, keep_days=7)
@@ -105,7 +105,7 @@ def test_entry_payloads_are_arrow_ipc_readable_by_pyarrow(tmp_path):
     cache = Cache(tmp_path)
     for compress in (True, False):
         cache.put("sync", "e" * 64, _table(), compress=compress)
-        data = next(tmp_path.glob("sync/*/*.entry"))
+        data = next(tmp_path.glob("sync/*.entry"))
         assert ipc.open_file(payload_of(data)).read_all().equals(_table())
 
 
@@ -126,4 +126,4 @@ def test_legacy_entries_are_misses_and_gc_removes_them(tmp_path):
     assert cache.get("frames", key) is None and cache.get("frames", ipc_key) is None  # never read
     assert cache.stats().entries == {"frames": 2}
     assert cache.gc({ipc_key}, keep_days=0) == 2  # live keys do not keep an older format
-    assert not any(folder.iterdir()) and not any(other.iterdir())
+    assert not folder.exists() and not other.exists()  # their emptied fan-out folders too

@@ -275,7 +275,7 @@ def test_external_sigkill_then_rerun(cohort, tmp_path, when, jobs):
     proc = subprocess.Popen(cmd, env=env(), cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
     pred = {
-        "cache-entry": _any(out, ".cache/*/*/*.entry"),
+        "cache-entry": _any(out, ".cache/*/*.entry"),
         "output-table": _any(out, "angles/*/*.parquet"),
         "state-file": lambda: (out / ".ttpipe" / "state.json").exists(),
     }[when]

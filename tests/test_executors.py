@@ -106,7 +106,7 @@ def _stage_keys(manifest: str | Path) -> set[tuple[str, str]]:
 
 def _cache_on_disk(cache: Path) -> set[tuple[str, str]]:
     """(stage, key) of every cache entry present on disk (one file each)."""
-    return {(data.parent.parent.name, data.stem) for data in cache.glob("*/*/*.entry")}
+    return {(data.parent.name, data.stem) for data in cache.glob("*/*.entry")}
 
 
 # ------------------------------------------------------------------------------ fixtures
