@@ -6,7 +6,11 @@ The package is layered; imports only point down:
 - ``pipeline.io``: MCAP, Parquet, C3D and SmartWheel readers and writers.
 - ``pipeline.stages``: the pure per-trial stages (load, sync, landmarks, frames, angles,
   phases, stats).
-- ``pipeline.runner`` and ``pipeline.cli``: scheduling, caching and the ``ttpipe`` command.
+- ``pipeline.graph``: the stage graph, declared once (inputs, parameters, cache forms, the
+  output tables); ``pipeline.records``: what the parts of a run exchange.
+- ``pipeline.trial_pipeline`` (one trial through the graph, with the cache),
+  ``pipeline.cohort`` (participant partitions, the cohort table), ``pipeline.runner`` and
+  ``pipeline.cli``: scheduling, state, the output folder and the ``ttpipe`` command.
 """
 
 from typing import Any

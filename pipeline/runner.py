@@ -526,15 +526,10 @@ def run(
             if bar is not None:
                 bar.close()
 
-        # 4. the state (barrier first), then what no input produces any more
+        # 4. the cohort table, then the state (one barrier for every file it names), then what
+        # no input produces any more (after the state that no longer names it)
         gone = {p: state.partitions.pop(p) for p in [*departed, *(set(state.partitions) - set(groups))]
                 if p in state.partitions}
-        state.save(written)
-        written = []
-        for part in gone.values():
-            _remove_files(out, part.get("files", {}).values())
-        _sweep_unreferenced(out, state)
-
         ordered = [outcomes[str(f)] for f in files]
         ckey = graph.cohort_key([state.partitions[p]["key"] for p in sorted(state.partitions)], config)
         cohort_path = out / "cohort_stats" / "cohort_stats.parquet"
@@ -553,7 +548,11 @@ def run(
                 )
             else:
                 state.cohort_key = ckey
-                state.save(["cohort_stats/cohort_stats.parquet"])
+                written.append("cohort_stats/cohort_stats.parquet")
+        state.save(written)
+        for part in gone.values():
+            _remove_files(out, part.get("files", {}).values())
+        _sweep_unreferenced(out, state)
         if ex is not None:
             ex.close()
         summary.manifest = _write_manifest(out, run_id, started, ordered)
