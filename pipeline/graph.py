@@ -1,22 +1,37 @@
 """The stage graph, declared once: every node of a trial, its inputs, parameters and cache form.
 
-Per trial::
+Per trial (``<-``: inputs)::
 
-    load ── info ───────────────────────────────────────┐
-      ├── mapping ─┬─ sync ──────────────────────────────┼─ phases ─┬─ labelled ─ trial_stats
-      │            └─ landmarks ── frames ── angles ─────┘          │
-      └────────────────────────────────────────────────────────────┘
+    load                              the MCAP (not cached: the file is its own cache)
+    info         <- load              the trial record (ids, side, rates, mapping), notes
+    mapping      <- load              the marker mapping checked against the file (not cached)
+    sync         <- load, mapping     cached as its clock model
+    landmarks    <- load, mapping
+    frames       <- landmarks, info
+    angles       <- frames, landmarks
+    phases       <- sync, info, angles
+    labelled     <- angles, phases    the angles with phase, cycle, included (not cached)
+    trial_stats  <- labelled, phases
 
 A :class:`Stage` names its ``inputs`` (other nodes), its parameter ``section`` of the
 configuration (``[sync]``, ... ; the frozen ``*Params`` dataclass of its module), the
 ``function`` that computes it (``function(ctx, **inputs)``, ``ctx`` a :class:`Context`) and,
 if its result is cached, the :class:`Codec` that stores it. Everything else is derived from
 this list: the configuration sections (:data:`SECTIONS`), the cache keys
-(:func:`trial_keys`), the code version of each stage (a digest of the modules its function
+(:class:`KeyPlan`), the code version of each stage (a digest of the modules its function
 imports, :func:`stage_version`), the evaluation of one trial
-(:class:`pipeline.trial_pipeline.TrialPipeline`) and the output tables (:data:`OUTPUTS`,
-each built from node results). Adding a stage means adding its module, one
-:class:`Stage` here, its table schema (if it has an output) and its tests.
+(:class:`pipeline.trial_pipeline.TrialPipeline`: ``value(name)`` is a node's result,
+``entry(name)`` its stored form) and the per-trial output tables (:data:`OUTPUTS`, each
+built from node results). Adding a stage means adding its module, one :class:`Stage` (and
+an :class:`Output` if it has a table) here, its table schema and its tests, e.g.::
+
+    def _qc(ctx, landmarks, angles):
+        from pipeline.stages import qc
+        return qc.run(landmarks, angles, ctx.params)
+
+    Stage("qc", ("landmarks", "angles"), _qc, ("pipeline.stages.qc",), "qc",
+          "pipeline.stages.qc:QcParams", _table_codec())
+    Output("qc", ("qc",), lambda qc: qc)
 
 This module imports no stage: functions and codecs import their stage module when called,
 so that reading the graph (e.g. to check that a run has nothing to do) stays cheap.
@@ -42,7 +57,9 @@ if TYPE_CHECKING:
     from pipeline.config import Config
 
 __all__ = [
+    "COHORT_TABLES",
     "OUTPUTS",
+    "PARTICIPANT_TABLES",
     "SECTIONS",
     "STAGES",
     "Codec",
@@ -51,7 +68,14 @@ __all__ = [
     "Output",
     "Stage",
     "cached_inputs",
+    "canonical_parameters",
+    "cohort_key",
+    "default_tables",
+    "output",
+    "output_version",
     "outputs_key",
+    "partition_key",
+    "partition_version",
     "stage",
     "stage_version",
     "trial_keys",
@@ -562,19 +586,27 @@ def _schema_file(name: str) -> Path:
 
 @cache
 def output_version(tables: tuple[str, ...]) -> str:
-    """Code version of the per-trial output tables ``tables``: their builders, the table
-    writer and their schema files."""
+    """Code version of the per-trial output tables ``tables``: their builders and modules,
+    how the trial pipeline prepends the ids (:func:`pipeline.trial_pipeline.with_ids`,
+    ``output_tables``), the table writer and their schema files (not this declaration: a
+    stage added to the graph leaves the other tables' files alone)."""
+    from pipeline import trial_pipeline
+
     outs = [output(t) for t in tables]
-    mods = ["pipeline.io.tables", "pipeline.trial_pipeline", *(m for o in outs for m in o.modules)]
-    return _digest(mods, [o.build for o in outs], [_schema_file(t) for t in tables])
+    fns = [o.build for o in outs] + [trial_pipeline.with_ids, trial_pipeline.TrialPipeline.output_tables]
+    return _digest(["pipeline.io.tables", *(m for o in outs for m in o.modules)], fns,
+                   [_schema_file(t) for t in tables])
 
 
 @cache
 def partition_version() -> str:
-    """Code version of a participant partition: the writer of the partition, the
-    participant statistics and the representative cycles (the per-trial tables have their
-    own), and the participant and cohort schemas."""
-    return _digest(("pipeline.cohort", "pipeline.stages.stats"), (),
+    """Code version of a participant partition: the participant statistics and
+    representative cycles (:mod:`pipeline.stages.stats`), the partition writer's functions
+    and the participant and cohort schemas (the per-trial tables have their own version)."""
+    from pipeline import cohort
+
+    fns = [cohort.write_partition, cohort._participant_stats, cohort._marked_profiles, cohort.cohort_table]
+    return _digest(("pipeline.stages.stats", "pipeline.io.tables"), fns,
                    [_schema_file(t) for t in (*PARTICIPANT_TABLES, *COHORT_TABLES)])
 
 
