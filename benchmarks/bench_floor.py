@@ -8,15 +8,17 @@ unavoidable I/O of that run on the same files, with the tables it produced held 
 
 * **digest**: SHA-256 of each input file (the content key of the cache);
 * **read**: :func:`pipeline.io.mcap_read.read_trial` (read, decompress, CRC, decode);
-* **outputs**: the trial's output tables (``angles``, ``landmarks``, ``sync``, ``cycles``,
-  ``phase_stats``, ``profiles``) written with the pipeline's own writer
+* **outputs**: the run's output tables (``angles``, ``sync``, ``cycles``, ``phase_stats``,
+  ``profiles``, ``participant_stats``: one file per participant each) written with the
+  pipeline's own writer
   (:func:`pipeline.io.tables.atomic_write_table`, no fsync, as the runner does);
 * **cache**: the trial's cache entries written with :meth:`pipeline.cache.Cache.put`.
 
 It prints microseconds per marker frame of each, the floor as marker frames/s, and, beside it,
 the cold run's stage computation (run manifest) and total. At the target of 250,000 marker
-frames/s per core one frame may take 4.0 us in all: the floor says how much of that the
-mandated inputs and outputs leave to the computation. CPU time (``process_time``) is printed
+frames/s per core one frame may take 4.0 us in all, at the 60 s trials' target of 150,000
+(``--target``) 6.7 us: the floor says how much of that the mandated inputs and outputs leave
+to the computation. CPU time (``process_time``) is printed
 beside wall time: on a shared machine it is the steadier figure.
 """
 
@@ -31,9 +33,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from benchmarks.bench_pipeline import TARGET_FPS, ensure_cohort, fresh
+from benchmarks.bench_pipeline import ensure_cohort, fresh
 
-OUTPUTS = ("angles", "landmarks", "sync", "cycles", "phase_stats", "profiles")
+OUTPUTS = ("angles", "sync", "cycles", "phase_stats", "profiles", "participant_stats")
 
 
 def _timed(fn: Callable[[], None]) -> tuple[float, float]:
@@ -49,13 +51,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=60.0, help="seconds per simulated trial")
     parser.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "ttpipe-bench")
     parser.add_argument("--repeat", type=int, default=3, help="repeats of each floor item (best kept)")
+    parser.add_argument("--target", type=float, default=150_000.0,
+                        help="marker frames/s per core to compare with (default 150,000: the 60 s trial target)")
     args = parser.parse_args(argv)
 
-    import pyarrow.feather as feather
+    import pyarrow.ipc as ipc
     import pyarrow.parquet as pq
 
-    from pipeline import runner
-    from pipeline.cache import Cache, file_digest
+    from pipeline import graph, runner
+    from pipeline.cache import Cache, file_digest, payload_of
     from pipeline.config import Config
     from pipeline.io.mcap_read import read_trial
     from pipeline.io.tables import atomic_write_table
@@ -83,7 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     # what the run wrote, held in memory
     tables = {name: [pq.read_table(p) for p in sorted((out / name).rglob("*.parquet"))] for name in OUTPUTS}
     entries = [
-        (p.parent.parent.name, p.stem, feather.read_table(p)) for p in sorted((out / ".cache").rglob("*.arrow"))
+        (p.parent.name, p.stem, ipc.open_file(payload_of(p)).read_all())
+        for p in sorted((out / ".cache").glob("*/*.entry"))
     ]
     sources = [str(p) for p in sorted(inputs.rglob("*.mcap"))]
     scratch = fresh(work / "scratch")
@@ -106,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
         cache = Cache(scratch / "cache")
         for stage, key, t in entries:
             if only is None or stage == only:
-                cache.put(stage, key, t)
+                cache.put(stage, key, t, compress=graph.stage(stage).codec.compress)
 
     items = {"digest": digest, "read": read, "outputs": write_outputs, "cache": write_cache}
     parts = {  # each item's parts, printed under it
@@ -133,9 +138,9 @@ def main(argv: list[str] | None = None) -> int:
     floor_c = sum(c for _, c in best.values())
     print(f"{'floor (sum)':<24} {floor_w * us:>14.2f} {floor_c * us:>13.2f}   "
           f"= {frames / floor_w:,.0f} marker frames/s (wall)")
-    budget = 1e6 / TARGET_FPS
-    print(f"target {TARGET_FPS:,} frames/s = {budget:.2f} us/frame: the floor uses "
-          f"{100 * floor_w * us / budget:.0f} % (wall), leaving {budget - floor_w * us:.2f} us/frame "
+    budget = 1e6 / args.target
+    print(f"target {args.target:,.0f} frames/s = {budget:.2f} us/frame: the floor uses "
+          f"{100 * floor_c * us / budget:.0f} % (cpu), leaving {budget - floor_c * us:.2f} us/frame "
           "for every stage's computation")
     print(f"cold run: {cold_wall * us:.2f} us/frame wall ({cold_cpu * us:.2f} cpu) = "
           f"{frames / cold_wall:,.0f} frames/s; of which stage computation {stage_s * us:.2f} us/frame "

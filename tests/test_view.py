@@ -105,7 +105,8 @@ def views(tmp_path_factory) -> dict[str, object]:
     """The fixtures' right and left sprints of P01: computed views, a run, views from it."""
     tmp = tmp_path_factory.mktemp("view")
     run_out = tmp / "run"
-    summary = pipeline.run([RIGHT, LEFT], run_out, jobs=1)
+    # with the opt-in landmarks table, so that both ways of getting the landmarks are tested
+    summary = pipeline.run([RIGHT, LEFT], run_out, jobs=1, tables=["landmarks"])
     assert summary.exit_code == 0, summary.format()
     config = Config.load()
     got: dict[str, object] = {"tmp": tmp, "run_out": run_out}

@@ -156,8 +156,9 @@ def trial_results(
     """The stages of one trial computed with the cache, as :class:`TrialResults`.
 
     The one place the view runs the pipeline: the runner's per-trial machinery
-    (:class:`~pipeline.trial_pipeline.TrialPipeline` on a
-    :class:`~pipeline.runner.TrialTask`), so the results and cache entries are those of
+    (:class:`~pipeline.trial_pipeline.TrialPipeline` evaluating the nodes of
+    :mod:`pipeline.graph` for a :class:`~pipeline.records.TrialTask`), so the results and
+    cache entries are those of
     ``ttpipe run`` with the same ``config`` and ``cache_dir``. Nothing is written but cache
     entries.
 
@@ -178,39 +179,39 @@ def trial_results(
         The recording cannot be read (the reader's errors, naming file and channel).
     """
     from pipeline.cache import file_digest
-    from pipeline.runner import TrialOutcome, TrialTask
+    from pipeline.records import TrialOutcome, TrialTask
     from pipeline.trial_pipeline import TrialPipeline
 
     src = str(Path(path).resolve())
-    task = TrialTask(src, file_digest(src), config, str(cache_dir), str(cache_dir), mapping)
+    task = TrialTask(src, file_digest(src), config, str(cache_dir), mapping)
     pipe = TrialPipeline(task, TrialOutcome(src, "ok"))
-    trial = pipe.trial()
+    trial = pipe.value("load")
     notes: list[str] = list(trial.notes)
     mm = _mapping(trial, None)  # the trial's (load already applied an override)
     lm: Landmarks | None = None
     try:
-        pipe.mapping()  # one MappingError listing every landmark the frames would need
+        pipe.value("mapping")  # one MappingError listing every landmark the frames would need
     except MappingError as exc:
         # the stages refuse such a trial; the landmarks the mapping has can still be shown
         notes.append(f"incomplete mapping: {exc}")
         lm = _landmarks_or_none(trial, mm, config, notes)
     else:
         try:
-            lm = pipe.landmarks()
+            lm = pipe.value("landmarks")
         except InputError as exc:
             notes.append(f"no landmarks: {exc}")
     frames = angles = cycles = None
     if lm is not None:
         try:
-            frames = pipe.frames()
-            angles = pipe.angles()
+            frames = pipe.value("frames")
+            angles = pipe.value("angles")
         except InputError:
             frames = _frames_or_reference(
                 lm, mm.trunk, trial.info.inter_acromial_distance_m, config.params("frames"), notes
             )
     sync = None
     try:
-        sync = pipe.sync()  # a trial without SmartWheel gives a result without wheels
+        sync = pipe.value("sync")  # a trial without SmartWheel gives a result without wheels
     except InputError as exc:
         if trial.wheels:
             notes.append(f"SmartWheel not synchronised, not shown: {exc}")
@@ -220,7 +221,7 @@ def trial_results(
     if sync is not None:
         try:
             if angles is not None:
-                ph = pipe.phases()
+                ph = pipe.value("phases")
             else:  # the pushes are still the forces': shown, excluded for want of angles
                 from pipeline.stages import phases as phases_stage
 
@@ -232,7 +233,7 @@ def trial_results(
         if ph.unavailable_reason and trial.wheels:
             notes.append(f"no phases: {ph.unavailable_reason}")
         if angles is not None:
-            angles = pipe.labelled_angles()  # as the run writes it: phase, cycle, included
+            angles = pipe.value("labelled")  # as the run writes it: phase, cycle, included
         if ph.available:
             cycles = ph.cycles_table()
     clocks = {s: (w.offset_s, w.drift_ppm) for s, w in sync.wheels.items()} if sync else {}
@@ -304,13 +305,27 @@ def _cached_landmarks(cache_dir: Path, provenance: dict[str, Any]) -> Landmarks 
     key = (provenance.get("keys") or {}).get("landmarks")
     if not isinstance(key, str) or not key:
         return None
+    from pipeline import graph
     from pipeline.cache import Cache
 
+    codec = graph.stage("landmarks").codec
+    assert codec is not None
     try:
         table = Cache(cache_dir).get("landmarks", key)
-        return None if table is None else Landmarks.from_table(table)
+        if table is None:
+            return None
+        return codec.decode(table, graph.Context(None, str(cache_dir), None))
     except (TtpipeError, ValueError, KeyError, TypeError, pa.ArrowException):
         return None
+
+
+def _trial_provenance(provenance: dict[str, Any], digest: str) -> dict[str, Any] | None:
+    """The provenance entry of the trial whose input has SHA-256 ``digest`` (a partition
+    file lists every trial whose rows it holds), or None."""
+    for t in provenance.get("trials") or ():
+        if isinstance(t, dict) and t.get("input_sha256") == digest:
+            return t
+    return None
 
 
 def _run_config(provenance: dict[str, Any], config: Config, notes: list[str]) -> Config:
@@ -336,8 +351,8 @@ def read_results(
     Tables read (rows of this trial's participant, session and trial): ``angles`` (required),
     ``cycles``, ``sync`` and ``landmarks``. Without a landmarks table, the run's landmarks
     cache entry is used (``cache_dir``, default ``run_out/.cache``; its key is in the
-    provenance of the file holding the trial's angles, trusted when that provenance's input
-    digest is the recording's), else the landmarks stage is recomputed from the recording. The frames are
+    provenance of the file holding the trial's angles, under the entry whose input digest is
+    the recording's), else the landmarks stage is recomputed from the recording. The frames are
     always recomputed from the landmarks (they are not an output table). Recomputations use
     the run's parameters as recorded in the tables' provenance (``config`` where there is
     none). Nothing is written to ``run_out``.
@@ -364,9 +379,9 @@ def read_results(
             f"no rows of {who} ({Path(path).name}): the run failed this trial or never saw it; "
             "view it without --results to see what can be computed",
         )
-    sha = provenance.get("input_sha256")
-    same_input = bool(sha) and sha == file_digest(path)
-    if sha and not same_input:
+    mine = _trial_provenance(provenance, file_digest(path))
+    same_input = mine is not None
+    if provenance.get("trials") and not same_input:
         notes.append(f"{Path(path).name} changed since the run read it: the results may not match it")
     config = _run_config(provenance, config, notes)
     angles = angles.sort_by([("method", "ascending"), ("frame", "ascending")])
@@ -380,7 +395,7 @@ def read_results(
         # the provenance's cache keys are this recording's only if its digest is this file's
         lm = None
         if same_input:
-            lm = _cached_landmarks(Path(cache_dir) if cache_dir else run_out / ".cache", provenance)
+            lm = _cached_landmarks(Path(cache_dir) if cache_dir else run_out / ".cache", mine or {})
         if lm is None:
             lm = _landmarks_or_none(trial, mm, config, notes)
     frames = None
