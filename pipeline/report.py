@@ -264,6 +264,15 @@ def representative_profiles(prof: pd.DataFrame) -> pd.DataFrame:
     return flagged
 
 
+def _points(rows: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """(percent, value_deg) of the first profile row of ``rows`` (its ``values_deg`` list,
+    element i at 100 i / (n - 1) %); empty arrays without a row."""
+    if rows.empty:
+        return np.zeros(0), np.zeros(0)
+    values = np.array(rows["values_deg"].iloc[0], dtype=float)  # null -> NaN: a gap in the line
+    return np.linspace(0.0, 100.0, values.size), values
+
+
 def fig4_pngs(prof: pd.DataFrame, dpi: int = 110) -> dict[str, bytes]:
     """PNG bytes of the four panels of Fig. 4 (keys ``"a"``..``"d"``) from profile rows.
 
@@ -283,12 +292,10 @@ def fig4_pngs(prof: pd.DataFrame, dpi: int = 110) -> dict[str, bytes]:
             for method in methods:
                 sel = rep[(rep["participant"] == participant) & (rep["angle"] == angle)
                           & (rep["method"] == method)]
-                push = sel[sel["phase"] == "push"].sort_values("percent")
-                rec = sel[sel["phase"] == "recovery"].sort_values("percent")
-                x = np.concatenate([push["percent"].to_numpy(float),
-                                    100.0 + rec["percent"].to_numpy(float)])
-                y = np.concatenate([push["value_deg"].to_numpy(float),
-                                    rec["value_deg"].to_numpy(float)])
+                push = _points(sel[sel["phase"] == "push"])
+                rec = _points(sel[sel["phase"] == "recovery"])
+                x = np.concatenate([push[0], 100.0 + rec[0]])
+                y = np.concatenate([push[1], rec[1]])
                 if x.size == 0:
                     continue
                 label = participant if method == methods[0] else None
@@ -403,8 +410,7 @@ def write_report(
     put("table2.csv", t2.to_csv(index=False, float_format="%.6g").encode("utf-8"))
     say("drawing Fig. 4")
     pngs = fig4_pngs(prof if prof is not None else pd.DataFrame(
-        columns=["participant", "phase", "method", "angle", "percent", "value_deg",
-                 "representative"]))
+        columns=["participant", "phase", "method", "angle", "values_deg", "representative"]))
     for k, png in pngs.items():
         put(f"fig4{k}.png", png)
     put("report.html", _html_page(t2, pngs, n_participants, n_cycles, prov, out).encode("utf-8"))

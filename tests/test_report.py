@@ -68,13 +68,13 @@ def build_dataset(out: Path) -> dict[str, int]:
                 for m in ("yxy", "tt"):
                     for a in ANGLES:
                         v = (20 + 10 * pi) * np.sin(np.pi * pct / 100 + cycle * 0.1)
-                        prof.append(pd.DataFrame(dict(
+                        prof.append(dict(
                             session="s1", trial="t1", sprint=np.int32(1), side="right",
-                            cycle=np.int32(cycle), phase=ph, method=m, angle=a, percent=pct,
-                            value_deg=v + (0 if m == "yxy" else 5),
+                            cycle=np.int32(cycle), phase=ph, method=m, angle=a,
+                            values_deg=v + (0 if m == "yxy" else 5),  # at every percent 0..100
                             # P03 has no flagged cycle: the report picks one itself
-                            representative=(cycle == 4) and participant != "P03")))
-        prof_df = pd.concat(prof, ignore_index=True)
+                            representative=(cycle == 4) and participant != "P03"))
+        prof_df = pd.DataFrame(prof)
         _write(out / "profiles" / part / "profiles.parquet", prof_df)
         rows["profiles"] += len(prof_df)
         cyc = pd.DataFrame(dict(
@@ -157,7 +157,7 @@ def test_fig4_uses_every_participant(tmp_path):
     assert len(picked["P03"]) == 1  # chosen by the report itself
     # one push and one recovery profile per panel line
     one = rep[(rep.participant == "P03") & (rep.method == "tt") & (rep.angle == "elevation")]
-    assert sorted(one.phase.unique()) == ["push", "recovery"] and len(one) == 202
+    assert sorted(one.phase.unique()) == ["push", "recovery"] and sum(map(len, one.values_deg)) == 202
 
 
 def test_report_without_cohort_stats_is_a_clear_error(tmp_path, capsys):

@@ -532,8 +532,8 @@ def test_norm_is_numpy_row_norm_bit_for_bit():
         np.testing.assert_array_equal(_norm3(v), ref)
 
 
-def test_label_angles_strings_and_kept_labels():
-    from pipeline.stages.phases import labels_of, phase_labels
+def test_label_angles_strings_and_from_a_cycles_table():
+    from pipeline.stages.phases import phase_labels
 
     code = np.array([0, 0, 1, 1, 2, 2, 2, 0, 1, 2, 1], dtype=np.int8)
     names = [None, "push", "recovery"]
@@ -547,7 +547,8 @@ def test_label_angles_strings_and_kept_labels():
     angles = pa.table({"time_s": np.repeat(mt, 2), "method": ["yxy", "tt"] * mt.size,
                        "elevation_deg": np.zeros(2 * mt.size)})
     out = label_angles(angles, ph)
-    code, cyc = labels_of(out)
-    assert out.column("phase").to_pylist() == [names[c] for c in code]
-    assert out.column("cycle").to_pylist() == [c if c > 0 else None for c in cyc.tolist()]
-    assert labels_of(angles) is None and labels_of(out.slice(1)) is None
+    assert out.column("phase").to_pylist() == np.repeat(ph.frame_phase, 2).tolist()
+    assert out.column("cycle").to_pylist() == [c if c > 0 else None
+                                               for c in np.repeat(ph.frame_cycle, 2).tolist()]
+    # the phases as data: the cycles table labels the same
+    assert label_angles(angles, ph.cycles_table()).equals(out)

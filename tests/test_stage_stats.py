@@ -56,6 +56,29 @@ def _angles(mt, funcs):
 BOUNDS = [(0.5, 1.1), (1.9, 2.5), (3.3, 3.95), (4.7, 5.3)]
 
 
+def _long(prof):
+    """A profiles table (one row per cycle, phase, method, angle, the values in a list) as one
+    row per point, with its percent: the layout the assertions below read."""
+    df = prof.to_pandas() if isinstance(prof, pa.Table) else prof
+    n = df["values_deg"].map(len)
+    out = df.drop(columns=["values_deg"]).loc[df.index.repeat(n)].reset_index(drop=True)
+    out["percent"] = np.concatenate([np.linspace(0.0, 100.0, k) for k in n]) if len(df) else []
+    out["value_deg"] = (np.concatenate([np.asarray(v, dtype=float) for v in df["values_deg"]])
+                        if len(df) else [])
+    return out
+
+
+def _as_lists(df):
+    """Long profile rows (one per percent) as the profiles table: one row per cycle, phase,
+    method, angle with the values in percent order in one list."""
+    labels = [c for c in df.columns if c not in ("percent", "value_deg")]
+    rows = []
+    for key, g in df.groupby(labels, sort=False):
+        rows.append({**dict(zip(labels, key, strict=True)),
+                     "values_deg": g.sort_values("percent")["value_deg"].to_numpy()})
+    return pd.DataFrame(rows)
+
+
 def _sine_in_push(t, method):
     # over each push [s, e): 30 + 20 sin(2 pi (t - s) / (e - s)); elsewhere 0
     out = np.zeros_like(t)
@@ -193,7 +216,7 @@ def test_profiles_time_normalised_linear_is_exact_and_gaps_nan():
 
     angles = _angles(mt, {"plane_of_elevation": lambda t, m: 3.0 * t + 1.0,
                           "elevation": gap, "internal_rotation": lambda t, m: -t})
-    pr = profiles(angles, ph.cycles_table()).to_pandas()
+    pr = _long(profiles(angles, ph.cycles_table()))
     assert len(pr) == 7 * 2 * 3 * 101 and not pr["representative"].any()
     cyc = ph.cycles_table().to_pandas()
     for _, c in cyc.iterrows():
@@ -229,8 +252,8 @@ def test_mark_representative_per_participant():
                                                       representative=False)))
     # an incomplete cycle (push only) is never the pick
     rows.append(rows[0].assign(cycle=99, phase="push"))
-    df = pd.concat(rows, ignore_index=True)
-    out = mark_representative(pa.Table.from_pandas(df, preserve_index=False)).to_pandas()
+    df = _as_lists(pd.concat(rows, ignore_index=True))
+    out = _long(mark_representative(pa.Table.from_pandas(df, preserve_index=False)))
     picked = out[out.representative].groupby("participant")["cycle"].unique()
     assert picked["P01"].tolist() == [4] and picked["P02"].tolist() == [3]
     assert out.representative.sum() == 2 * 2 * 2 * 3 * 101
@@ -253,7 +276,7 @@ def test_trial_stats_table_splits_back_into_phase_stats_and_profiles():
     pr = profiles_from_trial_stats(combined)
     assert st.equals(phase_stats(angles, ph.cycles_table()))
     assert pr.equals(profiles(angles, ph.cycles_table(), n_points=11))
-    assert pr.num_rows == 7 * 2 * 3 * 11
+    assert len(_long(pr)) == 7 * 2 * 3 * 11
 
 
 def test_cohort_stats_from_detected_phases_match_ground_truth():
@@ -335,75 +358,7 @@ def test_most_repeatable_fast_path_equals_the_step_by_step_rule():
         assert most_repeatable(x) == _most_repeatable_general(x)
 
 
-# ---- fast paths: codes, grouping, string building, Phases input ------------------------------
-
-
-def _reference_codes(values, levels=()):
-    """Ranks as documented: levels present first (in that order), then the others sorted;
-    -1 for None. Plain Python."""
-    present = {v for v in values if v is not None}
-    order = [x for x in levels if x in present] + sorted(present - set(levels))
-    return [order.index(v) if v is not None else -1 for v in values], order
-
-
-@pytest.mark.parametrize("layout", ["plain", "dictionary", "chunked", "runs", "small"])
-def test_codes_of_string_columns_rank_levels_first_then_sorted(layout):
-    from pipeline.stages.stats import _codes
-
-    rng = np.random.default_rng(11)
-    pool = ["push", "recovery", "zeta", "alpha", None]
-    n = 40 if layout == "small" else 3000
-    if layout == "runs":  # long runs of equal labels, as in a labelled angles table
-        values = [pool[i % 5] for i in range(30) for _ in range(n // 30)]
-    else:
-        values = [pool[i] for i in rng.integers(0, 5, n)]
-    arr = pa.array(values, pa.string())
-    col = {"plain": arr, "small": arr, "runs": arr, "dictionary": arr.dictionary_encode(),
-           "chunked": pa.chunked_array([arr.slice(0, 1000), arr.slice(1000).dictionary_encode()
-                                        .cast(pa.string())])}[layout]
-    codes, labels = _codes(col, ("recovery", "push"))
-    exp_codes, exp_labels = _reference_codes(values, ("recovery", "push"))
-    assert labels == exp_labels and codes.tolist() == exp_codes
-    # a level that never occurs takes no rank
-    codes, labels = _codes(pa.array([v for v in values if v != "push"], pa.string()), ("push", "recovery"))
-    assert labels[0] == "recovery" and "push" not in labels
-
-
-def test_codes_of_numbers_with_nulls_and_nan():
-    from pipeline.stages.stats import _codes
-
-    ints = pa.chunked_array([pa.array([5, None, 3, 7], pa.int32()), pa.array([3, None], pa.int32())])
-    codes, labels = _codes(ints)
-    assert codes.tolist() == [2, -1, 0, 4, 0, -1] and labels == [3, 4, 5, 6, 7]
-    pct = np.tile(np.linspace(0.0, 100.0, 101), 60)  # > 4096 values, 101 distinct
-    pct_nan = pct.copy()
-    pct_nan[7] = np.nan
-    for v in (pct, pct_nan, pct[::-1].copy()):
-        codes, labels = _codes(pa.array(v))
-        ref = np.unique(v[~np.isnan(v)])
-        assert labels == ref.tolist()
-        expect = np.where(np.isnan(v), -1, np.searchsorted(ref, np.nan_to_num(v)))
-        assert codes.tolist() == expect.tolist()
-
-
-def test_str_pattern_and_groups_against_numpy():
-    from pipeline.stages.stats import _groups, _str_pattern, _str_tiled
-
-    labels = ("plane_of_elevation", "elevation", "", "é")
-    codes = np.array([1, 0, 3, 2, 1])
-    got = _str_pattern(labels, codes, [3, 1, 2, 0, 4], 3)
-    exp = np.tile(np.repeat(np.array(labels, dtype=object)[codes], [3, 1, 2, 0, 4]), 3)
-    assert got.to_pylist() == exp.tolist()
-    assert _str_tiled(labels, [0, 1], 2, 5).to_pylist() == [labels[0]] * 2 + [labels[1]] * 2 + (
-        [labels[0]] * 2 + [labels[1]] * 2) * 4
-    assert _str_tiled(labels, [0, 1], 2, 1).to_pylist() == [labels[0]] * 2 + [labels[1]] * 2
-    rng = np.random.default_rng(2)
-    keys = [rng.integers(0, 4, 500), rng.integers(0, 3, 500), rng.integers(0, 7, 500)]
-    order, starts, first = _groups(keys)
-    np.testing.assert_array_equal(order, np.lexsort(tuple(reversed(keys))))
-    sorted_keys = np.stack([k[order] for k in keys], axis=1)
-    change = np.r_[True, (sorted_keys[1:] != sorted_keys[:-1]).any(axis=1)]
-    np.testing.assert_array_equal(starts, np.flatnonzero(change))
+# ---- input layouts: Phases or cycles table, row order ------------------------------------
 
 
 def test_trial_stats_from_phases_equals_from_cycles_table_and_any_row_order():
@@ -461,7 +416,7 @@ def test_profile_gaps_closed_form():
                   "elevation_deg": 2 * t, "internal_rotation_deg": 2 * t})
     c = pa.table({"cycle": pa.array([1], pa.int32()), "phase": ["push"], "start_s": [0.5],
                   "end_s": [1.5], "included": [True]})
-    p = profiles(a, c, n_points=101, max_gap_s=0.1).to_pandas()
+    p = _long(profiles(a, c, n_points=101, max_gap_s=0.1))
     p = p[p.angle == "elevation"]
     x = 0.5 + p.percent.to_numpy() / 100.0
     inside = (x > 0.8 + 1e-9) & (x < 1.1 - 1e-9)
@@ -485,7 +440,7 @@ def test_mark_representative_dictionary_chunks_and_participants():
                         "phase": phase, "method": method, "angle": angle,
                         "percent": np.linspace(0, 100, 101), "value_deg": base + sh,
                         "representative": False}))
-    df = pd.concat(rows, ignore_index=True)
+    df = _as_lists(pd.concat(rows, ignore_index=True))
     plain = pa.Table.from_pandas(df.assign(participant="P1"), preserve_index=False)
     flags = mark_representative(plain).column("representative").to_numpy()
     assert set(df.cycle[flags]) == {1}
@@ -493,7 +448,7 @@ def test_mark_representative_dictionary_chunks_and_participants():
                                                         preserve_index=False)])
     enc = pa.table({n: (two.column(n).dictionary_encode() if pa.types.is_string(two.column(n).type)
                         else two.column(n)) for n in two.column_names})
-    for t in (two, enc, pa.concat_tables([enc.slice(0, 700), enc.slice(700)])):
+    for t in (two, enc, pa.concat_tables([enc.slice(0, 70), enc.slice(70)])):
         got = mark_representative(t).to_pandas()
         assert sorted(set(got.cycle[got.representative])) == [1, 11]
 

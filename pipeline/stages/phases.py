@@ -47,12 +47,12 @@ from __future__ import annotations
 
 import json
 import math
-import weakref
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from pipeline.errors import ConfigError, ShapeError
 from pipeline.offsets import OffsetModel, fit_offsets
@@ -68,7 +68,6 @@ __all__ = [
     "cycles_schema",
     "detect_pushes",
     "label_angles",
-    "labels_of",
     "phase_labels",
     "missing_from_angles",
     "run",
@@ -931,78 +930,35 @@ def run_from_angles(
     return run(sync, side, mt, missing_from_angles(angles, mt), params, baseline=baseline)
 
 
-def label_angles(angles: pa.Table, phases: Phases) -> pa.Table:
+def label_angles(angles: pa.Table, phases: Phases | pa.Table) -> pa.Table:
     """The angles table with ``phase`` (string, null outside), ``cycle`` (int32, null outside)
-    and ``included`` (bool) columns added (replaced if present), assigned from each row's
-    ``time_s`` with the same ``[start, end)`` rule as the frame labels."""
-    t = angles.column("time_s").to_numpy()
-    push_rows = np.array([p == PUSH for p in phases.phase], dtype=bool)
-    code, cyc, k = _assign(t, phases.start_s[push_rows], phases.end_s[push_rows])
-    included_rows = phases.included
-    lookup = np.zeros(2 * max(int(push_rows.sum()), 1) + 1, dtype=bool)
-    lookup[2 * (phases.cycle.astype(np.int64) - 1) + np.where(push_rows, 0, 1)] = included_rows
-    # the (cycle, phase) key 2 (cycle - 1) + (phase is recovery) of a row is its phase row k
-    inc = np.where(code > 0, lookup[np.clip(k, 0, lookup.shape[0] - 1)], False)
-    out = angles
-    for name in ("phase", "cycle", "included"):
-        if name in out.column_names:
-            out = out.drop_columns([name])
-    valid = code > 0
-    out = out.append_column("phase", phase_labels(code))
-    out = out.append_column("cycle", _masked_array(cyc, pa.int32(), valid))
-    out = out.append_column("included", _masked_array(inc, pa.bool_(), None))
-    key = id(out)
-    _LABELLED[key] = (weakref.ref(out, lambda _, key=key: _LABELLED.pop(key, None)), code, cyc)
-    return out
+    and ``included`` (bool) columns added (replaced if present).
 
-
-#: For each table :func:`label_angles` returned, while it lives: (a weak reference to it, the
-#: phase code (0 none, 1 push, 2 recovery) and the cycle (-1 for none) of each row, i.e. what
-#: its ``phase`` and ``cycle`` columns hold). See :func:`labels_of`.
-_LABELLED: dict[int, tuple[weakref.ref, np.ndarray, np.ndarray]] = {}
-
-
-def labels_of(table: pa.Table) -> tuple[np.ndarray, np.ndarray] | None:
-    """``(code, cycle)`` of each row of a table returned by :func:`label_angles` (the
-    :func:`assign_phases` arrays its ``phase`` and ``cycle`` columns were written from), so
-    that they need not be parsed back; None for any other table."""
-    entry = _LABELLED.get(id(table))
-    if entry is None or entry[0]() is not table:
-        return None
-    return entry[1], entry[2]
+    A row belongs to the phase row (of ``phases``, or of its ``cycles_table()``) with
+    ``start_s <= time_s < end_s``, the same ``[start, end)`` rule as the frame labels; the
+    phase rows are in time order and do not overlap (push 1, recovery 1, push 2, ...).
+    """
+    if isinstance(phases, Phases):  # its rows, without building the cycles table
+        start, end = phases.start_s, phases.end_s
+        rows = {"phase": pa.array(list(phases.phase), pa.string()),
+                "cycle": pa.array(phases.cycle, pa.int32()), "included": pa.array(phases.included)}
+    else:
+        start, end = phases.column("start_s").to_numpy(), phases.column("end_s").to_numpy()
+        rows = {k: phases.column(k) for k in ("phase", "cycle", "included")}
+    if start.size > 1 and not bool(np.all(end[:-1] <= start[1:])):
+        raise ShapeError("label_angles: the phase rows must be in time order and not overlap")
+    t = angles.column("time_s").to_numpy(zero_copy_only=False).astype(np.float64)
+    row = np.searchsorted(start, t, side="right") - 1  # the last phase starting at or before t
+    inside = (row >= 0) & (t < end[np.maximum(row, 0)]) if start.size else np.zeros(t.shape, bool)
+    which = pa.array(row, pa.int64(), mask=~inside)  # null: the frame is in no phase
+    have = set(angles.schema.names)
+    out = angles.drop_columns([c for c in ("phase", "cycle", "included") if c in have])
+    out = out.append_column("phase", rows["phase"].take(which))
+    out = out.append_column("cycle", rows["cycle"].take(which).cast(pa.int32()))
+    return out.append_column("included", pc.fill_null(rows["included"].take(which), False))
 
 
 def phase_labels(code: np.ndarray) -> pa.Array:
-    """String array of the phase names of codes 0 (no phase: null), 1 (push), 2 (recovery),
-    as :func:`label_angles` writes them; built from the runs of equal codes (labels come in
-    long runs) rather than one Python string per row."""
+    """String array of the phase names of codes 0 (no phase: null), 1 (push), 2 (recovery)."""
     code = np.asarray(code, dtype=np.int8).ravel()
-    n = code.size
-    names = [b"", PUSH.encode(), RECOVERY.encode()]
-    starts = np.flatnonzero(np.concatenate(([True], code[1:] != code[:-1]))) if n else np.zeros(0, np.int64)
-    if starts.size > n // 8 + 16:  # short runs: let Arrow gather the strings
-        return pa.array([None, PUSH, RECOVERY], pa.string()).take(
-            pa.array(code.astype(np.int32), mask=code == 0))
-    lengths = np.diff(np.append(starts, n))
-    data = b"".join([names[c] * r for c, r in zip(code[starts].tolist(), lengths.tolist(), strict=True)])
-    offsets = np.zeros(n + 1, dtype=np.int32)
-    np.cumsum(np.array([len(x) for x in names], dtype=np.int32)[code], out=offsets[1:])
-    valid = code > 0
-    return _masked_array_from(pa.string(), n, [pa.py_buffer(offsets), pa.py_buffer(data)], valid)
-
-
-def _masked_array(values: np.ndarray, type_: pa.DataType, valid: np.ndarray | None) -> pa.Array:
-    """Arrow int32 or bool array of ``values``, null where ``valid`` is False (None: no null);
-    buffers packed with numpy."""
-    if pa.types.is_boolean(type_):
-        data = pa.py_buffer(np.packbits(np.ascontiguousarray(values, dtype=bool), bitorder="little"))
-    else:
-        data = pa.py_buffer(np.ascontiguousarray(values, dtype=type_.to_pandas_dtype()))
-    return _masked_array_from(type_, len(values), [data], valid)
-
-
-def _masked_array_from(type_: pa.DataType, n: int, buffers: list, valid: np.ndarray | None) -> pa.Array:
-    if valid is None or bool(valid.all()):
-        return pa.Array.from_buffers(type_, n, [None, *buffers], null_count=0)
-    bitmap = pa.py_buffer(np.packbits(valid, bitorder="little"))
-    return pa.Array.from_buffers(type_, n, [bitmap, *buffers], null_count=int(n - np.count_nonzero(valid)))
+    return pa.array([None, PUSH, RECOVERY], pa.string()).take(pa.array(code, mask=code == 0))

@@ -2,28 +2,33 @@
 
 Two levels, so that the runner maps the first over trials and reduces with the second:
 
-Trial level (one trial's labelled angles, see :func:`pipeline.stages.phases.label_angles`;
-the returned tables have **no** id columns: the runner prepends participant, session, trial,
+Trial level (one trial's angles labelled by :func:`pipeline.stages.phases.label_angles`; the
+returned tables have **no** id columns: the runner prepends participant, session, trial,
 sprint, side):
 
 - :func:`phase_stats`: min, mean, max, range of each angle per cycle, phase and method
   (the ``phase_stats`` table, long format);
-- :func:`profiles`: each included phase time-normalised on 101 points (0..100 %).
+- :func:`profiles`: each included phase time-normalised on 101 points (0..100 %), one row
+  per cycle, phase, method and angle with the 101 values in one list column.
 
 Cohort level (the concatenated per-trial tables, with their id columns):
 
 - :func:`participant_stats`: per participant, the mean of each statistic over the included
   cycles of all the participant's trials (``participant_stats``);
-- :func:`cohort_stats`: mean and SD (ddof=1, the sample SD; NaN with one participant) across
+- :func:`cohort_stats`: mean and SD (ddof=1, the sample SD; null with one participant) across
   participants (``cohort_stats``) = Table 2 of Chénier et al.;
 - :func:`mark_representative`: per participant the most repeatable cycle (see
   :func:`most_repeatable`), flagged in the ``profiles`` table (Fig. 4).
 
-NaN handling: statistics are NaN-aware within a phase (frames without angles are skipped;
-``n_frames`` counts the frames that have the angle). A phase whose angle is entirely NaN gives
-NaN statistics and ``n_frames = 0``; such phases are normally already excluded by the phases
-stage (``max_missing_fraction``). Participant means skip NaN values and ``n_cycles`` counts the
-cycles that contributed.
+The relational steps are ``pyarrow`` group-bys; each function's docstring gives the same
+step as DuckDB SQL over the output tables. (DuckDB itself costs about 7 ms per query on a
+4 s trial against 0.5 ms here: ``python -m benchmarks.bench_stats``.)
+
+NaN handling: a missing angle (NaN or null) is skipped within a phase; ``n_frames`` counts
+the frames that have the angle. A phase whose angle is entirely missing gives null
+statistics and ``n_frames = 0`` (such phases are normally already excluded by the phases
+stage, ``max_missing_fraction``). Participant means skip missing values and ``n_cycles``
+counts the cycles that contributed; likewise ``n_participants``.
 
 Angles are in degrees; times in seconds on the marker clock.
 """
@@ -31,8 +36,9 @@ Angles are in degrees; times in seconds on the marker clock.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -43,7 +49,9 @@ from pipeline.errors import ShapeError
 
 __all__ = [
     "ANGLES",
+    "METHODS",
     "PARAMETER_DOCS",
+    "PHASES",
     "STATISTICS",
     "StatsParams",
     "cohort_stats",
@@ -61,8 +69,10 @@ __all__ = [
 ANGLES = ("plane_of_elevation", "elevation", "internal_rotation")
 #: Statistic names, in report order.
 STATISTICS = ("min", "mean", "max", "range")
+#: Phase and method names, in report order (other values sort after them, alphabetically).
 PHASES = ("push", "recovery")
 METHODS = ("yxy", "tt")
+_REPORT_ORDER = {"phase": PHASES, "method": METHODS, "angle": ANGLES, "statistic": STATISTICS}
 
 
 #: Documentation of every :class:`StatsParams` field: meaning, unit and default.
@@ -91,377 +101,69 @@ class StatsParams:
             raise ConfigError("stats.max_gap_s", f"must be a positive number, got {self.max_gap_s!r}")
 
 
-def _df(table: pa.Table | pd.DataFrame) -> pd.DataFrame:
+# --------------------------------------------------------------------------------------------
+# Table helpers
+# --------------------------------------------------------------------------------------------
+
+
+def _table(table: pa.Table | pd.DataFrame, needed: Sequence[str], what: str) -> pa.Table:
+    """``table`` as Arrow (pandas NaN -> null), checked to have the ``needed`` columns."""
     if isinstance(table, pd.DataFrame):
-        return table
-    return table.to_pandas()
-
-
-def _tbl(table: pa.Table | pd.DataFrame) -> pa.Table:
-    if isinstance(table, pa.Table):
-        return table
-    return pa.Table.from_pandas(table, preserve_index=False)
-
-
-def _require(df: pd.DataFrame | pa.Table, cols: Sequence[str], what: str) -> None:
-    have = df.column_names if isinstance(df, pa.Table) else df.columns
-    missing = [c for c in cols if c not in have]
+        table = pa.Table.from_pandas(table, preserve_index=False)
+    have = set(table.schema.names)
+    missing = [c for c in needed if c not in have]
     if missing:
         raise ShapeError(f"{what}: missing column(s) {', '.join(missing)}")
+    return table
 
 
-def _order(df: pd.DataFrame, col: str, levels: Sequence[str]) -> pd.Series:
-    extra = sorted(set(df[col].dropna().unique()) - set(levels))
-    return pd.Categorical(df[col], categories=[*levels, *extra], ordered=True)
+def _missing_as_null(col: pa.ChunkedArray) -> pa.ChunkedArray:
+    """A float column with NaN turned into null (a missing value, skipped by the aggregates)."""
+    if not pa.types.is_floating(col.type):
+        col = col.cast(pa.float64())
+    return pc.if_else(pc.is_nan(col), pa.scalar(None, col.type), col)
 
 
-_LEVELS: dict[str, Sequence[str]] = {
-    "phase": PHASES, "method": METHODS, "angle": ANGLES, "statistic": STATISTICS,
-}
+def _as(col: pa.ChunkedArray | pa.Array, type_: pa.DataType) -> pa.ChunkedArray | pa.Array:
+    """``col`` cast to ``type_`` (as it is when it already has that type)."""
+    return col if col.type == type_ else col.cast(type_)
 
 
-def _chunk_list(col: pa.ChunkedArray | pa.Array) -> list[pa.Array]:
-    return list(col.chunks) if isinstance(col, pa.ChunkedArray) else [col]
+def _sort_key(key: str, value: Any) -> tuple:
+    """Sort key of one value of column ``key``: phase, method, angle and statistic in report
+    order (push before recovery, yxy before tt, ...; other values after them, alphabetically)."""
+    levels = _REPORT_ORDER.get(key, ())
+    return (levels.index(value), "") if value in levels else (len(levels), value)
 
 
-def _bits(buf: pa.Buffer, offset: int, n: int) -> np.ndarray:
-    """(n,) bool of an Arrow bitmap (LSB first) from bit ``offset``."""
-    bits = np.unpackbits(np.frombuffer(buf, dtype=np.uint8), bitorder="little")
-    return bits[offset:offset + n].view(bool)
+def _report_order(table: pa.Table, keys: Sequence[str]) -> np.ndarray:
+    """Row numbers of a small (aggregated) table sorted by ``keys`` (:func:`_sort_key`),
+    without the rows that miss a key."""
+    cols = table.select(list(keys)).to_pydict()
+    rows = [i for i in range(table.num_rows) if all(cols[k][i] is not None for k in keys)]
+    rows.sort(key=lambda i: tuple(_sort_key(k, cols[k][i]) for k in keys))
+    return np.array(rows, dtype=np.int64)
 
 
-def _valid_np(arr: pa.Array) -> np.ndarray | None:
-    """(n,) validity of one Arrow array, None when it has no null."""
-    if arr.null_count == 0:
-        return None
-    buf = arr.buffers()[0]
-    if buf is None:  # e.g. the null type: everything is null
-        return np.zeros(len(arr), dtype=bool)
-    return _bits(buf, arr.offset, len(arr))
-
-
-def _bool_np(col: pa.ChunkedArray | pa.Array, null: bool = False) -> np.ndarray:
-    """(n,) bool of a boolean column, nulls as ``null`` (read from the bitmaps)."""
-    out = []
-    for c in _chunk_list(col):
-        v = _bits(c.buffers()[1], c.offset, len(c)) if len(c) else np.zeros(0, dtype=bool)
-        valid = _valid_np(c)
-        if valid is not None:
-            v = (v | ~valid) if null else (v & valid)
-        out.append(v)
-    return out[0] if len(out) == 1 else np.concatenate(out) if out else np.zeros(0, dtype=bool)
-
-
-def _bool_array(x: np.ndarray) -> pa.Array:
-    """Arrow boolean array (no nulls) of a numpy bool array, packed with numpy."""
-    x = np.ascontiguousarray(x, dtype=bool)
-    return pa.Array.from_buffers(pa.bool_(), x.size,
-                                 [None, pa.py_buffer(np.packbits(x, bitorder="little"))])
-
-
-def _codes(col: pa.ChunkedArray | pa.Array, levels: Sequence[str] = ()) -> tuple[np.ndarray, list]:
-    """Rank codes (int64, -1 for null) of a column and the labels in rank order.
-
-    Strings rank as ``levels`` first (in that order), then the others sorted; numbers rank
-    by value (integers: ``value - min`` when the range is small, the labels then being every
-    integer of the range). The report order of :func:`_sort` without pandas. Dictionary
-    columns are coded from their dictionaries (no hashing of the rows); plain string columns
-    are compared with ``levels`` first and hashed only when other values occur.
-    """
-    typ = col.type
-    vtype = typ.value_type if pa.types.is_dictionary(typ) else typ
-    if pa.types.is_string(vtype) or pa.types.is_large_string(vtype):
-        return _str_codes(_chunk_list(col), levels)
-    if pa.types.is_dictionary(typ):
-        col = col.cast(vtype)
-    if isinstance(col, pa.ChunkedArray):
-        col = col.combine_chunks()
-    n = len(col)
-    if pa.types.is_integer(col.type):
-        # values straight from the data buffer (nulls: whatever is there, masked below)
-        dt = np.dtype(col.type.to_pandas_dtype())
-        v = (np.frombuffer(col.buffers()[1], dtype=dt, count=n, offset=col.offset * dt.itemsize)
-             if n else np.zeros(0, dt))
-        valid = _valid_np(col)
-        vv = v if valid is None else v[valid]
-        if vv.size == 0:
-            return np.full(n, -1, dtype=np.int64), []
-        lo, hi = int(vv.min()), int(vv.max())
-        if hi - lo <= 4 * n + 16:  # small integer range: codes = value - min
-            labels: list = list(range(lo, hi + 1))
-            return _spread(vv.astype(np.int64) - lo, valid, n), labels
-        uniq, inv = np.unique(vv, return_inverse=True)
-        return _spread(inv, valid, n), uniq.tolist()
-    v = col.to_numpy(zero_copy_only=False)
-    valid = None if col.null_count == 0 else ~np.asarray(
-        col.is_null().to_numpy(zero_copy_only=False), dtype=bool)
-    if v.dtype.kind == "f":
-        nan = np.isnan(v)
-        if nan.any():
-            valid = ~nan if valid is None else valid & ~nan
-    vv = v if valid is None else v[valid]
-    if v.dtype.kind == "f" and vv.size > 4096:
-        # few distinct values (e.g. profile percents): the distinct values of a prefix, then
-        # a check that every value is among them (exact; else the full sort below)
-        guess = np.unique(vv[:4096])
-        m = guess.size
-        if vv.size % m == 0 and bool((vv.reshape(-1, m) == guess).all()):  # guess repeated
-            return _spread(np.tile(np.arange(m), vv.size // m), valid, n), guess.tolist()
-        j = np.minimum(np.searchsorted(guess, vv), m - 1)
-        if np.array_equal(guess[j], vv):
-            return _spread(j, valid, n), guess.tolist()
-    uniq, inv = np.unique(vv, return_inverse=True)
-    return _spread(inv, valid, n), uniq.tolist()
-
-
-def _spread(codes: np.ndarray, valid: np.ndarray | None, n: int) -> np.ndarray:
-    """int64 codes of all ``n`` rows from those of the valid rows (-1 elsewhere)."""
-    if valid is None:
-        return np.asarray(codes, dtype=np.int64)
-    out = np.full(n, -1, dtype=np.int64)
-    out[valid] = codes
+def _long(table: pa.Table, rows: np.ndarray, keys: Sequence[str], name: str,
+          values: dict[str, dict[str, str]]) -> dict[str, pa.Array]:
+    """Wide to long: for each of the ``rows`` of ``table``, one row per entry of ``values``
+    (in that order), named in column ``name``; ``values[entry]`` maps each output column to
+    the column of ``table`` holding it for that entry."""
+    per = len(values)
+    take = pa.array(np.repeat(rows, per))
+    out: dict[str, pa.Array] = {k: table[k].take(take) for k in keys}
+    out[name] = pa.array(list(values) * rows.size, pa.string())
+    for column in next(iter(values.values())):
+        stacked = np.column_stack([table[v[column]].to_numpy(zero_copy_only=False)[rows]
+                                   for v in values.values()]).reshape(-1)
+        out[column] = pa.array(stacked, from_pandas=True)  # NaN (a null aggregate) -> null
     return out
 
 
-def _str_codes(chunks: list[pa.Array], levels: Sequence[str]) -> tuple[np.ndarray, list]:
-    """:func:`_codes` of string (or dictionary-of-string) chunks."""
-    sizes = [len(c) for c in chunks]
-    n = int(sum(sizes))
-    # per chunk: (values, int64 index of each row into them (-1 for null), run lengths when
-    # the indices are per run of equal rows rather than per row)
-    parts: list[tuple[list, np.ndarray, np.ndarray | None]] = []
-    for c in chunks:
-        if pa.types.is_dictionary(c.type):
-            names = c.dictionary.to_pylist()
-            ind = c.indices
-            if len(names) == 1 and ind.null_count == 0:  # one value (an id column): one run
-                parts.append((names, np.zeros(1 if len(c) else 0, dtype=np.int64),
-                              np.array([len(c)] if len(c) else [], dtype=np.int64)))
-                continue
-            # indices as stored (int8..int64; -1 for null), used as they are below
-            parts.append((names, (ind.fill_null(-1) if ind.null_count else ind)
-                          .to_numpy(zero_copy_only=False), None))
-        elif len(c) <= 64:  # small (e.g. a cycles table): in Python
-            seen: dict = {}
-            idx = np.array([seen.setdefault(x, len(seen)) if x is not None else -1
-                            for x in c.to_pylist()], dtype=np.int64)
-            parts.append((list(seen), idx, None))
-        else:
-            runs = _run_indices(c)
-            if runs is None:
-                hit = _level_indices(c, levels)
-                if hit is not None:
-                    runs = (list(levels), hit, None)
-                else:
-                    enc = c.dictionary_encode()
-                    ind = enc.indices
-                    runs = (enc.dictionary.to_pylist(),
-                            np.asarray((ind.fill_null(-1) if ind.null_count else ind)
-                                       .to_numpy(zero_copy_only=False), dtype=np.int64), None)
-            parts.append(runs)
-    present: set = set()
-    for names, idx, _ in parts:
-        if names:
-            if len(names) == 1:
-                used = [bool((idx >= 0).any())]
-            else:
-                used = (np.bincount(idx[idx >= 0] if idx.size and idx.min() < 0 else idx,
-                                    minlength=len(names)) > 0).tolist()
-            present.update(x for x, u in zip(names, used, strict=True) if u and x is not None)
-    order = [x for x in levels if x in present] + sorted(present - set(levels))
-    pos = {x: i for i, x in enumerate(order)}
-    codes = np.empty(n, dtype=np.int64)
-    at = 0
-    for (names, idx, lengths), size in zip(parts, sizes, strict=True):
-        rank = np.array([pos.get(x, -1) if x is not None else -1 for x in names] + [-1],
-                        dtype=np.int64)
-        # idx -1 (null) picks the trailing -1
-        if lengths is None:
-            rank.take(idx, out=codes[at:at + size])
-        else:
-            codes[at:at + size] = np.repeat(rank.take(idx), lengths)
-        at += size
-    return codes, order
-
-
-def _run_indices(arr: pa.Array) -> tuple[list, np.ndarray, np.ndarray] | None:
-    """(distinct values, index of each run into them (-1 for null), run lengths) of a plain
-    string array made of long runs of equal values (labels in time order), from its run
-    boundaries; None when the runs are short (the caller then compares or hashes)."""
-    n = len(arr)
-    change = _bool_np(pc.not_equal(arr.slice(1), arr.slice(0, n - 1)))  # null: not a change...
-    valid = _valid_np(arr)
-    if valid is not None:  # ... but null <-> value is
-        change |= valid[1:] != valid[:-1]
-    starts = np.flatnonzero(change) + 1
-    if starts.size > n // 16 + 8:
-        return None
-    starts = np.concatenate(([0], starts))
-    seen: dict = {}
-    run = np.array([seen.setdefault(x, len(seen)) if x is not None else -1
-                    for x in arr.take(pa.array(starts)).to_pylist()], dtype=np.int64)
-    return list(seen), run, np.diff(np.append(starts, n))
-
-
-def _level_indices(arr: pa.Array, levels: Sequence[str]) -> np.ndarray | None:
-    """Indices into ``levels`` of a plain string array (-1 for null), or None when some value
-    is not among ``levels`` (the caller then hashes the column)."""
-    if not levels or len(levels) > 4 or len(arr) == 0:
-        return None
-    idx = np.full(len(arr), -1, dtype=np.int64)
-    found = 0
-    for j, lev in enumerate(levels):
-        hit = _bool_np(pc.equal(arr, pa.scalar(lev, arr.type)))
-        idx[hit] = j
-        found += int(np.count_nonzero(hit))
-        if found + arr.null_count == len(arr):
-            return idx
-    return None
-
-
-def _py_codes(values: Sequence, levels: Sequence[str] = ()) -> tuple[np.ndarray, list]:
-    """:func:`_codes` of a short Python list of strings (None for null)."""
-    present = {x for x in values if x is not None}
-    order = [x for x in levels if x in present] + sorted(present - set(levels))
-    pos = {x: i for i, x in enumerate(order)}
-    return np.array([pos[x] if x is not None else -1 for x in values], dtype=np.int64), order
-
-
-def _groups(codes: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rows sorted by the code tuples (lexicographic, stable) and their segments.
-
-    Returns ``(order, starts, first)``: ``order`` sorts the rows, ``starts`` are the
-    segment starts in sorted order, ``first`` the sorted-order index of each segment's
-    first row (= ``starts``) mapped back to original row numbers (``order[starts]``).
-    The codes (all >= 0) are combined into one integer key when their ranges allow, so that
-    one stable argsort (fast on the nearly sorted keys of the pipeline's tables) replaces
-    the lexsort; the order is the same.
-    """
-    n = codes[0].shape[0] if codes else 0
-    if n == 0:
-        e = np.zeros(0, dtype=np.int64)
-        return e, e, e
-    key = _radix_key(codes)
-    if key is None:
-        order = np.lexsort(tuple(reversed([np.asarray(c) for c in codes])))
-        change = np.zeros(n, dtype=bool)
-        change[0] = True
-        for c in codes:
-            cs = c[order]
-            change[1:] |= cs[1:] != cs[:-1]
-        starts = np.flatnonzero(change)
-        return order, starts, order[starts]
-    if bool(np.all(key[1:] >= key[:-1])):  # already in order (rows of the pipeline's tables)
-        order, sk = np.arange(n), key
-    else:
-        order = np.argsort(key, kind="stable")
-        sk = key[order]
-    starts = np.flatnonzero(np.concatenate(([True], sk[1:] != sk[:-1])))
-    return order, starts, order[starts]
-
-
-def _radix_key(codes: Sequence[np.ndarray]) -> np.ndarray | None:
-    """One int64 key ordering rows like the code tuples (codes >= 0), or None on overflow."""
-    sizes = [int(c.max()) + 1 for c in codes]
-    if math.prod(sizes) >= 2**62:
-        return None
-    key = np.asarray(codes[0], dtype=np.int64)
-    for c, size in zip(codes[1:], sizes[1:], strict=True):
-        key = key * size + c
-    return key
-
-
-def _str_take(labels: Sequence[str], idx: np.ndarray) -> pa.Array:
-    """String array ``labels[idx]`` built in Arrow (no Python list per row)."""
-    return pa.array(list(labels), pa.string()).take(pa.array(np.asarray(idx, dtype=np.int64)))
-
-
-def _f64(x: np.ndarray) -> pa.Array:
-    """float64 Arrow array with NaN as null (what ``pa.Table.from_pandas`` wrote before)."""
-    x = np.ascontiguousarray(x, dtype=np.float64)
-    nan = np.isnan(x)
-    if not nan.any():
-        return pa.array(x, pa.float64())
-    valid = pa.py_buffer(np.packbits(~nan, bitorder="little"))
-    return pa.Array.from_buffers(pa.float64(), x.size, [valid, pa.py_buffer(x)],
-                                 null_count=int(np.count_nonzero(nan)))
-
-
-def _str_pattern(
-    labels: Sequence[str], codes: np.ndarray | Sequence[int], inner: int | np.ndarray = 1,
-    outer: int = 1,
-) -> pa.Array:
-    """String array ``np.tile(np.repeat(labels[codes], inner), outer)`` built from buffers.
-
-    ``inner`` is one count or one per code. The bytes of one period are joined once and
-    repeated, so the cost does not grow with the number of rows per label.
-    """
-    enc = [str(s).encode() for s in labels]
-    codes = np.asarray(codes, dtype=np.int64)
-    reps = np.broadcast_to(np.asarray(inner, dtype=np.int64), codes.shape)
-    blen = np.array([len(b) for b in enc] or [0], dtype=np.int64)
-    period = b"".join([enc[c] * r for c, r in zip(codes.tolist(), reps.tolist(), strict=True)])
-    total = len(period) * int(outer)
-    if total >= 2**31 - 1:
-        return _str_take(labels, np.tile(np.repeat(codes, reps), outer))
-    per = np.repeat(blen[codes].astype(np.int32), reps)
-    m, k = per.size, int(outer)
-    off = np.empty(m * k + 1, dtype=np.int32)
-    off[0] = 0
-    if m and k:
-        steps = np.arange(k, dtype=np.int32)[:, None] * np.int32(len(period))
-        np.add(np.cumsum(per, dtype=np.int32)[None, :], steps, out=off[1:].reshape(k, m))
-    return pa.StringArray.from_buffers(m * k, pa.py_buffer(off), pa.py_buffer(period * k))
-
-
-#: Long arrays of repeated patterns (label columns, percents, nulls, False), by pattern: a
-#: table's column is a zero-copy slice of one (Arrow arrays are immutable).
-_PREFIXES: dict[tuple, pa.Array] = {}
-
-
-def _prefix(key: tuple, n: int, build: Callable[[int], pa.Array], period: int = 1) -> pa.Array:
-    """The first ``n`` elements of the periodic array ``build(m)`` (``m`` periods of
-    ``period`` elements, ``m * period >= n``), built once for a larger ``m`` and sliced."""
-    arr = _PREFIXES.get(key)
-    if arr is None or len(arr) < n:
-        m = max(-(-n // max(period, 1)), 2 * (len(arr) // max(period, 1) if arr is not None else 0), 1)
-        if len(_PREFIXES) >= 64:
-            _PREFIXES.clear()
-        arr = _PREFIXES[key] = build(m)
-    return arr.slice(0, n)
-
-
-def _str_tiled(labels: Sequence[str], codes: Sequence[int], inner: int, outer: int) -> pa.Array:
-    """:func:`_str_pattern` of one pattern (``codes``, each ``inner`` times) repeated ``outer``
-    times, as a slice of a cached longer array."""
-    labels, codes = tuple(labels), tuple(int(c) for c in codes)
-    period = len(codes) * int(inner)
-    return _prefix(("str", labels, codes, int(inner)), period * int(outer),
-                   lambda m: _str_pattern(labels, codes, inner, m), period)
-
-
-def _nulls(n: int, type_: pa.DataType) -> pa.Array:
-    """``pa.nulls(n, type_)`` as a slice of a cached longer one."""
-    return _prefix(("nulls", str(type_)), n, lambda m: pa.nulls(m, type_))
-
-
-def _seg_stats(v: np.ndarray, starts: np.ndarray) -> tuple[np.ndarray, ...]:
-    """NaN-aware (min, mean, max, count) of sorted values over segments starting at ``starts``."""
-    ok = ~np.isnan(v)
-    if ok.all():  # the same sums and extremes, without the masking
-        cnt = np.diff(np.append(starts, v.size))
-        tot = np.add.reduceat(v, starts)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            mean = np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan)
-        return np.fmin.reduceat(v, starts), mean, np.fmax.reduceat(v, starts), cnt
-    cnt = np.add.reduceat(ok.astype(np.int64), starts)
-    tot = np.add.reduceat(np.where(ok, v, 0.0), starts)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan)
-        lo = np.fmin.reduceat(v, starts)
-        hi = np.fmax.reduceat(v, starts)
-    return lo, mean, hi, cnt
-
+# --------------------------------------------------------------------------------------------
+# Trial level
+# --------------------------------------------------------------------------------------------
 
 _PHASE_STATS_SCHEMA = pa.schema(
     [
@@ -479,41 +181,7 @@ _PHASE_STATS_SCHEMA = pa.schema(
     ]
 )
 
-
-def _cycle_lookup(cyc: pa.Table) -> dict[tuple[int, str], tuple[float, bool]]:
-    """(cycle, phase) -> (duration_s, included) of a cycles table (the first row wins)."""
-    cols = [cyc.column(c).to_pylist() for c in ("cycle", "phase", "duration_s", "included")]
-    return _lookup_of(*cols)
-
-
-def _lookup_of(cycle: list, phase: Sequence, duration: list, included: list
-               ) -> dict[tuple[int, str], tuple[float, bool]]:
-    out: dict[tuple[int, str], tuple[float, bool]] = {}
-    for c, p, d, i in zip(cycle, phase, duration, included, strict=True):
-        if c is not None and p is not None:
-            out.setdefault((int(c), p), (d, i))
-    return out
-
-
-def _angle_values(tab: pa.Table) -> list[np.ndarray]:
-    """The ``<angle>_deg`` columns as float64 arrays (null -> NaN), in :data:`ANGLES` order."""
-    return [_float_np(tab.column(f"{a}_deg")) for a in ANGLES]
-
-
-def _float_np(col: pa.ChunkedArray | pa.Array) -> np.ndarray:
-    """A float column as a float64 array, null -> NaN (from the buffers: no copy for one
-    float64 chunk without null)."""
-    out = []
-    for c in _chunk_list(col):
-        if not pa.types.is_float64(c.type) or len(c) == 0:
-            out.append(np.asarray(c.to_numpy(zero_copy_only=False), np.float64))
-            continue
-        x = np.frombuffer(c.buffers()[1], dtype=np.float64, count=len(c), offset=c.offset * 8)
-        valid = _valid_np(c)
-        out.append(x if valid is None else np.where(valid, x, np.nan))
-    if len(out) == 1:
-        return out[0]
-    return np.concatenate(out) if out else np.zeros(0)
+_LABELLED_COLUMNS = ("time_s", "method", "phase", "cycle", *(f"{a}_deg" for a in ANGLES))
 
 
 def phase_stats(angles: pa.Table | pd.DataFrame, cycles: pa.Table | pd.DataFrame) -> pa.Table:
@@ -525,8 +193,8 @@ def phase_stats(angles: pa.Table | pd.DataFrame, cycles: pa.Table | pd.DataFrame
         One trial's angles table labelled by :func:`pipeline.stages.phases.label_angles`
         (columns time_s, method, phase, cycle, ``<angle>_deg``; id columns are ignored).
     cycles
-        The trial's cycles table (:meth:`Phases.cycles_table`): gives ``duration_s`` (s) and
-        ``included`` of each phase.
+        The trial's cycles table (:meth:`Phases.cycles_table`), one row per (cycle, phase):
+        gives ``duration_s`` (s) and ``included`` of each phase.
 
     Returns
     -------
@@ -537,10 +205,15 @@ def phase_stats(angles: pa.Table | pd.DataFrame, cycles: pa.Table | pd.DataFrame
 
     Notes
     -----
-    Pure numpy over the whole trial: the rows are grouped by (cycle, phase, method) and
-    reduced per contiguous segment (``np.*.reduceat``). When every group is one run of
-    consecutive rows (the pipeline's tables: methods in blocks, frames in time order) the
-    runs are reduced in place, without sorting; the segments, hence the sums, are the same.
+    The same as, in DuckDB SQL over one trial's labelled ``angles`` (unpivoted to one row per
+    frame, method and angle) and its ``cycles``::
+
+        SELECT cycle, phase, method, angle,
+               min(value_deg), avg(value_deg), max(value_deg),
+               max(value_deg) - min(value_deg) AS range_deg, count(value_deg) AS n_frames,
+               any_value(duration_s), any_value(included)
+        FROM angles JOIN cycles USING (cycle, phase)
+        GROUP BY cycle, phase, method, angle
 
     Examples
     --------
@@ -554,148 +227,145 @@ def phase_stats(angles: pa.Table | pd.DataFrame, cycles: pa.Table | pd.DataFrame
     >>> s.loc[s.angle == "plane_of_elevation", ["min_deg", "max_deg"]].round(6).values.tolist()
     [[-10.0, 10.0]]
     """
-    tab = _tbl(angles)
-    _require(tab, ["time_s", "method", "phase", "cycle", *(f"{a}_deg" for a in ANGLES)], "angles")
-    cyc = _tbl(cycles)
-    _require(cyc, ["cycle", "phase", "duration_s", "included"], "cycles")
-    cols = _phase_stats_arrays(tab, _cycle_lookup(cyc), _codes(tab.column("method"), METHODS),
-                               _angle_values(tab))
-    return pa.Table.from_arrays([cols[f.name] for f in _PHASE_STATS_SCHEMA], schema=_PHASE_STATS_SCHEMA)
+    tab = _table(angles, _LABELLED_COLUMNS, "angles")
+    cyc = _table(cycles, ["cycle", "phase", "duration_s", "included"], "cycles")
+    keys = ["cycle", "phase", "method"]
+    frames = pa.table({**{k: tab[k] for k in keys},
+                       **{a: _missing_as_null(tab[f"{a}_deg"]) for a in ANGLES}})
+    per_phase = frames.group_by(keys, use_threads=False).aggregate(
+        [(a, f) for a in ANGLES for f in ("min", "mean", "max", "count")])
+    # inner join with the cycles table on (cycle, phase): its first row of each
+    phase_rows: dict[tuple[Any, Any], int] = {}
+    for i, key in enumerate(zip(*cyc.select(["cycle", "phase"]).to_pydict().values(), strict=True)):
+        phase_rows.setdefault(key, i)
+    groups = _report_order(per_phase, keys)
+    labels = per_phase.select(["cycle", "phase"]).to_pydict()
+    row = np.array([phase_rows.get((labels["cycle"][g], labels["phase"][g]), -1) for g in groups],
+                   dtype=np.int64)
+    groups, row = groups[row >= 0], row[row >= 0]
+    out = _long(per_phase, groups, keys, "angle", {
+        a: {"min_deg": f"{a}_min", "mean_deg": f"{a}_mean", "max_deg": f"{a}_max",
+            "n_frames": f"{a}_count"} for a in ANGLES})
+    out["range_deg"] = pc.subtract(out["max_deg"], out["min_deg"])
+    per_angle = pa.array(np.repeat(row, len(ANGLES)))
+    out["duration_s"] = cyc["duration_s"].take(per_angle)
+    out["included"] = cyc["included"].take(per_angle)
+    return pa.table({f.name: _as(out[f.name], f.type) for f in _PHASE_STATS_SCHEMA},
+                    schema=_PHASE_STATS_SCHEMA)
 
 
-def _phase_stats_arrays(
-    tab: pa.Table,
-    lookup: dict[tuple[int, str], tuple[float, bool]],
-    method: tuple[np.ndarray, list],
-    vals: list[np.ndarray],
-    labels: tuple[tuple[np.ndarray, list], tuple[np.ndarray, list]] | None = None,
-) -> dict[str, pa.Array]:
-    """The columns of :func:`phase_stats` given the (cycle, phase) lookup of the cycles
-    table, the method codes and the angle arrays of ``tab`` (and the codes of its cycle and
-    phase columns when known, see :func:`_label_codes`)."""
-    (cyc_code, cyc_lab), (ph_code, ph_lab) = labels or (
-        _codes(tab.column("cycle")), _codes(tab.column("phase"), PHASES))
-    me_code, me_lab = method
-    rows = np.flatnonzero((cyc_code >= 0) & (ph_code >= 0) & (me_code >= 0))
-    nph, nme = max(len(ph_lab), 1), max(len(me_lab), 1)
-    key = (cyc_code[rows] * nph + ph_code[rows]) * nme + me_code[rows]
-    src, starts, perm, gkey = _key_segments(key)
-    src = rows[src]
-    g_me = gkey % nme
-    g_ph = (gkey // nme) % nph
-    g_cyc = (np.array(cyc_lab, dtype=np.int64)[gkey // (nme * nph)] if gkey.size
-             else np.zeros(0, np.int64))
-    meta = [lookup.get((c, ph_lab[p])) for c, p in zip(g_cyc.tolist(), g_ph.tolist(), strict=True)]
-    keep = np.array([m is not None for m in meta], dtype=bool)
-    sel = perm[keep]
-    ng = int(keep.sum())
-    na = len(ANGLES)
-    stats = np.empty((4, ng, na))
-    counts = np.empty((ng, na), dtype=np.int64)
-    for k in range(na):
-        lo, mean, hi, cnt = _seg_stats(vals[k][src], starts) if starts.size else (np.zeros(0),) * 4
-        stats[0, :, k], stats[1, :, k], stats[2, :, k] = lo[sel], mean[sel], hi[sel]
-        counts[:, k] = cnt[sel]
-    stats[3] = stats[2] - stats[0]
-    dur = np.array([m[0] for m in meta if m is not None], dtype=np.float64)
-    inc = np.array([bool(m[1]) for m in meta if m is not None], dtype=bool)
-    rep = np.repeat
-    return {
-        "cycle": pa.array(rep(g_cyc[keep].astype(np.int32), na), pa.int32()),
-        "phase": _str_pattern(ph_lab, g_ph[keep], na),
-        "method": _str_pattern(me_lab, g_me[keep], na),
-        "angle": _str_tiled(ANGLES, range(na), 1, ng),
-        "min_deg": _f64(stats[0].ravel()),
-        "mean_deg": _f64(stats[1].ravel()),
-        "max_deg": _f64(stats[2].ravel()),
-        "range_deg": _f64(stats[3].ravel()),
-        "n_frames": pa.array(counts.ravel().astype(np.int32), pa.int32()),
-        "duration_s": _f64(rep(dur, na)),
-        "included": _bool_array(rep(inc, na)),
-    }
+_PROFILE_SCHEMA = pa.schema(
+    [
+        pa.field("cycle", pa.int32(), False),
+        pa.field("phase", pa.string(), False),
+        pa.field("method", pa.string(), False),
+        pa.field("angle", pa.string(), False),
+        pa.field("values_deg", pa.list_(pa.float64()), False),
+        pa.field("representative", pa.bool_(), False),
+    ]
+)
 
 
-def _label_codes(
-    tab: pa.Table, ph: object
-) -> tuple[tuple[np.ndarray, list], tuple[np.ndarray, list]] | None:
-    """The :func:`_codes` of the ``cycle`` and ``phase`` columns of ``tab`` when they are the
-    labels :func:`pipeline.stages.phases.label_angles` wrote (so no string is parsed): from
-    the arrays it kept for the table, else recomputed from the phases ``ph`` and checked
-    equal to the columns; None otherwise."""
-    from pipeline.stages.phases import PUSH, assign_phases, labels_of, phase_labels
+def profiles(
+    angles: pa.Table | pd.DataFrame,
+    cycles: pa.Table | pd.DataFrame,
+    n_points: int = 101,
+    max_gap_s: float = 0.1,
+    included_only: bool = True,
+) -> pa.Table:
+    """Time-normalised profile of each phase: each angle at ``n_points`` instants 0..100 %.
 
-    n = tab.num_rows
-    known = labels_of(tab)
-    if known is not None:
-        code, cyc = known
-    else:
-        col_ph, col_cy = tab.column("phase"), tab.column("cycle")
-        if not (pa.types.is_string(col_ph.type) and pa.types.is_int32(col_cy.type)):
-            return None
-        t = np.asarray(tab.column("time_s").to_numpy(zero_copy_only=False), np.float64)
-        push = np.array([p == PUSH for p in ph.phase], dtype=bool)  # type: ignore[attr-defined]
-        code, cyc = assign_phases(t, ph.start_s[push], ph.end_s[push])  # type: ignore[attr-defined]
-        if not phase_labels(code).equals(col_ph.combine_chunks()):
-            return None
-        cy = col_cy.combine_chunks()
-        have = _valid_np(cy)
-        if not (bool(cyc.min(initial=0) >= 0) if have is None else np.array_equal(have, cyc >= 0)):
-            return None
-        got = np.frombuffer(cy.buffers()[1], np.int32, count=n, offset=cy.offset * 4) if n else cyc
-        if not np.array_equal(np.where(cyc >= 0, got, -1), cyc):
-            return None
-    present = np.bincount(code, minlength=3)
-    ph_lab = [x for x, c in zip(PHASES, present[1:3].tolist(), strict=True) if c]
-    rank = np.array([-1] + [ph_lab.index(x) if x in ph_lab else -1 for x in PHASES], dtype=np.int64)
-    ph_code = rank[code]
-    if present[0] == n:
-        return (np.full(n, -1, dtype=np.int64), []), (ph_code, ph_lab)
-    lo = int(np.where(cyc >= 0, cyc, np.iinfo(np.int32).max).min())
-    hi = int(cyc.max())
-    if hi - lo > 4 * n + 16:
-        return None
-    cyc_code = np.where(cyc >= 0, cyc.astype(np.int64) - lo, -1)
-    return (cyc_code, list(range(lo, hi + 1))), (ph_code, ph_lab)
+    The value at ``p`` % of a phase is the angle at ``start_s + p / 100 * duration_s``,
+    linearly interpolated between the trial's marker frames that have the angle (frames of
+    the neighbouring phases are used at the ends). It is missing (null) where the two frames
+    around the instant are more than ``max_gap_s`` (s) apart, or outside the frames that
+    have the angle.
 
+    Parameters
+    ----------
+    angles
+        One trial's angles table (time_s, method, ``<angle>_deg``; labels not needed).
+    cycles
+        The trial's cycles table (cycle, phase, start_s, end_s, included).
+    n_points
+        Points per phase (101: every percent).
+    max_gap_s
+        Largest gap between valid frames bridged by interpolation (s).
+    included_only
+        Profile only the included phases (default).
 
-def _key_segments(key: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Segments of equal ``key`` (int64 >= 0) for ``reduceat``, groups in ascending key order.
-
-    Returns ``(src, starts, perm, gkey)``: reduce ``values[src]`` at ``starts``, then
-    ``[perm]`` puts the segment results in ascending key order; ``gkey`` are the keys in that
-    order. The segments hold the rows of each key in their original order, as a stable sort
-    would: when each key is one run of consecutive rows, ``src`` is the identity and
-    ``perm`` sorts the runs; otherwise the rows are stably sorted.
+    Returns
+    -------
+    pyarrow.Table
+        ``cycle, phase, method, angle, values_deg, representative`` (no id columns), one row
+        per profiled phase, method and angle, sorted by cycle, phase, method, angle;
+        ``values_deg`` is the list of the ``n_points`` values (element ``i`` at
+        ``100 i / (n_points - 1)`` % of the phase), ``representative`` False here (see
+        :func:`mark_representative`).
     """
-    n = key.shape[0]
-    if n == 0:
-        e = np.zeros(0, dtype=np.int64)
-        return e, e, e, e
-    starts = np.flatnonzero(np.concatenate(([True], key[1:] != key[:-1])))
-    run_key = key[starts]
-    perm = np.argsort(run_key, kind="stable")
-    gkey = run_key[perm]
-    if gkey.size < 2 or bool(np.all(gkey[1:] > gkey[:-1])):
-        return np.arange(n), starts, perm, gkey
-    order = np.argsort(key, kind="stable")
-    sk = key[order]
-    starts = np.flatnonzero(np.concatenate(([True], sk[1:] != sk[:-1])))
-    return order, starts, np.arange(starts.size), sk[starts]
+    tab = _table(angles, ["time_s", "method", *(f"{a}_deg" for a in ANGLES)], "angles")
+    cyc = _table(cycles, ["cycle", "phase", "start_s", "end_s", "included"], "cycles")
+    if included_only:
+        cyc = cyc.filter(pc.fill_null(cyc["included"], False))
+    phases = _report_order(cyc, ["cycle", "phase"])
+    start = cyc["start_s"].to_numpy(zero_copy_only=False)[phases].astype(np.float64)
+    duration = cyc["end_s"].to_numpy(zero_copy_only=False)[phases] - start
+    percent = np.linspace(0.0, 100.0, int(n_points))
+    at = start[:, None] + duration[:, None] * percent[None, :] / 100.0  # (phases, points)
+    method = tab["method"]
+    methods = sorted(pc.unique(pc.drop_null(method)).to_pylist(), key=lambda m: _sort_key("method", m))
+    time_s = tab["time_s"].to_numpy(zero_copy_only=False).astype(np.float64)
+    angle = [tab[f"{a}_deg"].to_numpy(zero_copy_only=False).astype(np.float64) for a in ANGLES]
+    values = np.empty((start.size, len(methods), len(ANGLES), percent.size))
+    for i, m in enumerate(methods):
+        rows = np.flatnonzero(pc.equal(method, m).to_numpy(zero_copy_only=False))
+        rows = rows[np.argsort(time_s[rows], kind="stable")]  # frames in time order
+        t = time_s[rows]
+        unbridged: dict[bytes, np.ndarray] = {}  # by the frames that have a value
+        for k in range(len(ANGLES)):
+            v = angle[k][rows]
+            ok = np.isfinite(t) & np.isfinite(v)
+            if not ok.any():
+                values[:, i, k] = np.nan
+                continue
+            gap = unbridged.get(ok.tobytes())
+            if gap is None:
+                gap = unbridged[ok.tobytes()] = _unbridged(t[ok], at, max_gap_s)
+            values[:, i, k] = np.where(gap, np.nan, np.interp(at, t[ok], v[ok]))
+    # one row per phase, method and angle, in that order
+    n_methods, n_angles = len(methods), len(ANGLES)
+    n_rows = start.size * n_methods * n_angles
+    per_row = pa.array(np.repeat(phases, n_methods * n_angles))
+    flat = pa.array(values.reshape(-1), pa.float64(), from_pandas=True)  # NaN -> null
+    offsets = pa.array(np.arange(n_rows + 1, dtype=np.int32) * np.int32(percent.size))
+    return pa.table(
+        {
+            "cycle": _as(cyc["cycle"].take(per_row), pa.int32()),
+            "phase": _as(cyc["phase"].take(per_row), pa.string()),
+            "method": pa.array([m for m in methods for _ in ANGLES] * start.size, pa.string()),
+            "angle": pa.array(list(ANGLES) * (start.size * n_methods), pa.string()),
+            "values_deg": pa.ListArray.from_arrays(offsets, flat),
+            "representative": pa.array(np.zeros(n_rows, dtype=bool)),
+        },
+        schema=_PROFILE_SCHEMA,
+    )
 
 
-def _sort(df: pd.DataFrame, keys: Sequence[str]) -> pd.DataFrame:
-    levels = {"phase": PHASES, "method": METHODS, "angle": ANGLES, "statistic": STATISTICS}
-    tmp = df.copy()
-    sort_cols = []
-    for k in keys:
-        if k in levels:
-            tmp[f"__{k}"] = _order(tmp, k, levels[k])
-            sort_cols.append(f"__{k}")
-        else:
-            sort_cols.append(k)
-    tmp = tmp.sort_values(sort_cols, kind="stable")
-    return tmp.drop(columns=[c for c in tmp.columns if c.startswith("__")]).reset_index(drop=True)
+def _unbridged(t: np.ndarray, at: np.ndarray, max_gap_s: float) -> np.ndarray:
+    """Which instants ``at`` (any shape) a profile leaves missing, given the times ``t``
+    (sorted, not empty) of the frames that have the angle: outside them, or strictly inside a
+    gap between two of them wider than ``max_gap_s`` (an instant on a frame keeps its value)."""
+    bad = np.isnan(at) | (at < t[0]) | (at > t[-1])
+    if t.size > 1:
+        j = np.minimum(np.maximum(np.searchsorted(t, at), 1), t.size - 1)  # t[j - 1] < at <= t[j]
+        before, after = t[j - 1], t[j]
+        bad |= (after - before > max_gap_s) & (at > before) & (at < after)
+    return bad
 
+
+# --------------------------------------------------------------------------------------------
+# Participant and cohort level
+# --------------------------------------------------------------------------------------------
 
 _PARTICIPANT_SCHEMA = pa.schema(
     [
@@ -710,6 +380,15 @@ _PARTICIPANT_SCHEMA = pa.schema(
 )
 
 
+def _labels(table: pa.Table, keys: Sequence[str]) -> dict[str, pa.ChunkedArray]:
+    """The ``keys`` columns of ``table`` as plain (not dictionary-encoded) columns."""
+    out = {}
+    for k in keys:
+        col = table[k]
+        out[k] = col.cast(col.type.value_type) if pa.types.is_dictionary(col.type) else col
+    return out
+
+
 def participant_stats(phase_stats_all: pa.Table | pd.DataFrame) -> pa.Table:
     """Per participant, phase, method, angle and statistic: the mean over included cycles.
 
@@ -717,41 +396,35 @@ def participant_stats(phase_stats_all: pa.Table | pd.DataFrame) -> pa.Table:
     ----------
     phase_stats_all
         Concatenated ``phase_stats`` tables of any number of trials, with a ``participant``
-        column. Rows with ``included`` false are ignored; NaN values are skipped.
+        column. Rows with ``included`` false are ignored; missing values are skipped.
 
     Returns
     -------
     pyarrow.Table
         ``participant, phase, method, angle, statistic (min|mean|max|range), value_deg,
         n_cycles`` (the cycles, over all the participant's trials, that contributed).
+
+    Notes
+    -----
+    In DuckDB SQL over the ``phase_stats`` output (unpivoted: one row per statistic)::
+
+        SELECT participant, phase, method, angle, statistic,
+               avg(value_deg) AS value_deg, count(value_deg) AS n_cycles
+        FROM phase_stats WHERE included
+        GROUP BY participant, phase, method, angle, statistic
     """
-    tab = _tbl(phase_stats_all)
-    _require(tab, ["participant", "phase", "method", "angle", "included",
-                   *(f"{s}_deg" for s in STATISTICS)], "phase_stats")
-    # the included rows (codes of all rows: the same order, without filtering the table)
-    valid = _bool_np(tab.column("included"))
-    names = ("participant", "phase", "method", "angle")
-    coded = [_codes(tab.column(c), _LEVELS.get(c, ())) for c in names]
-    for c, _ in coded:
-        valid &= c >= 0
-    rows = np.flatnonzero(valid)
-    keys = [c[rows] for c, _ in coded]
-    order, starts, first = _groups(keys)
-    ng, ns = starts.size, len(STATISTICS)
-    value = np.empty((ng, ns))
-    count = np.empty((ng, ns), dtype=np.int64)
-    src = rows[order]
-    for k, st in enumerate(STATISTICS):
-        if ng:
-            _, value[:, k], _, count[:, k] = _seg_stats(_float_np(tab.column(f"{st}_deg"))[src], starts)
-    cols: dict[str, pa.Array] = {
-        n: _str_take(lab, np.repeat(keys[i][first], ns)) for i, (n, (_, lab)) in
-        enumerate(zip(names, coded, strict=True))
-    }
-    cols["statistic"] = _str_take(STATISTICS, np.tile(np.arange(ns), ng))
-    cols["value_deg"] = _f64(value.ravel())
-    cols["n_cycles"] = pa.array(count.ravel().astype(np.int32), pa.int32())
-    return pa.table(cols, schema=_PARTICIPANT_SCHEMA)
+    keys = ["participant", "phase", "method", "angle"]
+    tab = _table(phase_stats_all, [*keys, "included", *(f"{s}_deg" for s in STATISTICS)],
+                 "phase_stats")
+    included = tab.filter(pc.fill_null(tab["included"], False))
+    cycles = pa.table({**_labels(included, keys),
+                       **{s: _missing_as_null(included[f"{s}_deg"]) for s in STATISTICS}})
+    means = cycles.group_by(keys, use_threads=False).aggregate(
+        [(s, f) for s in STATISTICS for f in ("mean", "count")])
+    out = _long(means, _report_order(means, keys), keys, "statistic",
+                {s: {"value_deg": f"{s}_mean", "n_cycles": f"{s}_count"} for s in STATISTICS})
+    return pa.table({f.name: _as(out[f.name], f.type) for f in _PARTICIPANT_SCHEMA},
+                    schema=_PARTICIPANT_SCHEMA)
 
 
 _COHORT_SCHEMA = pa.schema(
@@ -770,208 +443,84 @@ _COHORT_SCHEMA = pa.schema(
 def cohort_stats(participant_stats_table: pa.Table | pd.DataFrame) -> pa.Table:
     """Inter-participant mean and SD of each participant statistic (the paper's Table 2).
 
-    ``sd_deg`` is the sample standard deviation (ddof=1), NaN when fewer than two participants
-    have a value; participants with a NaN value (no included cycle) are left out and
-    ``n_participants`` counts the others.
+    ``sd_deg`` is the sample standard deviation (ddof=1), null when fewer than two
+    participants have a value; participants with a missing value (no included cycle) are
+    left out and ``n_participants`` counts the others.
+
+    Notes
+    -----
+    In DuckDB SQL over the ``participant_stats`` output::
+
+        SELECT phase, angle, method, statistic, avg(value_deg) AS mean_deg,
+               stddev_samp(value_deg) AS sd_deg, count(value_deg) AS n_participants
+        FROM participant_stats GROUP BY phase, angle, method, statistic
+
+    One Table 2 cell straight from the ``phase_stats`` output (the README's query) is
+    these two ``GROUP BY`` nested.
     """
-    tab = _tbl(participant_stats_table)
-    _require(tab, ["participant", "phase", "method", "angle", "statistic", "value_deg"],
-             "participant_stats")
-    names = ("phase", "angle", "method", "statistic")
-    coded = [_codes(tab.column(c), _LEVELS[c]) for c in names]
-    valid = np.all([c >= 0 for c, _ in coded], axis=0) if tab.num_rows else np.zeros(0, bool)
-    rows = np.flatnonzero(valid)
-    keys = [c[rows] for c, _ in coded]
-    order, starts, first = _groups(keys)
-    v = np.asarray(tab.column("value_deg").to_numpy(zero_copy_only=False), np.float64)[rows][order]
-    if starts.size:
-        _, mean, _, cnt = _seg_stats(v, starts)
-        seg = np.repeat(np.arange(starts.size), np.diff(np.append(starts, v.size)))
-        ok = ~np.isnan(v)
-        dev = np.where(ok, v - mean[seg], 0.0)
-        ss = np.add.reduceat(dev * dev, starts)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            sd = np.where(cnt > 1, np.sqrt(ss / np.maximum(cnt - 1, 1)), np.nan)
-    else:
-        mean = sd = np.zeros(0)
-        cnt = np.zeros(0, np.int64)
-    cols: dict[str, pa.Array] = {
-        n: _str_take(lab, keys[i][first]) for i, (n, (_, lab)) in
-        enumerate(zip(names, coded, strict=True))
-    }
-    cols["mean_deg"] = _f64(mean)
-    cols["sd_deg"] = _f64(sd)
-    cols["n_participants"] = pa.array(cnt.astype(np.int32), pa.int32())
-    return pa.table(cols, schema=_COHORT_SCHEMA)
+    keys = ["phase", "angle", "method", "statistic"]
+    tab = _table(participant_stats_table, ["participant", *keys, "value_deg"], "participant_stats")
+    values = pa.table({**_labels(tab, keys), "value_deg": _missing_as_null(tab["value_deg"])})
+    cells = values.group_by(keys, use_threads=False).aggregate([
+        ("value_deg", "mean"),
+        ("value_deg", "stddev", pc.VarianceOptions(ddof=1)),
+        ("value_deg", "count"),
+    ]).rename_columns([*keys, "mean_deg", "sd_deg", "n_participants"])
+    cells = cells.take(pa.array(_report_order(cells, keys)))
+    return pa.table({f.name: _as(cells[f.name], f.type) for f in _COHORT_SCHEMA}, schema=_COHORT_SCHEMA)
 
 
-_PROFILE_SCHEMA = pa.schema(
-    [
-        pa.field("cycle", pa.int32(), False),
-        pa.field("phase", pa.string(), False),
-        pa.field("method", pa.string(), False),
-        pa.field("angle", pa.string(), False),
-        pa.field("percent", pa.float64(), False),
-        pa.field("value_deg", pa.float64()),
-        pa.field("representative", pa.bool_(), False),
-    ]
-)
-
-
-def profiles(
-    angles: pa.Table | pd.DataFrame,
-    cycles: pa.Table | pd.DataFrame,
-    n_points: int = 101,
-    max_gap_s: float = 0.1,
-    included_only: bool = True,
+def mark_representative(
+    profiles_all: pa.Table | pd.DataFrame,
+    keys: Sequence[str] = ("session", "trial", "sprint", "cycle"),
 ) -> pa.Table:
-    """Time-normalised profile of each phase: each angle at ``n_points`` instants 0..100 %.
+    """Flag, per participant, the most repeatable cycle in the concatenated profiles.
 
-    The value at ``p`` % of a phase is the angle at ``start_s + p / 100 * duration_s``,
-    linearly interpolated between the trial's marker frames that have the angle (frames of
-    the neighbouring phases are used at the ends). It is NaN where the two frames around the
-    instant are more than ``max_gap_s`` (s) apart, or outside the frames that have the angle.
-
-    Parameters
-    ----------
-    angles
-        One trial's angles table (time_s, method, ``<angle>_deg``; labels not needed).
-    cycles
-        The trial's cycles table (cycle, phase, start_s, end_s, included).
-    n_points
-        Points per phase (101: every percent).
-    max_gap_s
-        Largest gap between valid frames bridged by interpolation (s).
-    included_only
-        Profile only the included phases (default).
-
-    Returns
-    -------
-    pyarrow.Table
-        ``cycle, phase, method, angle, percent, value_deg, representative`` (False here; see
-        :func:`mark_representative`), no id columns, sorted by cycle, phase, method, angle,
-        percent.
+    A cycle (identified by ``keys`` within a participant) is a candidate when it has both a
+    push and a recovery profile; its vector is every value of every phase, method and angle
+    (in sorted phase, method, angle order, each profile's points in order; the first value
+    of a row repeated with the same labels wins). :func:`most_repeatable` picks one; its
+    rows get ``representative = True``, all others False. Returns the table with the same
+    columns (``representative`` added if absent).
     """
-    tab = _tbl(angles)
-    _require(tab, ["time_s", "method", *(f"{a}_deg" for a in ANGLES)], "angles")
-    cyc = _tbl(cycles)
-    _require(cyc, ["cycle", "phase", "start_s", "end_s", "included"], "cycles")
-    cols = _profiles_arrays(tab, _profile_phases(cyc, included_only), n_points, max_gap_s,
-                            _codes(tab.column("method"), METHODS), _angle_values(tab))
-    return pa.Table.from_arrays([cols[f.name] for f in _PROFILE_SCHEMA], schema=_PROFILE_SCHEMA)
-
-
-#: The phases a profile is made of, in output order: cycle numbers, phase codes and their
-#: labels, start and end times (s).
-_ProfilePhases = tuple[np.ndarray, np.ndarray, list, np.ndarray, np.ndarray]
-
-
-def _profile_phases(cyc: pa.Table, included_only: bool) -> _ProfilePhases:
-    """The phases of a cycles table to profile, sorted by cycle, then phase (push first)."""
-    inc = np.flatnonzero(_bool_np(cyc.column("included"))) if included_only else None
-    cols = {c: cyc.column(c) if inc is None else cyc.column(c).take(inc)
-            for c in ("cycle", "phase", "start_s", "end_s")}
-    c_cyc, _ = _codes(cols["cycle"])
-    c_ph, c_ph_lab = _codes(cols["phase"], PHASES)
-    corder = np.lexsort((c_ph, c_cyc))  # stable: by cycle, then phase (push first)
-    return (
-        np.asarray(cols["cycle"].to_numpy(zero_copy_only=False))[corder],
-        c_ph[corder],
-        c_ph_lab,
-        np.asarray(cols["start_s"].to_numpy(zero_copy_only=False), np.float64)[corder],
-        np.asarray(cols["end_s"].to_numpy(zero_copy_only=False), np.float64)[corder],
-    )
-
-
-def _profile_phases_of(ph: object, included_only: bool) -> _ProfilePhases:
-    """:func:`_profile_phases` of a :class:`pipeline.stages.phases.Phases` (the rows of its
-    ``cycles_table()``, without building it)."""
-    rows = np.flatnonzero(ph.included) if included_only else np.arange(len(ph.phase))  # type: ignore[attr-defined]
-    cycle = ph.cycle[rows]  # type: ignore[attr-defined]
-    c_ph, c_ph_lab = _py_codes([ph.phase[i] for i in rows.tolist()], PHASES)  # type: ignore[attr-defined]
-    corder = np.lexsort((c_ph, cycle))
-    return (cycle[corder], c_ph[corder], c_ph_lab, ph.start_s[rows][corder],  # type: ignore[attr-defined]
-            ph.end_s[rows][corder])  # type: ignore[attr-defined]
-
-
-def _profiles_arrays(
-    tab: pa.Table,
-    phases_: _ProfilePhases,
-    n_points: int,
-    max_gap_s: float,
-    method: tuple[np.ndarray, list],
-    vals_all: list[np.ndarray],
-) -> dict[str, pa.Array]:
-    """The columns of :func:`profiles` given the phases to profile, the method codes and the
-    angle arrays of ``tab``."""
-    cycle_no, phase_code, c_ph_lab, start, end = phases_
-    pct = np.linspace(0.0, 100.0, int(n_points))
-    dur = end - start
-    targets = (start[:, None] + dur[:, None] * pct[None, :] / 100.0).ravel()
-    nc, npt, na = start.size, pct.size, len(ANGLES)
-    me_code, me_lab = method
-    t_all = np.asarray(tab.column("time_s").to_numpy(zero_copy_only=False), np.float64)
-    present = np.flatnonzero(np.bincount(me_code[me_code >= 0], minlength=len(me_lab)))
-    out = np.empty((nc, present.size, na, npt))
-    grid: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None] | None = None
-    for mi, m in enumerate(present.tolist()):
-        sel: np.ndarray | slice = np.flatnonzero(me_code == m)
-        if sel[-1] - sel[0] + 1 == sel.size:  # one block of rows: views, no gathers
-            sel = slice(int(sel[0]), int(sel[-1]) + 1)
-        t = t_all[sel]
-        if t.size > 1 and not np.all(t[1:] >= t[:-1]):
-            o = np.argsort(t, kind="stable")
-            sel = (np.arange(sel.start, sel.stop) if isinstance(sel, slice) else sel)[o]
-            t = t_all[sel]
-        tfin = np.isfinite(t)
-        for k in range(na):
-            v = vals_all[k][sel]
-            ok = tfin & np.isfinite(v)
-            if grid is None or not (np.array_equal(grid[0], ok) and np.array_equal(grid[1], t)):
-                # the frames with the angle and the targets they cannot bridge: shared by
-                # the angles (and usually the methods) with the same missing frames
-                tt = t if ok.all() else t[ok]
-                grid = (ok, t, tt, _gap_mask(tt, targets, max_gap_s) if tt.size else None)
-            _, _, tt, bad = grid
-            if bad is None:
-                out[:, mi, k, :] = np.nan
-                continue
-            res = np.interp(targets, tt, v if tt.size == v.size else v[ok])
-            res[bad] = np.nan
-            out[:, mi, k, :] = res.reshape(nc, npt)
-    nm = present.size
-    per = nm * na * npt
-    return {
-        "cycle": pa.array(np.repeat(cycle_no.astype(np.int32), per), pa.int32()),
-        "phase": _str_pattern(c_ph_lab, phase_code, per),
-        "method": _str_tiled([me_lab[m] for m in present.tolist()], range(nm), na * npt, nc),
-        "angle": _str_tiled(ANGLES, range(na), npt, nc * nm),
-        "percent": _prefix(("percent", int(n_points)), nc * nm * na * npt,
-                           lambda m: _f64(np.tile(pct, m)), npt),
-        "value_deg": _f64(out.ravel()),
-        "representative": _prefix(("false",), nc * per, lambda m: _bool_array(np.zeros(m, dtype=bool))),
-    }
-
-
-def _gap_mask(tt: np.ndarray, x: np.ndarray, max_gap_s: float) -> np.ndarray:
-    """Targets ``x`` that :func:`profiles` sets to NaN given the sorted finite sample times
-    ``tt`` (non-empty): outside ``[tt[0], tt[-1]]``, or strictly between two consecutive
-    samples more than ``max_gap_s`` apart (a target on a sample is kept).
-
-    Only the few wide gaps are searched (the same comparisons as locating every target
-    between its two samples, whose gap is ``tt[j] - tt[j - 1]``).
-    """
-    wide = np.flatnonzero((tt[1:] - tt[:-1]) > max_gap_s)
-    with np.errstate(invalid="ignore"):
-        bad = (x < tt[0]) | (x > tt[-1]) | np.isnan(x)
-        if wide.size:
-            lo, hi = tt[wide], tt[wide + 1]
-            g = np.searchsorted(lo, x, side="right") - 1  # the last wide gap starting <= x
-            gc = np.maximum(g, 0)
-            bad |= (g >= 0) & (x > lo[gc]) & (x < hi[gc])
-    return bad
-
-
+    tab = _table(profiles_all, ["participant", "phase", "method", "angle", "values_deg"], "profiles")
+    keys = [k for k in keys if k in tab.schema.names]
+    n = tab.num_rows
+    lengths = pc.list_value_length(tab["values_deg"]).to_numpy(zero_copy_only=False) if n else []
+    if n and not (np.all(lengths == lengths[0]) and tab["values_deg"].null_count == 0):
+        raise ShapeError("profiles: every values_deg list must have the same number of points")
+    n_points = int(lengths[0]) if n else 0
+    values = (pc.list_flatten(tab["values_deg"]).to_numpy(zero_copy_only=False)
+              .astype(np.float64).reshape(n, n_points))
+    labels = pa.table(_labels(tab, ["participant", *keys, "phase", "method", "angle"])).to_pandas()
+    labels = labels.dropna()  # rows with a missing label are never picked
+    cycle = labels.groupby(["participant", *keys], sort=True).ngroup().to_numpy()
+    column = labels.groupby(["phase", "method", "angle"], sort=True).ngroup().to_numpy()
+    n_columns = int(column.max()) + 1 if column.size else 0
+    candidate = (labels.groupby(cycle)["phase"].nunique() >= 2).to_numpy()
+    flag = np.zeros(n, dtype=bool)
+    rows = labels.index.to_numpy()
+    for _, of_participant in labels.groupby("participant", sort=True).indices.items():
+        mine = of_participant[candidate[cycle[of_participant]]]
+        if mine.size == 0:
+            continue
+        cycles, slot = np.unique(cycle[mine], return_inverse=True)
+        wide = np.full((cycles.size, n_columns, n_points), np.nan)
+        # the first row with given labels wins: written last (NaN never overwrites)
+        sel = mine[::-1]
+        v = values[rows[sel]]
+        finite = np.isfinite(v)
+        wide[slot[::-1][:, None].repeat(n_points, 1)[finite],
+             column[sel][:, None].repeat(n_points, 1)[finite],
+             np.broadcast_to(np.arange(n_points), v.shape)[finite]] = v[finite]
+        best = cycles[most_repeatable(wide.reshape(cycles.size, -1))]
+        flag[rows[mine[cycle[mine] == best]]] = True
+    if isinstance(profiles_all, pd.DataFrame):
+        return pa.Table.from_pandas(profiles_all.assign(representative=flag), preserve_index=False)
+    field_ = pa.field("representative", pa.bool_(), False)
+    if "representative" in tab.schema.names:
+        return tab.set_column(tab.schema.get_field_index("representative"), field_, pa.array(flag))
+    return tab.append_column(field_, pa.array(flag))
 def most_repeatable(profiles_matrix: np.ndarray) -> int:
     """Index of the most repeatable of K cycles (rows of a (K, D) matrix).
 
@@ -1133,116 +682,6 @@ def _rms_to(
         return np.where(cnt > 0, np.sqrt(sq.sum(axis=1) / np.maximum(cnt, 1)), np.inf)
 
 
-def _has_nan_value(col: pa.ChunkedArray) -> bool:
-    """Whether a float column holds a NaN that is not null (read from the buffers)."""
-    for c in col.chunks:
-        if len(c) == 0:
-            continue
-        dt = np.dtype(c.type.to_pandas_dtype())
-        x = np.frombuffer(c.buffers()[1], dtype=dt, count=len(c), offset=c.offset * dt.itemsize)
-        nan = np.isnan(x)
-        valid = _valid_np(c)
-        if (nan & valid).any() if valid is not None else nan.any():
-            return True
-    return False
-
-
-def _representative_rows(
-    rows: np.ndarray,
-    kc: list[np.ndarray],
-    ph: np.ndarray,
-    nph: int,
-    col: np.ndarray,
-    values: np.ndarray,
-    ncol: int,
-) -> np.ndarray | None:
-    """The rows (of one participant, ascending) of the most repeatable cycle, None without a
-    candidate: cycles by the key codes ``kc``, candidates with two phases or more, one
-    (cycle, ``col``) matrix of ``values`` (the first finite value of each cell)."""
-    n = rows.size
-    # the participant's rows are usually one block (a table per participant): views
-    sel: np.ndarray | slice = (slice(int(rows[0]), int(rows[0]) + n)
-                               if n and rows[-1] - rows[0] + 1 == n else rows)
-    order, starts, _ = _groups([c[sel] for c in kc]) if kc else (
-        np.arange(n), np.zeros(1, np.int64), None)
-    nseg = starts.size
-    seg = np.repeat(np.arange(nseg), np.diff(np.append(starts, n)))
-    cyc_of = np.empty(n, dtype=np.int64)
-    cyc_of[order] = seg
-    # candidates: cycles with at least two distinct phases
-    has = np.bincount(cyc_of * nph + ph[sel], minlength=nseg * nph).reshape(nseg, nph) > 0
-    cand = np.flatnonzero(has.sum(axis=1) >= 2)
-    if cand.size == 0:
-        return None
-    slot = np.full(nseg, -1, dtype=np.int64)
-    slot[cand] = np.arange(cand.size)
-    r = slot[cyc_of]
-    wide = np.full((cand.size, ncol), np.nan)
-    # "first" value of each cell: write in reverse so that the first row wins (a NaN never
-    # overwrites: cells start NaN and only finite values are written)
-    use = np.flatnonzero((r >= 0) & ~np.isnan(values[sel]))[::-1]
-    wide.reshape(-1)[r[use] * ncol + col[sel][use]] = values[sel][use]
-    best = cand[most_repeatable(wide)]
-    return rows[cyc_of == best] if isinstance(sel, np.ndarray) else np.flatnonzero(cyc_of == best) + sel.start
-
-
-def mark_representative(
-    profiles_all: pa.Table | pd.DataFrame,
-    keys: Sequence[str] = ("session", "trial", "sprint", "cycle"),
-) -> pa.Table:
-    """Flag, per participant, the most repeatable cycle in the concatenated profiles.
-
-    A cycle (identified by ``keys`` within a participant) is a candidate when it has both a
-    push and a recovery profile; its vector is every value of every phase, method and angle
-    (columns in sorted phase, method, angle, percent order). :func:`most_repeatable` picks
-    one; its rows get ``representative = True``, all others False. Returns the table with the
-    same columns.
-    """
-    is_df = isinstance(profiles_all, pd.DataFrame)
-    tab = _tbl(profiles_all)
-    keys = [k for k in keys if k in tab.column_names]
-    _require(tab, ["participant", "phase", "method", "angle", "percent", "value_deg"], "profiles")
-    n = tab.num_rows
-    flag = np.zeros(n, dtype=bool)
-    part, _ = _codes(tab.column("participant"))
-    kc = [_codes(tab.column(k))[0] for k in keys]
-    ph, ph_lab = _codes(tab.column("phase"))  # plain sorted order, as a pivot's columns
-    col_parts = [ph] + [_codes(tab.column(c))[0] for c in ("method", "angle", "percent")]
-    sizes = [int(c.max()) + 1 if c.size else 0 for c in col_parts]
-    col = np.zeros(n, dtype=np.int64)
-    for c, size in zip(col_parts, sizes, strict=True):
-        col = col * size + c
-    good = part >= 0
-    for c in [*kc, *col_parts]:
-        good &= c >= 0
-    values = _float_np(tab.column("value_deg"))
-    ncol = int(np.prod(sizes)) if n else 0
-    nph = max(len(ph_lab), 1)
-    # the rows of each participant, in their original order
-    grows = np.flatnonzero(good)
-    gpart = part[grows]
-    if gpart.size and not np.all(gpart[1:] >= gpart[:-1]):
-        o = np.argsort(gpart, kind="stable")
-        grows, gpart = grows[o], gpart[o]
-    bounds = np.flatnonzero(np.concatenate(([True], gpart[1:] != gpart[:-1], [True])))
-    for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True):
-        best = _representative_rows(grows[a:b], kc, ph, nph, col, values, ncol)
-        if best is not None:
-            flag[best] = True
-    if is_df:
-        df = profiles_all.copy()
-        df["representative"] = flag
-        return pa.Table.from_pandas(df, preserve_index=False)
-    for i, f in enumerate(tab.schema):  # NaN -> null, as the pandas round trip did before
-        if pa.types.is_floating(f.type) and _has_nan_value(tab.column(i)):
-            tab = tab.set_column(i, f, _f64(tab.column(i).combine_chunks().to_numpy(zero_copy_only=False)))
-    field_ = (tab.schema.field("representative") if "representative" in tab.column_names
-              else pa.field("representative", pa.bool_(), False))
-    arr = pa.array(flag, pa.bool_())
-    if "representative" in tab.column_names:
-        return tab.set_column(tab.column_names.index("representative"), field_, arr)
-    return tab.append_column(field_, arr)
-
 
 # --------------------------------------------------------------------------------------------
 # One cached per-trial table holding both trial-level results
@@ -1257,7 +696,7 @@ _TRIAL_STATS_SCHEMA = pa.schema(
 
 
 def trial_stats_table(
-    labelled_angles: pa.Table, phases: object, params: StatsParams | None = None
+    labelled_angles: pa.Table, phases: Any, params: StatsParams | None = None
 ) -> pa.Table:
     """Both trial-level results of one trial in one table (for the runner's cache).
 
@@ -1270,61 +709,28 @@ def trial_stats_table(
     labelled_angles
         The trial's angles labelled by :func:`pipeline.stages.phases.label_angles`.
     phases
-        The trial's :class:`pipeline.stages.phases.Phases` (its rows, i.e. its
-        ``cycles_table()``, are used; any object with a ``cycles_table()`` method will do).
+        The trial's cycles table (:meth:`pipeline.stages.phases.Phases.cycles_table`), or
+        the :class:`~pipeline.stages.phases.Phases` itself (its ``cycles_table()`` is used).
     params
         Profile settings.
-
-    Notes
-    -----
-    The two tables share the method codes and angle arrays of the labelled angles, and a
-    :class:`Phases` is read directly rather than through its Arrow ``cycles_table()``.
     """
-    from pipeline.stages.phases import Phases
-
     params = params or StatsParams()
-    tab = _tbl(labelled_angles)
-    _require(tab, ["time_s", "method", "phase", "cycle", *(f"{a}_deg" for a in ANGLES)], "angles")
-    if isinstance(phases, Phases):
-        lookup = _lookup_of(phases.cycle.tolist(), phases.phase,
-                            (phases.end_s - phases.start_s).tolist(), phases.included.tolist())
-        prof = _profile_phases_of(phases, params.profiles_included_only)
-    else:
-        cycles = _tbl(phases.cycles_table())  # type: ignore[attr-defined]
-        _require(cycles, ["cycle", "phase", "start_s", "end_s", "duration_s", "included"], "cycles")
-        lookup = _cycle_lookup(cycles)
-        prof = _profile_phases(cycles, params.profiles_included_only)
-    method = _codes(tab.column("method"), METHODS)  # shared by both tables
-    vals = _angle_values(tab)
-    labels = _label_codes(tab, phases) if isinstance(phases, Phases) else None
-    st = _phase_stats_arrays(tab, lookup, method, vals, labels)
-    pr = _profiles_arrays(tab, prof, params.n_points, params.max_gap_s, method, vals)
-    n_st, n_pr = len(st["cycle"]), len(pr["cycle"])
-    st["kind"] = _str_tiled(("stat",), [0], 1, n_st)
-    pr["kind"] = _str_tiled(("profile",), [0], 1, n_pr)
-    cols = [
-        pa.chunked_array([st[f.name] if f.name in st else _nulls(n_st, f.type),
-                          pr[f.name] if f.name in pr else _nulls(n_pr, f.type)], type=f.type)
-        for f in _TRIAL_STATS_SCHEMA
-    ]
-    return pa.Table.from_arrays(cols, schema=_TRIAL_STATS_SCHEMA)
+    cycles = phases if isinstance(phases, pa.Table | pd.DataFrame) else phases.cycles_table()
+    parts = {
+        "stat": phase_stats(labelled_angles, cycles),
+        "profile": profiles(labelled_angles, cycles, params.n_points, params.max_gap_s,
+                            params.profiles_included_only),
+    }
+    both = pa.concat_tables(  # the columns of one part are null in the other's rows
+        [part.add_column(0, "kind", pa.repeat(kind, part.num_rows)) for kind, part in parts.items()],
+        promote_options="default")
+    return both.select(_TRIAL_STATS_SCHEMA.names).cast(_TRIAL_STATS_SCHEMA)
 
 
 def _split(table: pa.Table, kind: str, schema: pa.Schema) -> pa.Table:
-    """The rows of one ``kind`` with ``schema``'s columns; a slice when they are contiguous
-    (as :func:`trial_stats_table` writes them), else a filter."""
-    rows = np.flatnonzero(_bool_np(pc.equal(table.column("kind"), kind)))
-    if rows.size == 0:
-        sel = table.slice(0, 0)
-    elif rows[-1] - rows[0] + 1 == rows.size:
-        sel = table.slice(int(rows[0]), int(rows.size))
-    else:
-        sel = table.take(rows)
-    cols = {}
-    for f in schema:
-        c = sel.column(f.name)
-        cols[f.name] = c if c.type.equals(f.type) else c.cast(f.type)
-    return pa.table(cols, schema=schema)
+    """The rows of one ``kind`` with ``schema``'s columns."""
+    rows = table.filter(pc.equal(table["kind"], kind)) if table.num_rows else table
+    return pa.table({f.name: _as(rows[f.name], f.type) for f in schema}, schema=schema)
 
 
 def phase_stats_from_trial_stats(table: pa.Table) -> pa.Table:
