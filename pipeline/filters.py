@@ -25,11 +25,11 @@ Examples
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal
 
 from pipeline.errors import ConfigError
+from pipeline.signal import run_bounds
 
-__all__ = ["finite_runs", "lowpass", "padding_samples"]
+__all__ = ["lowpass", "padding_samples"]
 
 
 def _design(rate_hz: float, cutoff_hz: float, order: int) -> np.ndarray:
@@ -42,6 +42,8 @@ def _design(rate_hz: float, cutoff_hz: float, order: int) -> np.ndarray:
         )
     if int(order) != order or order < 1:
         raise ConfigError("lowpass_order", f"must be a positive integer, got {order!r}")
+    from scipy import signal  # imported when a filter is designed: slow to import
+
     return signal.butter(int(order), cutoff_hz, btype="low", fs=rate_hz, output="sos")
 
 
@@ -54,15 +56,6 @@ def padding_samples(order: int) -> int:
     # butter's low-pass sections have no zero b2/a2 coefficients except a first-order one
     odd = int(order) % 2
     return 3 * (2 * n_sections + 1 - odd)
-
-
-def finite_runs(mask: np.ndarray) -> np.ndarray:
-    """(R, 2) start/stop (half-open) indices of the runs of True in a 1-D boolean mask."""
-    m = np.asarray(mask, dtype=bool)
-    d = np.diff(np.concatenate(([0], m.view(np.int8), [0])).astype(np.int8))
-    starts = np.flatnonzero(d == 1)
-    stops = np.flatnonzero(d == -1)
-    return np.stack([starts, stops], axis=1) if starts.size else np.zeros((0, 2), np.int64)
 
 
 def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float, order: int = 4) -> np.ndarray:
@@ -92,6 +85,8 @@ def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float, order: int = 4) -> 
     ConfigError
         Cutoff outside (0, Nyquist) or bad order.
     """
+    from scipy import signal
+
     sos = _design(float(rate_hz), float(cutoff_hz), order)
     arr = np.array(x, dtype=np.float64, copy=True)
     if arr.shape[0] == 0:
@@ -100,7 +95,7 @@ def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float, order: int = 4) -> 
     finite = np.all(np.isfinite(flat), axis=1)
     flat[~finite] = np.nan
     pad = padding_samples(order)
-    for start, stop in finite_runs(finite):
+    for start, stop in run_bounds(finite):
         if stop - start > pad:
             flat[start:stop] = signal.sosfiltfilt(sos, flat[start:stop], axis=0)
     return flat.reshape(arr.shape)

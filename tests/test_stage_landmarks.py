@@ -328,20 +328,29 @@ def test_other_landmarks_of_a_cluster_join_the_fit():
 
 
 def test_gap_spline_equals_scipy_cubic_spline():
-    """The stage's spline (slopes for all knots, pieces only where needed) against SciPy's
-    CubicSpline (not-a-knot) on uneven knots."""
+    """Gaps of up to max_gap frames are filled by SciPy's CubicSpline (not-a-knot) through
+    every valid frame; longer gaps and gaps at the ends stay NaN."""
     from scipy.interpolate import CubicSpline
 
     rng = np.random.default_rng(3)
-    for n in (4, 5, 17, 600):
-        x = np.sort(rng.choice(np.arange(3 * n), n, replace=False)).astype(float)
-        y = np.cumsum(rng.normal(size=(3, n)), axis=1)
-        inside = np.flatnonzero(np.diff(x) > 1)
-        if inside.size == 0:
-            continue
-        at = x[inside] + rng.uniform(0.1, 0.9, inside.size) * np.diff(x)[inside]
-        expected = CubicSpline(x, y.T, bc_type="not-a-knot")(at).T
-        np.testing.assert_allclose(stage._spline_at(x, y, at), expected, rtol=1e-13, atol=1e-13)
+    for n in (12, 40, 600):
+        xyz = np.cumsum(rng.normal(size=(3, n)), axis=1)
+        gap = np.zeros(n, bool)
+        gap[[0, 5, 6, n - 4, n - 1]] = True  # interior gaps of 2 and 1 frames, both ends
+        if n > 30:
+            gap[15:27] = True  # too long for max_gap = 10
+        xyz[:, gap] = np.nan
+        status = np.zeros(n, dtype=np.int8)
+        filled = xyz.copy()
+        stage._interpolate(filled, status, 10)
+        valid = np.flatnonzero(~gap)
+        at = np.array([5, 6, n - 4])
+        expected = CubicSpline(valid.astype(float), xyz[:, valid], axis=1, bc_type="not-a-knot")(at)
+        np.testing.assert_allclose(filled[:, at], expected, rtol=1e-13, atol=1e-13)
+        assert (status[at] == stage.INTERPOLATED).all()
+        still = gap.copy()
+        still[at] = False
+        assert np.isnan(filled[:, still]).all()
 
 
 def test_mirror_landmarks_equals_the_kinematics_mirror():

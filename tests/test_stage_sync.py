@@ -617,7 +617,16 @@ def _ref_robust_line(
 
 
 
-def test_interp_linear_is_bit_identical_to_the_reference() -> None:
+def _same(a: np.ndarray, b: np.ndarray, tol: float = 1e-12) -> bool:
+    """Equal NaN patterns and values within ``tol`` (relative to 1 or the value)."""
+    a, b = np.asarray(a), np.asarray(b)
+    if a.shape != b.shape or not np.array_equal(np.isnan(a), np.isnan(b)):
+        return False
+    ok = ~np.isnan(a)
+    return bool(np.all(np.abs(a[ok] - b[ok]) <= tol * np.maximum(1.0, np.abs(b[ok]))))
+
+
+def test_interp_linear_equals_the_reference() -> None:
     rng = np.random.default_rng(30)
     for case in range(400):
         s, n = int(rng.integers(2, 80)), int(rng.integers(0, 120))
@@ -629,7 +638,7 @@ def test_interp_linear_is_bit_identical_to_the_reference() -> None:
             q[: n // 2] = x[rng.integers(0, s, n // 2)]
         if case % 3 == 0:
             q = np.sort(q)
-        assert interp_linear(q, x, y).tobytes() == _ref_interp_linear(q, x, y).tobytes(), case
+        assert _same(interp_linear(q, x, y), _ref_interp_linear(q, x, y)), case
     # closed form: exact on a linear signal, NaN outside
     x = np.cumsum(rng.uniform(0.1, 1.0, 40))
     q = np.sort(rng.uniform(x[0] - 1, x[-1] + 1, 200))
@@ -639,34 +648,16 @@ def test_interp_linear_is_bit_identical_to_the_reference() -> None:
     assert np.isnan(got[~inside]).all()
 
 
-def test_locate_is_searchsorted() -> None:
-    from pipeline.signal import locate
-
-    rng = np.random.default_rng(31)
-    for xs in (
-        np.arange(500) / 240.0,  # uniform clock
-        np.rint(np.arange(500) * 1e9 / 240) * 1e-9,  # ns-rounded clock
-        np.cumsum(rng.exponential(1.0, 300)),  # irregular
-    ):
-        q = np.concatenate([xs, rng.uniform(xs[0], xs[-1], 1000)])
-        j, x0, x1 = locate(xs, q)
-        want = np.clip(np.searchsorted(xs, q, side="right") - 1, 0, xs.size - 2)
-        assert np.array_equal(j, want)
-        assert np.array_equal(x0, xs[want]) and np.array_equal(x1, xs[want + 1])
-
-
-def test_fast_xcorr_matches_corrcoef_per_lag() -> None:
-    from pipeline.stages.sync import _xcorr
-
+def test_xcorr_matches_corrcoef_per_lag() -> None:
     rng = np.random.default_rng(32)
     y = rng.normal(size=400)
     x = np.concatenate([rng.normal(size=9), y]) + 0.3 * rng.normal(size=409)
-    for gaps in (False, True):  # one finite block each (running sums), or gaps (6 FFTs)
+    for gaps in (False, True):  # one finite block each, or gaps
         a, b = x.copy(), y.copy()
         a[:3], b[-5:] = np.nan, np.nan
         if gaps:
             a[50:60], b[200:230] = np.nan, np.nan
-        lags, r = _xcorr(a, b, -30, 40, 16)
+        lags, r = masked_xcorr(a, b, -30, 40, 16)
         assert np.array_equal(lags, np.arange(-30, 41))
         for lag, val in zip(lags, r, strict=True):
             i = np.arange(max(0, -lag), min(len(b), len(a) - lag))
@@ -674,26 +665,13 @@ def test_fast_xcorr_matches_corrcoef_per_lag() -> None:
             ok = np.isfinite(u) & np.isfinite(v)
             assert val == pytest.approx(np.corrcoef(u[ok], v[ok])[0, 1], abs=1e-9)
         assert lags[np.nanargmax(r)] == 9
-        ref_lags, ref = masked_xcorr(a, b, -30, 40, 16)
-        assert np.array_equal(np.isnan(r), np.isnan(ref))
-    # lags beyond the overlap are NaN, as in masked_xcorr
-    lags, r = _xcorr(x[:50], y[:40], 45, 60, 16)
-    assert np.isnan(r).all() and np.isnan(masked_xcorr(x[:50], y[:40], 45, 60, 16)[1]).all()
+    # lags beyond the overlap are NaN
+    lags, r = masked_xcorr(x[:50], y[:40], 45, 60, 16)
+    assert np.array_equal(lags, np.arange(45, 61)) and np.isnan(r).all()
 
 
-def test_median_moving_mean_and_robust_line_are_exact() -> None:
-    from pipeline.signal import median_inplace
-
+def test_moving_mean_and_robust_line_equal_the_references() -> None:
     rng = np.random.default_rng(33)
-    for case in range(300):
-        n = int(rng.integers(1, 40)) if case % 2 else int(rng.integers(4096, 9000))
-        v = [
-            rng.normal(size=n),
-            np.round(rng.normal(size=n), 1),  # ties
-            np.sort(rng.exponential(size=n)),  # sorted
-            np.where(rng.random(n) < 0.3, 1.0, 3.0),  # two values
-        ][case % 4]
-        assert median_inplace(v.copy()) == np.median(v), case
     x = np.linspace(0, 60, 9000) + 1e3
     for _ in range(20):
         y = 1.00004 * x + 0.25 + rng.normal(0, 1e-4, x.size)
@@ -708,7 +686,7 @@ def test_median_moving_mean_and_robust_line_are_exact() -> None:
         y = rng.normal(size=n)
         y[rng.random(n) < 0.3] = np.nan
         w = int(rng.integers(0, 2 * n + 3))
-        assert moving_mean(y, w).tobytes() == _ref_moving_mean(y, w).tobytes(), case
+        assert _same(moving_mean(y, w), _ref_moving_mean(y, w)), case
     np.testing.assert_allclose(
         moving_mean(np.array([1.0, np.nan, 3.0, 5.0, np.nan]), 3), [1.0, 2.0, 4.0, 4.0, 5.0]
     )

@@ -70,14 +70,14 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-from scipy.linalg import solve_banded
 
 from pipeline.errors import DataQualityError, ShapeError
-from pipeline.filters import finite_runs, lowpass
+from pipeline.filters import lowpass
 from pipeline.io.trial import Trial
 from pipeline.kinematics.frames import median_plane, mirror
 from pipeline.kinematics.rigid import fit_rigid_cm, reference_from_frames_cm
 from pipeline.mapping import LANDMARKS, Cluster, MarkerMapping
+from pipeline.signal import run_bounds
 
 __all__ = [
     "MISSING",
@@ -672,45 +672,6 @@ def _reconstruct(
     return None
 
 
-def _spline_at(x: np.ndarray, y: np.ndarray, at: np.ndarray) -> np.ndarray:
-    """Not-a-knot cubic spline through ``y`` (C, n) at knots ``x`` (n >= 4, increasing),
-    evaluated at ``at`` (A,) strictly inside knot intervals: (C, A).
-
-    The arithmetic of SciPy's ``CubicSpline(x, y.T, bc_type="not-a-knot")(at)`` (the same
-    tridiagonal slope system, solved by ``solve_banded``, and the same piecewise power
-    form), but the polynomial pieces are formed only for the intervals holding ``at``.
-    """
-    n = x.size
-    dx = np.diff(x)
-    slope = np.diff(y, axis=1) / dx
-    ab = np.zeros((3, n))  # banded matrix of the slope system
-    ab[1, 1:-1] = 2 * (dx[:-1] + dx[1:])
-    ab[0, 2:] = dx[:-1]
-    ab[-1, :-2] = dx[1:]
-    b = np.empty(y.shape)
-    inner = b[:, 1:-1]  # 3 (dx[1:] slope[:-1] + dx[:-1] slope[1:]), in place
-    np.multiply(dx[1:], slope[:, :-1], out=inner)
-    inner += dx[:-1] * slope[:, 1:]
-    inner *= 3
-    ab[1, 0] = dx[1]
-    ab[0, 1] = x[2] - x[0]
-    d = x[2] - x[0]
-    b[:, 0] = ((dx[0] + 2 * d) * dx[1] * slope[:, 0] + dx[0] ** 2 * slope[:, 1]) / d
-    ab[1, -1] = dx[-2]
-    ab[-1, -2] = x[-1] - x[-3]
-    d = x[-1] - x[-3]
-    b[:, -1] = (dx[-1] ** 2 * slope[:, -2] + (2 * d + dx[-1]) * dx[-2] * slope[:, -1]) / d
-    s = solve_banded((1, 1), ab, b.T, overwrite_ab=True, overwrite_b=True, check_finite=False).T
-    i = np.searchsorted(x, at, side="right") - 1  # interval x[i] < at < x[i + 1]
-    h, sl, s0 = dx[i], slope[:, i], s[:, i]
-    t = (s0 + s[:, i + 1] - 2 * sl) / h
-    c0 = t / h
-    c1 = (sl - s0) / h - t
-    u = at - x[i]
-    u2 = u * u
-    return y[:, i] + s0 * u + c1 * u2 + c0 * (u2 * u)
-
-
 def _interpolate(xyz: np.ndarray, status: np.ndarray, max_gap: int) -> None:
     """Fill interior gaps of at most ``max_gap`` frames of ``xyz`` (3, N) in place (cubic
     spline)."""
@@ -718,7 +679,7 @@ def _interpolate(xyz: np.ndarray, status: np.ndarray, max_gap: int) -> None:
         return
     valid = ~np.isnan(xyz).any(axis=0)  # frames are all finite or all NaN here
     n = len(valid)
-    gaps = finite_runs(~valid)
+    gaps = run_bounds(~valid)
     if len(gaps) == 0 or n - int(gaps[:, 1].sum() - gaps[:, 0].sum()) < 2:
         return
     length = gaps[:, 1] - gaps[:, 0]
@@ -731,7 +692,9 @@ def _interpolate(xyz: np.ndarray, status: np.ndarray, max_gap: int) -> None:
     idx = np.flatnonzero(valid).astype(np.float64)
     at = at_i.astype(np.float64)
     if idx.size >= 4:
-        xyz[:, at_i] = _spline_at(idx, xyz[:, valid], at)
+        from scipy.interpolate import CubicSpline
+
+        xyz[:, at_i] = CubicSpline(idx, xyz[:, valid], axis=1, bc_type="not-a-knot")(at)
     else:
         xyz[:, at_i] = np.stack([np.interp(at, idx, xyz[c, valid]) for c in range(3)])
     status[at_i] = INTERPOLATED

@@ -71,18 +71,7 @@ from pipeline.errors import (
 from pipeline.io.trial import SIDES, MarkerStream, Trial, WheelStream
 from pipeline.kinematics.rigid import fit_rigid, reference_from_frames
 from pipeline.mapping import Cluster, MarkerMapping
-from pipeline.signal import (
-    interp_at,
-    interp_linear,
-    interp_with,
-    locate,
-    masked_xcorr,
-    median_inplace,
-    median_int,
-    moving_mean,
-    parabolic_peak,
-    robust_line,
-)
+from pipeline.signal import interp_linear, masked_xcorr, moving_mean, parabolic_peak, robust_line
 
 __all__ = [
     "PARAMETER_DOCS",
@@ -431,7 +420,7 @@ def _check_rate(trial: Trial, wheel: WheelStream, params: SyncParams) -> None:
         raise TimestampError(
             trial.source, ch, f"device time not strictly increasing at sample {i + 1}"
         )
-    median_s = median_int(step) * 1e-9
+    median_s = float(np.median(step)) * 1e-9
     rate = wheel.rate_hz
     measured = 1.0 / median_s
     if not math.isfinite(rate) or rate < params.min_rate_hz or measured < params.min_rate_hz:
@@ -467,17 +456,9 @@ def _apply(
     time from its first sample.
     """
     time_s = c + _wheel_rel_s(wheel) * (1.0 + d)
-    n = marker_time.shape[0]
-    if time_s.shape[0] >= 2:  # one interpolation of each series (interp_linear, bit for bit)
-        at = interp_at(marker_time, time_s)
-        forces, moments, angle = (
-            interp_with(at, np.asarray(v, dtype=np.float64), n)
-            for v in (wheel.forces, wheel.moments, wheel.angle_rad)
-        )
-    else:
-        values = np.column_stack([wheel.forces, wheel.moments, wheel.angle_rad])
-        frame = interp_linear(marker_time, time_s, values)
-        forces, moments, angle = frame[:, 0:3], frame[:, 3:6], frame[:, 6]
+    values = np.column_stack([wheel.forces, wheel.moments, wheel.angle_rad])
+    frame = interp_linear(marker_time, time_s, values)
+    forces, moments, angle = frame[:, 0:3], frame[:, 3:6], frame[:, 6]
     span = float(time_s[-1] - time_s[0])
     return WheelSync(
         side=wheel.side,
@@ -595,76 +576,6 @@ def _recorder_fit(
 
 
 # ---------------------------------------------------------------------------------------------
-# correlation kernel (masked_xcorr's values up to rounding, over the searched lags only)
-# ---------------------------------------------------------------------------------------------
-
-
-def _xcorr(
-    x: np.ndarray, y: np.ndarray, lag_min: int, lag_max: int, min_overlap: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`pipeline.signal.masked_xcorr` (same definition and result up to rounding).
-
-    ``x`` is cut to the span that the lags ``lag_min..lag_max`` reach and only those lags are
-    formed, so the FFTs are about half as long; and when each signal is finite on a single
-    block (no gaps, the usual case) only the ``x y`` sums need a correlation, the others are
-    running sums over the overlap of the blocks (3 FFTs instead of 12).
-    """
-    a_full = np.asarray(x, dtype=np.float64)
-    b = np.asarray(y, dtype=np.float64)
-    n, m = a_full.shape[0], b.shape[0]
-    h = int(lag_max) - int(lag_min)
-    if h < 0 or m == 0:
-        return masked_xcorr(a_full, b, lag_min, lag_max, min_overlap)
-    a = np.full(m + h, np.nan)  # a[u] = x[u + lag_min]
-    s0, s1 = max(0, -int(lag_min)), min(m + h, n - int(lag_min))
-    if s1 > s0:
-        a[s0:s1] = a_full[s0 + lag_min : s1 + lag_min]
-    ma, mb = np.isfinite(a), np.isfinite(b)
-    a0, b0 = np.where(ma, a, 0.0), np.where(mb, b, 0.0)
-    size = 1 << int(np.ceil(np.log2(max(m + h, 2))))  # no wrap-around: i + lag < m + h
-    ia, ib = np.flatnonzero(ma), np.flatnonzero(mb)
-    if ia.size and ib.size and ia[-1] - ia[0] == ia.size - 1 and ib[-1] - ib[0] == ib.size - 1:
-        # each signal finite on one block (no gap): the masked sums other than x y are
-        # running sums over the overlap of the two blocks, so one correlation suffices
-        prod = np.fft.rfft(a0, size) * np.conj(np.fft.rfft(b0, size))
-        sxy = np.fft.irfft(prod, size)[: h + 1]
-        shift = np.arange(h + 1)
-        first = np.maximum(ib[0], ia[0] - shift)  # overlap: first <= i < last
-        last = np.minimum(ib[-1] + 1, ia[-1] + 1 - shift)
-        none = last <= first
-        first[none] = last[none] = 0
-        cnt = (last - first).astype(np.float64)
-
-        def window(v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-            # sums of v and v^2 over [lo, hi), from running sums
-            run = np.zeros((2, v.shape[0] + 1))
-            np.cumsum(v, out=run[0, 1:])
-            np.cumsum(v * v, out=run[1, 1:])
-            return run[:, hi] - run[:, lo]
-
-        sx, sxx = window(a0, first + shift, last + shift)
-        sy, syy = window(b0, first, last)
-    else:
-        fa = np.fft.rfft(np.stack([a0, a0 * a0, ma.astype(np.float64)]), size)
-        fb = np.conj(np.fft.rfft(np.stack([b0, b0 * b0, mb.astype(np.float64)]), size))
-        # all six correlations in one inverse transform: x y, x 1, 1 y, x^2 1, 1 y^2, 1 1
-        prod = np.empty((6, fa.shape[1]), dtype=fa.dtype)
-        for row, (i, j) in enumerate(((0, 0), (0, 2), (2, 0), (1, 2), (2, 1), (2, 2))):
-            np.multiply(fa[i], fb[j], out=prod[row])
-        sxy, sx, sy, sxx, syy, cnt = np.fft.irfft(prod, size)[:, : h + 1]
-        cnt = np.rint(cnt)
-    lags = np.arange(int(lag_min), int(lag_max) + 1, dtype=np.int64)
-    valid = (lags > -m) & (lags < n)
-    num = cnt * sxy - sx * sy
-    vx = cnt * sxx - sx**2
-    vy = cnt * syy - sy**2
-    good = valid & (cnt >= min_overlap) & (vx > 0) & (vy > 0)
-    r = np.full(lags.shape[0], np.nan)
-    r[good] = num[good] / np.sqrt(vx[good] * vy[good])
-    return lags, np.clip(r, -1.0, 1.0)
-
-
-# ---------------------------------------------------------------------------------------------
 # wheel-angle
 # ---------------------------------------------------------------------------------------------
 
@@ -775,29 +686,10 @@ def _chair_rotation(
     if not good.all():
         rot, trans, idx = rot[good], trans[good], idx[good]
     tf = t[idx]
-    rows = rot.reshape(-1, 9)
-    if tf.size < 2:
-        rc = np.ascontiguousarray(interp_linear(t, tf, rows).T)
-        return rc, (rot, trans), idx
-    # interp_linear(t, tf, rows), transposed, with the same arithmetic (the rotations are
-    # finite, so at the fitted frames y0 + 0 * (y1 - y0) is y0 itself: no node fix-up)
-    comp = np.ascontiguousarray(rows.T)  # (9, F)
-    inside = (t >= tf[0]) & (t <= tf[-1])
-    every = bool(inside.all())
-    q = t if every else t[inside]
-    j, x0, x1 = locate(tf, q)
-    dt = x1 - x0
-    w = (q - x0) / dt
-    y0, y1 = np.take(comp, j, axis=1), np.take(comp, j + 1, axis=1)
-    val = y0 + w * (y1 - y0)
-    node = np.flatnonzero(w == 1.0)
-    val[:, node] = y1[:, node]
-    val[:, dt > 0.25] = np.nan  # no interpolation across long gaps of the fit
-    if every:
-        rc = val
-    else:
-        rc = np.full((9, n), np.nan)
-        rc[:, inside] = val
+    rc = np.ascontiguousarray(interp_linear(t, tf, rot.reshape(-1, 9)).T)
+    if tf.size >= 2:  # no interpolation across long gaps of the fit
+        j, t0, t1 = _interval(tf, t)
+        rc[:, (t1 - t0) > 0.25] = np.nan
     return rc, (rot, trans), idx
 
 
@@ -835,7 +727,7 @@ def _chair(
             for i, (n, _) in enumerate(todo):
                 if ok[:, i].any():
                     seen = loc[ok[:, i], i]
-                    local[n] = np.array([median_inplace(seen[:, c].copy()) for c in range(3)])
+                    local[n] = np.median(seen, axis=0)
         axis = None
         if len(local) == 2:
             axis = _unit(local["wheel_centre_right"] - local["wheel_centre_left"])
@@ -1089,7 +981,7 @@ def _by_wheel_angle(
     xw = xw - moving_mean(xw, win)
     lo = int(math.floor((c0 - params.max_offset_s) / step))
     hi = int(math.ceil((c0 + params.max_offset_s) / step))
-    lags, r = _xcorr(xm, xw, lo, hi, min_overlap=max(16, int(params.min_moving_s / step)))
+    lags, r = masked_xcorr(xm, xw, lo, hi, min_overlap=max(16, int(params.min_moving_s / step)))
     if not np.isfinite(r).any():
         raise _Impossible("the streams do not overlap within the offset search range")
     k = int(np.nanargmax(np.abs(r)))
@@ -1181,8 +1073,8 @@ def _refine(
         # below 1 ns moves the residual by ~1e-8 rad at most, against a ~1e-3 rad spread)
         res = res + np.einsum("i,in->n", delta, jac)
         if rejection == 0:
-            med = median_inplace(res.copy())
-            scale = 1.4826 * median_inplace(np.abs(res - med))
+            med = np.median(res)
+            scale = 1.4826 * np.median(np.abs(res - med))
             bad = np.abs(res - med) > params.outlier_mad * max(scale, 1e-9)
             if not bad.any():
                 break
@@ -1197,6 +1089,13 @@ def _refine(
         except np.linalg.LinAlgError:
             sd_d = math.inf
     return c, d, sd_d, rejected
+
+
+def _interval(xs: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The sample interval holding each query of ``q`` in the increasing ``xs`` (S >= 2):
+    ``j = clip(searchsorted(xs, q, "right") - 1, 0, S - 2)``, ``xs[j]`` and ``xs[j + 1]``."""
+    j = np.clip(np.searchsorted(xs, q, side="right") - 1, 0, xs.shape[0] - 2)
+    return j, xs[j], xs[j + 1]
 
 
 def _gram(rows: np.ndarray) -> np.ndarray:
@@ -1321,13 +1220,13 @@ class _AngleModel:
         sel, idx = self._sel, self._idx
         tq = tau[sel]
         if self._at is None:
-            j, tw_j, tw_j1 = locate(tw, tq)
+            j, tw_j, tw_j1 = _interval(tw, tq)
             self._at = (j, tw_j, tw_j1, self.slope[j], self.aw[j])
         else:  # same frames: move the few that left their interval
             j, tw_j, tw_j1, sj, aj = self._at
             moved = np.flatnonzero((tw_j > tq) | ((tw_j1 <= tq) & (j < tw.shape[0] - 2)))
             if moved.size:
-                jm, tw_j[moved], tw_j1[moved] = locate(tw, tq[moved])
+                jm, tw_j[moved], tw_j1[moved] = _interval(tw, tq[moved])
                 j[moved], sj[moved], aj[moved] = jm, self.slope[jm], self.aw[jm]
         j, tw_j, _, slope, aw_j = self._at
         res = self.y[sel] - (aw_j + slope * (tq - tw_j))
