@@ -230,6 +230,8 @@ def phase_stats(angles: pa.Table | pd.DataFrame, cycles: pa.Table | pd.DataFrame
     tab = _table(angles, _LABELLED_COLUMNS, "angles")
     cyc = _table(cycles, ["cycle", "phase", "duration_s", "included"], "cycles")
     keys = ["cycle", "phase", "method"]
+    if cyc.num_rows == 0:  # no phase (e.g. no SmartWheel): nothing to reduce
+        return _PHASE_STATS_SCHEMA.empty_table()
     frames = pa.table({**{k: tab[k] for k in keys},
                        **{a: _missing_as_null(tab[f"{a}_deg"]) for a in ANGLES}})
     per_phase = frames.group_by(keys, use_threads=False).aggregate(
@@ -308,6 +310,8 @@ def profiles(
     if included_only:
         cyc = cyc.filter(pc.fill_null(cyc["included"], False))
     phases = _report_order(cyc, ["cycle", "phase"])
+    if phases.size == 0:
+        return _PROFILE_SCHEMA.empty_table()
     start = cyc["start_s"].to_numpy(zero_copy_only=False)[phases].astype(np.float64)
     duration = cyc["end_s"].to_numpy(zero_copy_only=False)[phases] - start
     percent = np.linspace(0.0, 100.0, int(n_points))
