@@ -454,3 +454,81 @@ def test_mark_representative_dictionary_chunks_and_participants():
 
 
 ANGLES_ = ("plane_of_elevation", "elevation", "internal_rotation")
+
+
+# ---- the output tables, read as the README reads them ----------------------------------------
+
+#: The README's Table 2 cell, one query over phase_stats.
+TABLE2_CELL = """
+WITH per_participant AS (
+  SELECT participant, avg(range_deg) AS value_deg FROM phase_stats
+  WHERE phase = 'push' AND method = 'tt' AND angle = 'internal_rotation'
+    AND included GROUP BY participant)
+SELECT avg(value_deg) AS mean_deg, stddev_samp(value_deg) AS sd_deg,
+       count(value_deg) AS n_participants FROM per_participant
+"""
+
+#: Every Table 2 cell the same way (the statistics unpivoted).
+TABLE2 = """
+WITH cycles AS (
+  UNPIVOT (SELECT participant, phase, method, angle, min_deg AS "min", mean_deg AS "mean",
+                  max_deg AS "max", range_deg AS "range" FROM phase_stats WHERE included)
+  ON "min", "mean", "max", "range" INTO NAME statistic VALUE value_deg),
+per_participant AS (
+  SELECT participant, phase, angle, method, statistic, avg(value_deg) AS value_deg
+  FROM cycles GROUP BY participant, phase, angle, method, statistic)
+SELECT phase, angle, method, statistic, avg(value_deg) AS mean_deg,
+       stddev_samp(value_deg) AS sd_deg, count(value_deg) AS n_participants
+FROM per_participant GROUP BY phase, angle, method, statistic
+"""
+
+
+@pytest.fixture(scope="module")
+def fixture_out(tmp_path_factory, fixtures_dir):
+    import pipeline
+
+    out = tmp_path_factory.mktemp("stats") / "out"
+    assert pipeline.run([str(fixtures_dir)], str(out)).exit_code == 0
+    return out
+
+
+def test_table2_is_the_readme_query_over_phase_stats(fixture_out):
+    """cohort_stats (pyarrow group-bys) equals DuckDB's SQL over the written phase_stats."""
+    from pipeline.query import query
+
+    cohort = pd.read_parquet(fixture_out / "cohort_stats").set_index(
+        ["phase", "angle", "method", "statistic"])
+    cell = query(fixture_out, TABLE2_CELL).to_pylist()[0]
+    want = cohort.loc[("push", "internal_rotation", "tt", "range")]
+    assert cell["mean_deg"] == pytest.approx(want.mean_deg, rel=1e-12)
+    assert cell["sd_deg"] == pytest.approx(want.sd_deg, rel=1e-12)
+    assert cell["n_participants"] == want.n_participants == 2
+    every = query(fixture_out, TABLE2).to_pandas().set_index(cohort.index.names).loc[cohort.index]
+    assert len(cohort) == 2 * 3 * 2 * 4
+    np.testing.assert_allclose(every["mean_deg"], cohort["mean_deg"], rtol=1e-12)
+    np.testing.assert_allclose(every["sd_deg"], cohort["sd_deg"], rtol=1e-12)
+    assert (every["n_participants"] == cohort["n_participants"]).all()
+
+
+def test_profiles_table_reads_directly_in_pandas_duckdb_and_polars(fixture_out):
+    from pipeline.query import query
+
+    prof = pd.read_parquet(fixture_out / "profiles")
+    assert set(prof.columns) >= {"participant", "cycle", "phase", "method", "angle", "values_deg",
+                                 "representative"}
+    assert prof["values_deg"].map(len).eq(101).all()
+    first = prof.iloc[0]
+    points = query(fixture_out, f"""
+        SELECT unnest(values_deg) AS value_deg,
+               (generate_subscripts(values_deg, 1) - 1) * 100.0 / (len(values_deg) - 1) AS percent
+        FROM profiles WHERE participant = '{first.participant}' AND session = '{first.session}'
+          AND trial = '{first.trial}' AND cycle = {first.cycle} AND phase = '{first.phase}'
+          AND method = '{first.method}' AND angle = '{first.angle}'""").to_pandas()
+    np.testing.assert_array_equal(points["percent"], np.arange(101.0))
+    np.testing.assert_array_equal(points["value_deg"].to_numpy(float), np.asarray(first.values_deg, float))
+    # one representative cycle per participant: its 2 phases x 2 methods x 3 angles
+    rep = prof[prof.representative]
+    assert rep.groupby("participant").size().eq(12).all()
+    polars = pytest.importorskip("polars", reason="polars is not installed")
+    pl = polars.read_parquet(str(fixture_out / "profiles" / "*" / "*.parquet"))
+    assert pl.height == len(prof) and pl["values_deg"].list.len().min() == 101
