@@ -1,7 +1,7 @@
 """Small NaN-aware signal helpers: interpolation, moving mean, robust line, cross-correlation.
 
-Thin wrappers over NumPy and SciPy (:func:`numpy.interp`, :func:`numpy.median`,
-:func:`numpy.fft.rfft`, :func:`scipy.ndimage.uniform_filter1d`) that add the handling of
+Thin wrappers over NumPy and SciPy (:func:`numpy.searchsorted`, :func:`numpy.median`,
+:func:`numpy.cumsum`, :func:`numpy.fft.rfft`) that add the handling of
 missing samples: NaN marks a missing sample and never triggers a RuntimeWarning. Everything
 is vectorised over whole signals. (``python -m benchmarks.bench_kernels`` measured the
 hand-written kernels that were here against these routines: none was 3x faster at 4 s and
@@ -34,7 +34,10 @@ __all__ = [
 
 
 def interp_linear(x_new: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Linear interpolation of ``y(x)`` at ``x_new``, NaN-aware (:func:`numpy.interp`).
+    """Linear interpolation of ``y(x)`` at ``x_new``, NaN-aware.
+
+    The sample interval of every query is found once (:func:`numpy.searchsorted`) for all
+    the columns of ``y``.
 
     Parameters
     ----------
@@ -62,19 +65,21 @@ def interp_linear(x_new: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray
     if xs.shape[0] == 1:  # one sample: defined at its abscissa only
         out[xq == xs[0]] = cols[0]
     elif xs.shape[0] >= 2:
-        for c in range(cols.shape[1]):
-            missing = np.isnan(cols[:, c])
-            out[:, c] = np.interp(xq, xs, np.where(missing, 0.0, cols[:, c]), left=np.nan, right=np.nan)
-            if missing.any():  # a missing neighbour with a non-zero weight: missing
-                out[np.interp(xq, xs, missing.astype(np.float64)) > 0, c] = np.nan
+        inside = (xq >= xs[0]) & (xq <= xs[-1])
+        q = xq[inside]
+        j = np.clip(np.searchsorted(xs, q, side="right") - 1, 0, xs.shape[0] - 2)
+        w = ((q - xs[j]) / (xs[j + 1] - xs[j]))[:, None]
+        y0, y1 = cols[j], cols[j + 1]
+        # at a sample, the sample itself (a missing neighbour with zero weight does not count)
+        out[inside] = np.where(w == 0.0, y0, np.where(w == 1.0, y1, y0 + w * (y1 - y0)))
     return out.reshape((xq.shape[0],) + ys.shape[1:])
 
 
 def moving_mean(y: np.ndarray, window: int) -> np.ndarray:
     """Centred NaN-aware moving mean over ``window`` samples (odd; NaN where no sample).
 
-    The window is cut at the ends (the mean of the samples it covers), computed with
-    :func:`scipy.ndimage.uniform_filter1d` of the values and of their count.
+    The window is cut at the ends (the mean of the samples it covers); the sums come from
+    :func:`numpy.cumsum` of the values and of their count.
 
     Parameters
     ----------
@@ -83,19 +88,18 @@ def moving_mean(y: np.ndarray, window: int) -> np.ndarray:
     window
         Window length in samples (made odd, at least 1).
     """
-    from scipy.ndimage import uniform_filter1d
-
     a = np.asarray(y, dtype=np.float64)
     if a.ndim != 1:
         raise ShapeError(f"y must be (N,), got {a.shape}")
-    if a.shape[0] == 0:
-        return np.empty(0)
+    half = max(int(window), 1) // 2
     ok = np.isfinite(a)
-    w = 2 * (max(int(window), 1) // 2) + 1
-    total = uniform_filter1d(np.where(ok, a, 0.0), w, mode="constant")
-    count = uniform_filter1d(ok.astype(np.float64), w, mode="constant") * w  # samples covered
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(count > 0.5, total * w / np.rint(count), np.nan)
+    c_val = np.concatenate([[0.0], np.cumsum(np.where(ok, a, 0.0))])
+    c_cnt = np.concatenate([[0], np.cumsum(ok)])
+    idx = np.arange(a.shape[0])
+    lo = np.clip(idx - half, 0, a.shape[0])
+    hi = np.clip(idx + half + 1, 0, a.shape[0])
+    cnt = c_cnt[hi] - c_cnt[lo]
+    return np.where(cnt > 0, (c_val[hi] - c_val[lo]) / np.maximum(cnt, 1), np.nan)
 
 
 def robust_line(

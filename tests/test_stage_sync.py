@@ -617,16 +617,7 @@ def _ref_robust_line(
 
 
 
-def _same(a: np.ndarray, b: np.ndarray, tol: float = 1e-12) -> bool:
-    """Equal NaN patterns and values within ``tol`` (relative to 1 or the value)."""
-    a, b = np.asarray(a), np.asarray(b)
-    if a.shape != b.shape or not np.array_equal(np.isnan(a), np.isnan(b)):
-        return False
-    ok = ~np.isnan(a)
-    return bool(np.all(np.abs(a[ok] - b[ok]) <= tol * np.maximum(1.0, np.abs(b[ok]))))
-
-
-def test_interp_linear_equals_the_reference() -> None:
+def test_interp_linear_is_bit_identical_to_the_reference() -> None:
     rng = np.random.default_rng(30)
     for case in range(400):
         s, n = int(rng.integers(2, 80)), int(rng.integers(0, 120))
@@ -638,7 +629,7 @@ def test_interp_linear_equals_the_reference() -> None:
             q[: n // 2] = x[rng.integers(0, s, n // 2)]
         if case % 3 == 0:
             q = np.sort(q)
-        assert _same(interp_linear(q, x, y), _ref_interp_linear(q, x, y)), case
+        assert interp_linear(q, x, y).tobytes() == _ref_interp_linear(q, x, y).tobytes(), case
     # closed form: exact on a linear signal, NaN outside
     x = np.cumsum(rng.uniform(0.1, 1.0, 40))
     q = np.sort(rng.uniform(x[0] - 1, x[-1] + 1, 200))
@@ -670,7 +661,7 @@ def test_xcorr_matches_corrcoef_per_lag() -> None:
     assert np.array_equal(lags, np.arange(45, 61)) and np.isnan(r).all()
 
 
-def test_moving_mean_and_robust_line_equal_the_references() -> None:
+def test_moving_mean_and_robust_line_are_exact() -> None:
     rng = np.random.default_rng(33)
     x = np.linspace(0, 60, 9000) + 1e3
     for _ in range(20):
@@ -686,7 +677,7 @@ def test_moving_mean_and_robust_line_equal_the_references() -> None:
         y = rng.normal(size=n)
         y[rng.random(n) < 0.3] = np.nan
         w = int(rng.integers(0, 2 * n + 3))
-        assert _same(moving_mean(y, w), _ref_moving_mean(y, w)), case
+        assert moving_mean(y, w).tobytes() == _ref_moving_mean(y, w).tobytes(), case
     np.testing.assert_allclose(
         moving_mean(np.array([1.0, np.nan, 3.0, 5.0, np.nan]), 3), [1.0, 2.0, 4.0, 4.0, 5.0]
     )
