@@ -1,4 +1,4 @@
-"""Benchmark of the sync stage on a simulated 60 s trial (run: .venv/bin/python benchmarks/bench_sync.py).
+"""Benchmark of the sync stage on simulated 4 s and 60 s trials (run: python -m benchmarks.bench_sync).
 
 Prints the median time of ``sync.run`` (wheel-angle and recorder methods) beside the time of
 one reference operation measured in the same run: a rigid fit (``fit_rigid``) of the
@@ -28,7 +28,12 @@ def _median_s(fn: Callable[[], object], repeat: int = 15) -> float:
 
 
 def main() -> None:
-    sim = simulate_trial("P01", 1, "right", seed=1, duration_s=60.0)
+    for duration in (4.0, 60.0):
+        _one(duration)
+
+
+def _one(duration: float) -> None:
+    sim = simulate_trial("P01", 1, "right", seed=1, duration_s=duration)
     trial = sim.trial
     mapping = MarkerMapping.from_dict(trial.info.mapping)
     chair = next(c for c in mapping.clusters if "wheel_centre_right" in c.landmarks)
