@@ -117,11 +117,10 @@ def _table(table: pa.Table | pd.DataFrame, needed: Sequence[str], what: str) -> 
     return table
 
 
-def _missing_as_null(col: pa.ChunkedArray) -> pa.ChunkedArray:
-    """A float column with NaN turned into null (a missing value, skipped by the aggregates)."""
-    if not pa.types.is_floating(col.type):
-        col = col.cast(pa.float64())
-    return pc.if_else(pc.is_nan(col), pa.scalar(None, col.type), col)
+def _missing_as_null(col: pa.ChunkedArray) -> pa.Array:
+    """A float column as float64 with NaN turned into null (a missing value, which the
+    aggregates skip)."""
+    return pa.array(col.to_numpy(zero_copy_only=False), pa.float64(), from_pandas=True)
 
 
 def _as(col: pa.ChunkedArray | pa.Array, type_: pa.DataType) -> pa.ChunkedArray | pa.Array:
@@ -136,23 +135,30 @@ def _sort_key(key: str, value: Any) -> tuple:
     return (levels.index(value), "") if value in levels else (len(levels), value)
 
 
-def _report_order(table: pa.Table, keys: Sequence[str]) -> np.ndarray:
+def _report_order(table: pa.Table, keys: Sequence[str]) -> tuple[np.ndarray, dict[str, list]]:
     """Row numbers of a small (aggregated) table sorted by ``keys`` (:func:`_sort_key`),
-    without the rows that miss a key."""
+    without the rows that miss a key; and the ``keys`` columns as lists (of all rows)."""
     cols = table.select(list(keys)).to_pydict()
     rows = [i for i in range(table.num_rows) if all(cols[k][i] is not None for k in keys)]
     rows.sort(key=lambda i: tuple(_sort_key(k, cols[k][i]) for k in keys))
-    return np.array(rows, dtype=np.int64)
+    return np.array(rows, dtype=np.int64), cols
 
 
-def _long(table: pa.Table, rows: np.ndarray, keys: Sequence[str], name: str,
+def _in_report_order(rows: list[dict[str, Any]], keys: Sequence[str]) -> list[dict[str, Any]]:
+    """``rows`` (dictionaries, no missing key) sorted by ``keys`` (:func:`_sort_key`)."""
+    return sorted(rows, key=lambda r: tuple(_sort_key(k, r[k]) for k in keys))
+
+
+def _long(table: pa.Table, rows: np.ndarray, labels: dict[str, list], name: str,
           values: dict[str, dict[str, str]]) -> dict[str, pa.Array]:
     """Wide to long: for each of the ``rows`` of ``table``, one row per entry of ``values``
     (in that order), named in column ``name``; ``values[entry]`` maps each output column to
-    the column of ``table`` holding it for that entry."""
+    the column of ``table`` holding it for that entry. ``labels``: columns of ``table`` (as
+    lists) repeated on the entries' rows."""
     per = len(values)
-    take = pa.array(np.repeat(rows, per))
-    out: dict[str, pa.Array] = {k: table[k].take(take) for k in keys}
+    order = rows.tolist()
+    out: dict[str, pa.Array] = {k: pa.array([v[i] for i in order for _ in range(per)])
+                                for k, v in labels.items()}
     out[name] = pa.array(list(values) * rows.size, pa.string())
     for column in next(iter(values.values())):
         stacked = np.column_stack([table[v[column]].to_numpy(zero_copy_only=False)[rows]
@@ -240,12 +246,11 @@ def phase_stats(angles: pa.Table | pd.DataFrame, cycles: pa.Table | pd.DataFrame
     phase_rows: dict[tuple[Any, Any], int] = {}
     for i, key in enumerate(zip(*cyc.select(["cycle", "phase"]).to_pydict().values(), strict=True)):
         phase_rows.setdefault(key, i)
-    groups = _report_order(per_phase, keys)
-    labels = per_phase.select(["cycle", "phase"]).to_pydict()
+    groups, labels = _report_order(per_phase, keys)
     row = np.array([phase_rows.get((labels["cycle"][g], labels["phase"][g]), -1) for g in groups],
                    dtype=np.int64)
     groups, row = groups[row >= 0], row[row >= 0]
-    out = _long(per_phase, groups, keys, "angle", {
+    out = _long(per_phase, groups, labels, "angle", {
         a: {"min_deg": f"{a}_min", "mean_deg": f"{a}_mean", "max_deg": f"{a}_max",
             "n_frames": f"{a}_count"} for a in ANGLES})
     out["range_deg"] = pc.subtract(out["max_deg"], out["min_deg"])
@@ -307,22 +312,25 @@ def profiles(
     """
     tab = _table(angles, ["time_s", "method", *(f"{a}_deg" for a in ANGLES)], "angles")
     cyc = _table(cycles, ["cycle", "phase", "start_s", "end_s", "included"], "cycles")
-    if included_only:
-        cyc = cyc.filter(pc.fill_null(cyc["included"], False))
-    phases = _report_order(cyc, ["cycle", "phase"])
-    if phases.size == 0:
+    rows = cyc.select(["cycle", "phase", "start_s", "end_s", "included"]).to_pylist()
+    phases = _in_report_order([r for r in rows if r["cycle"] is not None and r["phase"] is not None
+                               and (r["included"] or not included_only)], ["cycle", "phase"])
+    if not phases:
         return _PROFILE_SCHEMA.empty_table()
-    start = cyc["start_s"].to_numpy(zero_copy_only=False)[phases].astype(np.float64)
-    duration = cyc["end_s"].to_numpy(zero_copy_only=False)[phases] - start
+    start = np.array([r["start_s"] for r in phases], dtype=np.float64)
+    duration = np.array([r["end_s"] for r in phases], dtype=np.float64) - start
     percent = np.linspace(0.0, 100.0, int(n_points))
     at = start[:, None] + duration[:, None] * percent[None, :] / 100.0  # (phases, points)
-    method = tab["method"]
-    methods = sorted(pc.unique(pc.drop_null(method)).to_pylist(), key=lambda m: _sort_key("method", m))
+    method = pc.dictionary_encode(tab["method"].combine_chunks())
+    code = method.indices.to_numpy(zero_copy_only=False)  # (null: a masked value, never used)
+    valid = method.indices.is_valid().to_numpy(zero_copy_only=False)
+    names = method.dictionary.to_pylist()
+    methods = sorted(names, key=lambda m: _sort_key("method", m))
     time_s = tab["time_s"].to_numpy(zero_copy_only=False).astype(np.float64)
     angle = [tab[f"{a}_deg"].to_numpy(zero_copy_only=False).astype(np.float64) for a in ANGLES]
     values = np.empty((start.size, len(methods), len(ANGLES), percent.size))
     for i, m in enumerate(methods):
-        rows = np.flatnonzero(pc.equal(method, m).to_numpy(zero_copy_only=False))
+        rows = np.flatnonzero((code == names.index(m)) & valid)
         rows = rows[np.argsort(time_s[rows], kind="stable")]  # frames in time order
         t = time_s[rows]
         unbridged: dict[bytes, np.ndarray] = {}  # by the frames that have a value
@@ -338,14 +346,15 @@ def profiles(
             values[:, i, k] = np.where(gap, np.nan, np.interp(at, t[ok], v[ok]))
     # one row per phase, method and angle, in that order
     n_methods, n_angles = len(methods), len(ANGLES)
-    n_rows = start.size * n_methods * n_angles
-    per_row = pa.array(np.repeat(phases, n_methods * n_angles))
+    n_rows = len(phases) * n_methods * n_angles
     flat = pa.array(values.reshape(-1), pa.float64(), from_pandas=True)  # NaN -> null
     offsets = pa.array(np.arange(n_rows + 1, dtype=np.int32) * np.int32(percent.size))
     return pa.table(
         {
-            "cycle": _as(cyc["cycle"].take(per_row), pa.int32()),
-            "phase": _as(cyc["phase"].take(per_row), pa.string()),
+            "cycle": pa.array([r["cycle"] for r in phases for _ in range(n_methods * n_angles)],
+                              pa.int32()),
+            "phase": pa.array([r["phase"] for r in phases for _ in range(n_methods * n_angles)],
+                              pa.string()),
             "method": pa.array([m for m in methods for _ in ANGLES] * start.size, pa.string()),
             "angle": pa.array(list(ANGLES) * (start.size * n_methods), pa.string()),
             "values_deg": pa.ListArray.from_arrays(offsets, flat),
@@ -425,7 +434,7 @@ def participant_stats(phase_stats_all: pa.Table | pd.DataFrame) -> pa.Table:
                        **{s: _missing_as_null(included[f"{s}_deg"]) for s in STATISTICS}})
     means = cycles.group_by(keys, use_threads=False).aggregate(
         [(s, f) for s in STATISTICS for f in ("mean", "count")])
-    out = _long(means, _report_order(means, keys), keys, "statistic",
+    out = _long(means, *_report_order(means, keys), "statistic",
                 {s: {"value_deg": f"{s}_mean", "n_cycles": f"{s}_count"} for s in STATISTICS})
     return pa.table({f.name: _as(out[f.name], f.type) for f in _PARTICIPANT_SCHEMA},
                     schema=_PARTICIPANT_SCHEMA)
@@ -470,7 +479,7 @@ def cohort_stats(participant_stats_table: pa.Table | pd.DataFrame) -> pa.Table:
         ("value_deg", "stddev", pc.VarianceOptions(ddof=1)),
         ("value_deg", "count"),
     ]).rename_columns([*keys, "mean_deg", "sd_deg", "n_participants"])
-    cells = cells.take(pa.array(_report_order(cells, keys)))
+    cells = cells.take(pa.array(_report_order(cells, keys)[0]))
     return pa.table({f.name: _as(cells[f.name], f.type) for f in _COHORT_SCHEMA}, schema=_COHORT_SCHEMA)
 
 
@@ -718,8 +727,19 @@ def trial_stats_table(
     params
         Profile settings.
     """
+    from pipeline.stages.phases import Phases
+
     params = params or StatsParams()
-    cycles = phases if isinstance(phases, pa.Table | pd.DataFrame) else phases.cycles_table()
+    if isinstance(phases, Phases):  # the columns used, without building the whole cycles table
+        cycles = pa.table({"cycle": pa.array(phases.cycle, pa.int32()),
+                           "phase": pa.array(list(phases.phase), pa.string()),
+                           "start_s": phases.start_s, "end_s": phases.end_s,
+                           "duration_s": phases.end_s - phases.start_s,
+                           "included": pa.array(phases.included)})
+    elif isinstance(phases, pa.Table | pd.DataFrame):
+        cycles = phases
+    else:
+        cycles = phases.cycles_table()
     parts = {
         "stat": phase_stats(labelled_angles, cycles),
         "profile": profiles(labelled_angles, cycles, params.n_points, params.max_gap_s,
@@ -728,7 +748,7 @@ def trial_stats_table(
     both = pa.concat_tables(  # the columns of one part are null in the other's rows
         [part.add_column(0, "kind", pa.repeat(kind, part.num_rows)) for kind, part in parts.items()],
         promote_options="default")
-    return both.select(_TRIAL_STATS_SCHEMA.names).cast(_TRIAL_STATS_SCHEMA)
+    return pa.Table.from_arrays(both.select(_TRIAL_STATS_SCHEMA.names).columns, schema=_TRIAL_STATS_SCHEMA)
 
 
 def _split(table: pa.Table, kind: str, schema: pa.Schema) -> pa.Table:
