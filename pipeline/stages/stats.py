@@ -21,8 +21,8 @@ Cohort level (the concatenated per-trial tables, with their id columns):
   :func:`most_repeatable`), flagged in the ``profiles`` table (Fig. 4).
 
 The relational steps are ``pyarrow`` group-bys; each function's docstring gives the same
-step as DuckDB SQL over the output tables. (DuckDB itself costs about 7 ms per query on a
-4 s trial against 0.5 ms here: ``python -m benchmarks.bench_stats``.)
+step as DuckDB SQL over the output tables. (Running that SQL in DuckDB costs 4-12x more per
+call, its fixed cost per query: ``python -m benchmarks.bench_stats``.)
 
 NaN handling: a missing angle (NaN or null) is skipped within a phase; ``n_frames`` counts
 the frames that have the angle. A phase whose angle is entirely missing gives null
@@ -722,8 +722,9 @@ def trial_stats_table(
     labelled_angles
         The trial's angles labelled by :func:`pipeline.stages.phases.label_angles`.
     phases
-        The trial's cycles table (:meth:`pipeline.stages.phases.Phases.cycles_table`), or
-        the :class:`~pipeline.stages.phases.Phases` itself (its ``cycles_table()`` is used).
+        The trial's cycles table (:meth:`pipeline.stages.phases.Phases.cycles_table`), the
+        :class:`~pipeline.stages.phases.Phases` itself (its rows are read directly), or any
+        object with a ``cycles_table()`` method.
     params
         Profile settings.
     """
