@@ -32,6 +32,7 @@ import warnings
 from pathlib import Path
 
 import pandas as pd
+import pyarrow as pa
 import pyarrow.feather as feather
 import pyarrow.parquet as pq
 import pytest
@@ -123,8 +124,11 @@ def tables_of(out: Path) -> dict[str, pd.DataFrame]:
             rel = p.relative_to(out)
             if any(part.startswith(".") for part in rel.parts):
                 continue
-            df = pq.read_table(p).to_pandas()
-            df = df.sort_values(list(df.columns), kind="stable").reset_index(drop=True)
+            table = pq.read_table(p)
+            df = table.to_pandas()
+            # rows sorted by every column but the lists (profiles' values_deg: not sortable)
+            keys = [f.name for f in table.schema if not pa.types.is_list(f.type)]
+            df = df.sort_values(keys, kind="stable").reset_index(drop=True)
             found[rel.as_posix()] = df
     return found
 
