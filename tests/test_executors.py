@@ -48,10 +48,12 @@ def _output_files(out: Path) -> dict[str, Path]:
 
 
 def _sorted_rows(table: pa.Table) -> pa.Table:
-    """Rows ordered by every column (NaN and nulls last), so row order cannot matter."""
+    """Rows ordered by every column but the lists (NaN and nulls last), so row order cannot
+    matter."""
     if table.num_rows == 0:
         return table
-    order = pc.sort_indices(table, sort_keys=[(c, "ascending") for c in table.column_names])
+    keys = [f.name for f in table.schema if not pa.types.is_list(f.type)]
+    order = pc.sort_indices(table, sort_keys=[(c, "ascending") for c in keys])
     return table.take(order)
 
 

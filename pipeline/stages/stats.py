@@ -517,16 +517,15 @@ def mark_representative(
         mine = of_participant[candidate[cycle[of_participant]]]
         if mine.size == 0:
             continue
+        # one row per candidate cycle: its (phase, method, angle) profiles side by side
         cycles, slot = np.unique(cycle[mine], return_inverse=True)
-        wide = np.full((cycles.size, n_columns, n_points), np.nan)
-        # the first row with given labels wins: written last (NaN never overwrites)
-        sel = mine[::-1]
-        v = values[rows[sel]]
-        finite = np.isfinite(v)
-        wide[slot[::-1][:, None].repeat(n_points, 1)[finite],
-             column[sel][:, None].repeat(n_points, 1)[finite],
-             np.broadcast_to(np.arange(n_points), v.shape)[finite]] = v[finite]
-        best = cycles[most_repeatable(wide.reshape(cycles.size, -1))]
+        cells = np.full((cycles.size * n_columns, n_points), np.nan)
+        order = mine[::-1]  # of rows repeating the same labels, the first is written last
+        profile = values[rows[order]]
+        cell = slot[::-1] * n_columns + column[order]
+        r, c = np.nonzero(np.isfinite(profile))  # a missing value never overwrites
+        cells[cell[r], c] = profile[r, c]
+        best = cycles[most_repeatable(cells.reshape(cycles.size, -1))]
         flag[rows[mine[cycle[mine] == best]]] = True
     if isinstance(profiles_all, pd.DataFrame):
         return pa.Table.from_pandas(profiles_all.assign(representative=flag), preserve_index=False)
@@ -534,6 +533,8 @@ def mark_representative(
     if "representative" in tab.schema.names:
         return tab.set_column(tab.schema.get_field_index("representative"), field_, pa.array(flag))
     return tab.append_column(field_, pa.array(flag))
+
+
 def most_repeatable(profiles_matrix: np.ndarray) -> int:
     """Index of the most repeatable of K cycles (rows of a (K, D) matrix).
 
