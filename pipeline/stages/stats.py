@@ -505,15 +505,31 @@ def mark_representative(
     n_points = int(lengths[0]) if n else 0
     values = (pc.list_flatten(tab["values_deg"]).to_numpy(zero_copy_only=False)
               .astype(np.float64).reshape(n, n_points))
-    labels = pa.table(_labels(tab, ["participant", *keys, "phase", "method", "angle"])).to_pandas()
-    labels = labels.dropna()  # rows with a missing label are never picked
-    cycle = labels.groupby(["participant", *keys], sort=True).ngroup().to_numpy()
-    column = labels.groupby(["phase", "method", "angle"], sort=True).ngroup().to_numpy()
-    n_columns = int(column.max()) + 1 if column.size else 0
-    candidate = (labels.groupby(cycle)["phase"].nunique() >= 2).to_numpy()
+    # integer codes of the labels, in sorted order (-1: missing; such rows are never picked)
+    code = {k: pd.factorize(np.asarray(c.to_numpy(zero_copy_only=False)), sort=True)[0]
+            for k, c in _labels(tab, ["participant", *keys, "phase", "method", "angle"]).items()}
     flag = np.zeros(n, dtype=bool)
-    rows = labels.index.to_numpy()
-    for _, of_participant in labels.groupby("participant", sort=True).indices.items():
+    rows = np.flatnonzero(np.all([c >= 0 for c in code.values()], axis=0)) if n else np.zeros(0, int)
+    if rows.size == 0:
+        return _with_flag(profiles_all, tab, flag)
+
+    def group(names: list[str]) -> np.ndarray:
+        """Rank of each row's ``names`` labels among the distinct ones, in sorted order."""
+        ranks = np.unique(np.column_stack([code[k][rows] for k in names]), axis=0, return_inverse=True)[1]
+        return ranks.reshape(-1)
+
+    cycle = group(["participant", *keys])
+    column = group(["phase", "method", "angle"])
+    n_columns = int(column.max()) + 1
+    phase = code["phase"][rows]
+    n_phases = int(phase.max()) + 1
+    # candidates: the cycles with profiles of two phases or more
+    candidate = np.bincount(np.unique(cycle * n_phases + phase) // n_phases) >= 2
+    participant = code["participant"][rows]
+    by_participant = np.argsort(participant, kind="stable")
+    bounds = np.flatnonzero(np.diff(participant[by_participant], prepend=-1, append=-2))
+    for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True):
+        of_participant = by_participant[a:b]
         mine = of_participant[candidate[cycle[of_participant]]]
         if mine.size == 0:
             continue
@@ -527,6 +543,11 @@ def mark_representative(
         cells[cell[r], c] = profile[r, c]
         best = cycles[most_repeatable(cells.reshape(cycles.size, -1))]
         flag[rows[mine[cycle[mine] == best]]] = True
+    return _with_flag(profiles_all, tab, flag)
+
+
+def _with_flag(profiles_all: pa.Table | pd.DataFrame, tab: pa.Table, flag: np.ndarray) -> pa.Table:
+    """The profiles with their ``representative`` column set to ``flag`` (added if absent)."""
     if isinstance(profiles_all, pd.DataFrame):
         return pa.Table.from_pandas(profiles_all.assign(representative=flag), preserve_index=False)
     field_ = pa.field("representative", pa.bool_(), False)
