@@ -139,9 +139,14 @@ def _report_order(table: pa.Table, keys: Sequence[str]) -> tuple[np.ndarray, dic
     """Row numbers of a small (aggregated) table sorted by ``keys`` (:func:`_sort_key`),
     without the rows that miss a key; and the ``keys`` columns as lists (of all rows)."""
     cols = table.select(list(keys)).to_pydict()
-    rows = [i for i in range(table.num_rows) if all(cols[k][i] is not None for k in keys)]
-    rows.sort(key=lambda i: tuple(_sort_key(k, cols[k][i]) for k in keys))
-    return np.array(rows, dtype=np.int64), cols
+    ranks = []  # per key, the rank of each row's value among the key's distinct values
+    for k in keys:
+        distinct = sorted({v for v in cols[k] if v is not None}, key=lambda v, k=k: _sort_key(k, v))
+        rank = {v: i for i, v in enumerate(distinct)}
+        ranks.append(np.array([rank.get(v, -1) for v in cols[k]], dtype=np.int64))
+    order = np.lexsort(ranks[::-1]) if ranks else np.arange(table.num_rows)
+    labelled = np.all([r[order] >= 0 for r in ranks], axis=0) if ranks else np.ones(order.size, bool)
+    return order[labelled], cols
 
 
 def _in_report_order(rows: list[dict[str, Any]], keys: Sequence[str]) -> list[dict[str, Any]]:
