@@ -21,6 +21,13 @@ token), session ``"1"``, sprint 1, side from the mapping or ``"right"``, the int
 distance from ``[participant]`` or 0.38 m. Identifiers are validated (no path separators,
 ``..``, NUL or control characters): :class:`~pipeline.errors.UnsafeNameError`.
 
+C3D labels: every C3D marker is stored under a unique name. Points with an empty label are
+named ``point_NNN`` (their 1-based number) and repeated labels ``<label>_2``, ``_3``... (the
+rule is in :mod:`pipeline.io.c3d`); each such point is listed in the notes (the first
+:data:`MAX_RENAMED_NOTES`), in :attr:`IngestResult.renamed` and, with its original label, in
+the MCAP's ``/markers`` channel metadata ``original_labels``. A mapping names them by their
+new names; a mapping label that the C3D repeats names its first point (noted).
+
 Static calibration: for each mapping cluster, the frames of the static trial where all its
 markers and the landmarks it carries (by their own labels) are seen give, through
 :func:`pipeline.kinematics.rigid.reference_from_frames`, the markers' ``reference`` and the
@@ -54,7 +61,7 @@ from pipeline.errors import (
     MetadataError,
     TtpipeError,
 )
-from pipeline.io.c3d import read_c3d_recording
+from pipeline.io.c3d import C3dRecording, RenamedLabel, read_c3d_recording
 from pipeline.io.smartwheel import SmartWheelCalibration, detect_format, read_smartwheel
 from pipeline.io.tables import safe_component
 from pipeline.io.trial import (
@@ -83,6 +90,7 @@ __all__ = [
 MANIFEST_COLUMNS = (
     "c3d", "static", "smartwheel_left", "smartwheel_right", "mapping",
     "participant", "session", "trial", "sprint", "side",
+    "smartwheel_left_baseline", "smartwheel_right_baseline",
 )
 _MAPPING_KEYS = {"landmarks", "clusters", "wheels", "trunk"}
 _UNSAFE = re.compile(r"[\x00-\x1f\x7f/\\:]")
@@ -115,6 +123,9 @@ class IngestResult:
         For manifest rows that failed: the message; None on success.
     row
         Manifest line number (header = line 1), or None.
+    renamed
+        The dynamic C3D's points whose label was empty, missing or repeated, with the name
+        each was given (also in the MCAP: ``/markers`` channel metadata ``original_labels``).
     """
 
     path: Path | None
@@ -122,6 +133,7 @@ class IngestResult:
     notes: tuple[str, ...] = ()
     error: str | None = None
     row: int | None = None
+    renamed: tuple[RenamedLabel, ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -308,6 +320,8 @@ def ingest_trial(
     side: str | None = None,
     wheel_rate_hz: float = 240.0,
     strict: bool = False,
+    smartwheel_left_baseline: str | os.PathLike[str] | None = None,
+    smartwheel_right_baseline: str | os.PathLike[str] | None = None,
 ) -> IngestResult:
     """Convert one trial's files into an MCAP at ``out`` (written atomically).
 
@@ -330,6 +344,12 @@ def ingest_trial(
     strict
         Raise :class:`MappingError` if the mapping cannot provide what the trunk definition
         and the ISB humerus frame need (by default this is a note: it may be completed later).
+    smartwheel_left_baseline, smartwheel_right_baseline
+        Baseline recording of that SmartWheel (the wheel turned by hand, nobody touching the
+        rim; same format rules as the wheel's file): its offset model (six channels, fitted
+        by :func:`pipeline.stages.phases.fit_baseline`) is stored in the trial metadata key
+        ``smartwheel_baseline_<side>`` with the file's name and SHA-256, for ``[phases]
+        offset_removal = "baseline"``.
 
     Raises
     ------
@@ -339,13 +359,15 @@ def ingest_trial(
     UnsafeNameError
         An identifier cannot be a file-name component.
     InputError
-        Unreadable inputs (subclasses name the file, channel and problem).
+        Unreadable inputs (subclasses name the file, channel and problem): e.g. a truncated
+        or corrupt C3D (TruncatedFileError naming the frame or parameter, CorruptFileError),
+        one without points (DataQualityError). Nothing is written then.
     """
     c3d = Path(c3d)
     out = Path(out)
     notes: list[str] = []
     rec = read_c3d_recording(c3d)
-    notes.extend(f"{c3d.name}: {n}" for n in rec.notes)
+    notes.extend(_c3d_notes(c3d, rec))
     markers = rec.markers
     mfile: MappingFile | None
     if mapping is None:
@@ -367,8 +389,10 @@ def ingest_trial(
         if absent:
             raise MappingError(c3d, [f"label {lb!r}" for lb in absent],
                                f"mapping {Path(mfile.source).name}", channel="mapping labels")
+        notes.extend(_repeated_label_notes(c3d, rec, mapping_labels(mm)))
         if static is not None:
             srec = read_c3d_recording(static)
+            notes.extend(_c3d_notes(Path(static), srec))
             mm, cal_notes = calibrate_clusters(mm, srec.markers, Path(static).name)
             notes.extend(cal_notes)
             extra["source_static"] = Path(static).name
@@ -400,6 +424,11 @@ def ingest_trial(
         elif cal is not None:
             notes.append(f"smartwheel {s}: forces computed from the channels "
                          f"({cal.model} calibration)")
+    for s, f, fb in (("left", smartwheel_left, smartwheel_left_baseline),
+                     ("right", smartwheel_right, smartwheel_right_baseline)):
+        if fb is not None:
+            extra.update(_baseline_record(s, f, fb, (mfile.calibration or {}).get(s) if mfile else None,
+                                          wheel_rate_hz, notes))
     if defaulted:
         extra["defaulted"] = ",".join(defaulted)
         notes.insert(0, "defaulted: " + ", ".join(
@@ -423,7 +452,54 @@ def ingest_trial(
         from pipeline.io.mcap_write import write_trial
     out.parent.mkdir(parents=True, exist_ok=True)
     write_trial(out, Trial(info, markers, wheels, source=str(c3d), notes=tuple(notes)))
-    return IngestResult(out, info, tuple(notes))
+    return IngestResult(out, info, tuple(notes), renamed=rec.renamed)
+
+
+#: renamed labels listed one by one in the notes; past this, a count (all are in the MCAP)
+MAX_RENAMED_NOTES = 10
+
+
+def _c3d_notes(path: Path, rec: C3dRecording) -> list[str]:
+    """The reader's notes and one line per renamed label (the first MAX_RENAMED_NOTES)."""
+    out = [f"{path.name}: {n}" for n in rec.notes]
+    out.extend(f"{path.name}: {r.describe()}" for r in rec.renamed[:MAX_RENAMED_NOTES])
+    rest = len(rec.renamed) - MAX_RENAMED_NOTES
+    if rest > 0:
+        out.append(f"{path.name}: {rest} more point(s) renamed ({len(rec.renamed)} in all; "
+                   "`ttpipe inspect` on the MCAP lists them)")
+    return out
+
+
+def _repeated_label_notes(path: Path, rec: C3dRecording, named: list[str]) -> list[str]:
+    """A note for each mapping label that the C3D repeats: the mapping gets its first point."""
+    out = []
+    for label in named:
+        others = [r for r in rec.renamed if r.reason == "duplicate" and r.original == label]
+        if others:
+            first = others[0].same_as
+            renamed = ", ".join(f"point {r.point} is {r.label!r}" for r in others)
+            out.append(f"mapping label {label!r} is point {first} of {path.name}, which repeats "
+                       f"the label ({renamed}; name those in the mapping to use them)")
+    return out
+
+
+def _baseline_record(side: str, wheel_file: str | os.PathLike[str] | None,
+                     baseline: str | os.PathLike[str], cal: SmartWheelCalibration | None,
+                     rate_hz: float, notes: list[str]) -> dict[str, str]:
+    """The metadata entry of a SmartWheel's baseline recording (its fitted offset model)."""
+    from pipeline.cache import file_digest
+    from pipeline.stages.phases import BASELINE_KEY, fit_baseline
+
+    if wheel_file is None:
+        raise ConfigError(f"smartwheel_{side}_baseline",
+                          f"a baseline recording needs the {side} SmartWheel file (smartwheel_{side})")
+    path = Path(baseline)
+    fmt = detect_format(path)
+    model = fit_baseline(read_smartwheel(path, side, rate_hz=rate_hz, calibration=cal, fmt=fmt), str(path))
+    notes.append(f"smartwheel {side}: baseline {path.name}: offsets fitted on {model.n_samples} "
+                 f"samples (RMS residual Fx Fy Fz {', '.join(f'{x:.2f}' for x in model.rms_residual[:3])} N)")
+    return {BASELINE_KEY.format(side=side): model.to_json(source=f"{path.name} ({fmt})",
+                                                          sha256=file_digest(path))}
 
 
 def _row_value(row: Mapping[str, str | None], key: str) -> str | None:
@@ -488,6 +564,8 @@ def ingest_manifest(
                 mapping=mp, participant=_row_value(row, "participant"),
                 session=_row_value(row, "session"), trial=_row_value(row, "trial"),
                 sprint=_row_value(row, "sprint"), side=_row_value(row, "side"), strict=strict,
+                smartwheel_left_baseline=path_of(row, "smartwheel_left_baseline"),
+                smartwheel_right_baseline=path_of(row, "smartwheel_right_baseline"),
             )
             results.append(replace(res, row=line))
         except TtpipeError as exc:

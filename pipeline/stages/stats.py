@@ -759,7 +759,7 @@ def trial_stats_table(
 
     params = params or StatsParams()
     if isinstance(phases, Phases):  # the columns used, without building the whole cycles table
-        cycles = pa.table({"cycle": pa.array(phases.cycle, pa.int32()),
+        cycles = pa.table({"cycle": pa.array(phases.cycle, pa.int32(), mask=phases.cycle <= 0),
                            "phase": pa.array(list(phases.phase), pa.string()),
                            "start_s": phases.start_s, "end_s": phases.end_s,
                            "duration_s": phases.end_s - phases.start_s,
