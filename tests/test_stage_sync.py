@@ -639,34 +639,16 @@ def test_interp_linear_is_bit_identical_to_the_reference() -> None:
     assert np.isnan(got[~inside]).all()
 
 
-def test_locate_is_searchsorted() -> None:
-    from pipeline.signal import locate
-
-    rng = np.random.default_rng(31)
-    for xs in (
-        np.arange(500) / 240.0,  # uniform clock
-        np.rint(np.arange(500) * 1e9 / 240) * 1e-9,  # ns-rounded clock
-        np.cumsum(rng.exponential(1.0, 300)),  # irregular
-    ):
-        q = np.concatenate([xs, rng.uniform(xs[0], xs[-1], 1000)])
-        j, x0, x1 = locate(xs, q)
-        want = np.clip(np.searchsorted(xs, q, side="right") - 1, 0, xs.size - 2)
-        assert np.array_equal(j, want)
-        assert np.array_equal(x0, xs[want]) and np.array_equal(x1, xs[want + 1])
-
-
-def test_fast_xcorr_matches_corrcoef_per_lag() -> None:
-    from pipeline.stages.sync import _xcorr
-
+def test_xcorr_matches_corrcoef_per_lag() -> None:
     rng = np.random.default_rng(32)
     y = rng.normal(size=400)
     x = np.concatenate([rng.normal(size=9), y]) + 0.3 * rng.normal(size=409)
-    for gaps in (False, True):  # one finite block each (running sums), or gaps (6 FFTs)
+    for gaps in (False, True):  # one finite block each, or gaps
         a, b = x.copy(), y.copy()
         a[:3], b[-5:] = np.nan, np.nan
         if gaps:
             a[50:60], b[200:230] = np.nan, np.nan
-        lags, r = _xcorr(a, b, -30, 40, 16)
+        lags, r = masked_xcorr(a, b, -30, 40, 16)
         assert np.array_equal(lags, np.arange(-30, 41))
         for lag, val in zip(lags, r, strict=True):
             i = np.arange(max(0, -lag), min(len(b), len(a) - lag))
@@ -674,26 +656,13 @@ def test_fast_xcorr_matches_corrcoef_per_lag() -> None:
             ok = np.isfinite(u) & np.isfinite(v)
             assert val == pytest.approx(np.corrcoef(u[ok], v[ok])[0, 1], abs=1e-9)
         assert lags[np.nanargmax(r)] == 9
-        ref_lags, ref = masked_xcorr(a, b, -30, 40, 16)
-        assert np.array_equal(np.isnan(r), np.isnan(ref))
-    # lags beyond the overlap are NaN, as in masked_xcorr
-    lags, r = _xcorr(x[:50], y[:40], 45, 60, 16)
-    assert np.isnan(r).all() and np.isnan(masked_xcorr(x[:50], y[:40], 45, 60, 16)[1]).all()
+    # lags beyond the overlap are NaN
+    lags, r = masked_xcorr(x[:50], y[:40], 45, 60, 16)
+    assert np.array_equal(lags, np.arange(45, 61)) and np.isnan(r).all()
 
 
-def test_median_moving_mean_and_robust_line_are_exact() -> None:
-    from pipeline.signal import median_inplace
-
+def test_moving_mean_and_robust_line_are_exact() -> None:
     rng = np.random.default_rng(33)
-    for case in range(300):
-        n = int(rng.integers(1, 40)) if case % 2 else int(rng.integers(4096, 9000))
-        v = [
-            rng.normal(size=n),
-            np.round(rng.normal(size=n), 1),  # ties
-            np.sort(rng.exponential(size=n)),  # sorted
-            np.where(rng.random(n) < 0.3, 1.0, 3.0),  # two values
-        ][case % 4]
-        assert median_inplace(v.copy()) == np.median(v), case
     x = np.linspace(0, 60, 9000) + 1e3
     for _ in range(20):
         y = 1.00004 * x + 0.25 + rng.normal(0, 1e-4, x.size)

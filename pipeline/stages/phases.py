@@ -75,7 +75,6 @@ import hashlib
 import json
 import math
 import os
-import weakref
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal
@@ -101,7 +100,6 @@ __all__ = [
     "detect_pushes",
     "fit_baseline",
     "label_angles",
-    "labels_of",
     "phase_labels",
     "missing_from_angles",
     "read_baseline",
@@ -1303,78 +1301,43 @@ def run_from_angles(
     return run(sync, side, mt, missing_from_angles(angles, mt), params, baseline=baseline)
 
 
-def label_angles(angles: pa.Table, phases: Phases) -> pa.Table:
+def label_angles(angles: pa.Table, phases: Phases | pa.Table) -> pa.Table:
     """The angles table with ``phase`` (string, null outside), ``cycle`` (int32, null outside)
-    and ``included`` (bool) columns added (replaced if present), assigned from each row's
-    ``time_s`` with the same ``[start, end)`` rule as the frame labels."""
-    t = angles.column("time_s").to_numpy()
-    push_rows = np.array([p == PUSH for p in phases.phase], dtype=bool)
-    code, cyc, k = _assign(t, phases.start_s[push_rows], phases.end_s[push_rows])
-    included_rows = phases.included
-    lookup = np.zeros(2 * max(int(push_rows.sum()), 1) + 1, dtype=bool)
-    lookup[2 * (phases.cycle.astype(np.int64) - 1) + np.where(push_rows, 0, 1)] = included_rows
-    # the (cycle, phase) key 2 (cycle - 1) + (phase is recovery) of a row is its phase row k
-    inc = np.where(code > 0, lookup[np.clip(k, 0, lookup.shape[0] - 1)], False)
-    out = angles
-    for name in ("phase", "cycle", "included"):
-        if name in out.column_names:
-            out = out.drop_columns([name])
-    valid = code > 0
+    and ``included`` (bool, of the phase's row) columns added (replaced if present).
+
+    The rule of the frame labels, from the push rows of ``phases`` (or of its
+    ``cycles_table()``): a row whose ``time_s`` is in ``[start, end)`` of push n is push n,
+    in ``[end of push n, start of push n + 1)`` recovery n; before the first push and after
+    the last one, no phase. The other contacts (taps, braking, ...) label no frame.
+    """
+    if isinstance(phases, Phases):  # the columns used, without building the cycles table
+        phases = pa.table({"start_s": phases.start_s, "end_s": phases.end_s,
+                           "phase": pa.array(list(phases.phase), pa.string()),
+                           "cycle": pa.array(phases.cycle, pa.int32()), "included": phases.included})
+    rows = phases.select(["phase", "cycle", "start_s", "end_s", "included"]).to_pydict()
+    push = [i for i, p in enumerate(rows["phase"]) if p == PUSH]
+    bounds = np.array([rows[k][i] for i in push for k in ("start_s", "end_s")], dtype=np.float64)
+    if bounds.size > 1 and not bool(np.all(bounds[1:] >= bounds[:-1])):
+        raise ShapeError("label_angles: the pushes must be in time order and not overlap")
+    t = angles.column("time_s").to_numpy(zero_copy_only=False).astype(np.float64)
+    k = np.searchsorted(bounds, t, side="right") - 1  # the last push start or end at or before t
+    inside = (k >= 0) & (k < bounds.size - 1)  # NaN times sort last: outside
+    code = np.where(inside, k % 2 + 1, 0)  # 1 push, 2 recovery
+    cycle = k // 2 + 1
+    # a frame's inclusion is that of its (cycle, phase) row: (cycles, push/recovery) lookup
+    included = {(c, p): bool(i) for c, p, i in zip(rows["cycle"], rows["phase"], rows["included"],
+                                                   strict=True)}
+    lookup = np.array([[included.get((c, p), False) for p in (PUSH, RECOVERY)]
+                       for c in range(1, len(push) + 1)] or [[False, False]], dtype=bool)
+    inc = inside & lookup[np.clip(cycle - 1, 0, len(lookup) - 1), np.clip(code - 1, 0, 1)]
+    have = set(angles.schema.names)
+    out = angles.drop_columns([c for c in ("phase", "cycle", "included") if c in have])
     out = out.append_column("phase", phase_labels(code))
-    out = out.append_column("cycle", _masked_array(cyc, pa.int32(), valid))
-    out = out.append_column("included", _masked_array(inc, pa.bool_(), None))
-    key = id(out)
-    _LABELLED[key] = (weakref.ref(out, lambda _, key=key: _LABELLED.pop(key, None)), code, cyc)
-    return out
-
-
-#: For each table :func:`label_angles` returned, while it lives: (a weak reference to it, the
-#: phase code (0 none, 1 push, 2 recovery) and the cycle (-1 for none) of each row, i.e. what
-#: its ``phase`` and ``cycle`` columns hold). See :func:`labels_of`.
-_LABELLED: dict[int, tuple[weakref.ref, np.ndarray, np.ndarray]] = {}
-
-
-def labels_of(table: pa.Table) -> tuple[np.ndarray, np.ndarray] | None:
-    """``(code, cycle)`` of each row of a table returned by :func:`label_angles` (the
-    :func:`assign_phases` arrays its ``phase`` and ``cycle`` columns were written from), so
-    that they need not be parsed back; None for any other table."""
-    entry = _LABELLED.get(id(table))
-    if entry is None or entry[0]() is not table:
-        return None
-    return entry[1], entry[2]
+    out = out.append_column("cycle", pa.array(cycle, pa.int32(), mask=~inside))
+    return out.append_column("included", pa.array(inc, pa.bool_()))
 
 
 def phase_labels(code: np.ndarray) -> pa.Array:
-    """String array of the phase names of codes 0 (no phase: null), 1 (push), 2 (recovery),
-    as :func:`label_angles` writes them; built from the runs of equal codes (labels come in
-    long runs) rather than one Python string per row."""
+    """String array of the phase names of codes 0 (no phase: null), 1 (push), 2 (recovery)."""
     code = np.asarray(code, dtype=np.int8).ravel()
-    n = code.size
-    names = [b"", PUSH.encode(), RECOVERY.encode()]
-    starts = np.flatnonzero(np.concatenate(([True], code[1:] != code[:-1]))) if n else np.zeros(0, np.int64)
-    if starts.size > n // 8 + 16:  # short runs: let Arrow gather the strings
-        return pa.array([None, PUSH, RECOVERY], pa.string()).take(
-            pa.array(code.astype(np.int32), mask=code == 0))
-    lengths = np.diff(np.append(starts, n))
-    data = b"".join([names[c] * r for c, r in zip(code[starts].tolist(), lengths.tolist(), strict=True)])
-    offsets = np.zeros(n + 1, dtype=np.int32)
-    np.cumsum(np.array([len(x) for x in names], dtype=np.int32)[code], out=offsets[1:])
-    valid = code > 0
-    return _masked_array_from(pa.string(), n, [pa.py_buffer(offsets), pa.py_buffer(data)], valid)
-
-
-def _masked_array(values: np.ndarray, type_: pa.DataType, valid: np.ndarray | None) -> pa.Array:
-    """Arrow int32 or bool array of ``values``, null where ``valid`` is False (None: no null);
-    buffers packed with numpy."""
-    if pa.types.is_boolean(type_):
-        data = pa.py_buffer(np.packbits(np.ascontiguousarray(values, dtype=bool), bitorder="little"))
-    else:
-        data = pa.py_buffer(np.ascontiguousarray(values, dtype=type_.to_pandas_dtype()))
-    return _masked_array_from(type_, len(values), [data], valid)
-
-
-def _masked_array_from(type_: pa.DataType, n: int, buffers: list, valid: np.ndarray | None) -> pa.Array:
-    if valid is None or bool(valid.all()):
-        return pa.Array.from_buffers(type_, n, [None, *buffers], null_count=0)
-    bitmap = pa.py_buffer(np.packbits(valid, bitorder="little"))
-    return pa.Array.from_buffers(type_, n, [bitmap, *buffers], null_count=int(n - np.count_nonzero(valid)))
+    return pa.array([None, PUSH, RECOVERY], pa.string()).take(pa.array(code, mask=code == 0))
