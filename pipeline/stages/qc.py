@@ -1,0 +1,1671 @@
+"""Stage qc: plausibility checks that catch wrong inputs before they become wrong angles.
+
+The angles are exact when the inputs are right; this stage says when they are not: labels
+swapped by the auto-labeller, a mapping written for another marker set, a label that jumps to
+a neighbouring marker for a few frames, millimetres declared as metres, the wrong side. It is
+a pure function of the trial (raw markers), its mapping and the landmarks and frames stages'
+results (both optional: what cannot be checked is a ``skip`` row saying why), plus the sync
+summary and the phases when given.
+
+Output: one :class:`QcRow` per check (``pass``, ``warn``, ``fail`` or ``skip``; every check
+that applies to the mapping writes a row, pass included) and a per-frame bitmask of the
+per-frame checks that reject the frame (``Qc.qc_ok`` is True where none does).
+
+Checks (limits in :class:`QcParams`; ``ttpipe config`` documents them)
+------------------------------------------------------------------------
+``orientation.up`` / ``.forward`` / ``.right``
+    The reference frame (paper trunk or wheelchair) is upright and right-handed: its y axis
+    points from the wheels to the shoulders (acromion or C7 minus the rear wheel centres' or
+    rear wheelchair markers' midpoint), its x axis forward (the forearm's direction
+    perpendicular to the humerus, which elbow flexion makes anterior whatever the labels:
+    paper trunk only, the wheelchair frame's x is its front marker by definition), its z axis
+    to the athlete's right (the evidence below). Trial-level (median cosine > 0).
+``orientation.arm_side``
+    The recorded arm's markers (acromion, epicondyles, ulnar styloid, their clusters) lie on
+    the recorded side of the wheelchair's median plane.
+``orientation.epicondyles``
+    The lateral epicondyle is lateral: ``(EL - EM)`` along the humerus z axis built from the
+    forearm (frames where the forearm defines the humerus).
+``bilateral.<item>``
+    Each left/right item lies on its own side of the median plane (through the midpoint of
+    the rear wheel centres, else of the rear wheelchair markers): the mapping's pairs
+    (``wheel_centres``, ``wheelchair_rear``), the ``[wheels]`` marker sets, every L/R label
+    pair of the recording (``ScapulaL1``/``ScapulaR1``, grouped by name, e.g.
+    ``bilateral.Scapula[LR]``) and every label with a side but no partner (``AcromionR``).
+    The athlete's right is decided by the *other* items' majority (each item, the recorded
+    arm and the physical right = forward x up count one vote), so a swapped pair stands out
+    against the rest. Consistently on the wrong side: fail; in some frames: warn, and those
+    frames are rejected when the labels feed a landmark.
+``rigidity.<cluster>``
+    Inter-marker distances of each mapping cluster, with the own markers of the landmarks it
+    carries, stay within ``cluster_tolerance_m`` (plate markers) or ``landmark_tolerance_m``
+    (pairs with a landmark's own marker) of their trial median. Per frame; the marker(s) in
+    most broken pairs are named. Frames are rejected for clusters that carry a landmark.
+``rigidity.c7-t12``, ``rigidity.gh-elbow``, ``rigidity.elbow-ulnar_styloid``
+    Segment lengths from the landmarks (GH from the frames stage, elbow centre = epicondyles'
+    midpoint) within a fraction of their trial median. Per frame, rejected.
+``length.<segment>``, ``units``
+    Trial-median lengths inside human ranges (C7-T12, C7-acromion, acromion-lateral
+    epicondyle, GH-elbow, elbow-ulnar styloid, epicondyle width, wheel track, wheelchair
+    markers), from the landmarks or, without them, the raw labels; ``units`` fails when
+    every length is off by the same power of ten (millimetres declared as metres).
+``jumps``
+    Every mapped marker's speed between consecutive valid samples stays below
+    ``max_speed_m_s``; a marker that jumps is rejected from the jump until it jumps back (the
+    stretch off its trial's longest run), frames rejected when the marker feeds a landmark.
+``sync.<wheel>``, ``phases.saturation``
+    The sync stage's velocity correlation and fallbacks, the phases excluded for SmartWheel
+    saturation: warnings, so that ``qc`` is the one place to look.
+
+Per-frame checks warn when they reject frames and fail when they reject more than
+``fail_fraction`` of the frames they could evaluate. Where exchanging two labels (a mapping
+pair such as C7/T12, the wheel centres, the rear wheelchair markers, the epicondyles, or two
+labels of the recording) makes the failing checks pass without failing another, or the other
+side does, the failing rows say so in ``suggestion``: the hypothesis is tested on the data,
+never guessed.
+
+Conventions: the landmarks and frames of a left trial are mirrored to the right side by the
+landmarks stage; the raw markers are not. The median plane, the athlete's right (as a lab
+vector) and the distances are the same in both spaces, so the raw-marker checks and the
+landmark checks agree for either side.
+
+The reason string of a failed trial is ``"qc: <check>: <message>"`` (several joined by
+``"; "``), of a rejected phase ``"qc: <check>"``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
+from itertools import combinations
+from typing import Any, Literal
+
+import numpy as np
+import pyarrow as pa
+
+from pipeline.errors import ConfigError, ShapeError
+from pipeline.io.trial import Trial
+from pipeline.kinematics.frames import trunk_frame, wheelchair_frame
+from pipeline.mapping import MarkerMapping
+
+__all__ = [
+    "PARAMETER_DOCS",
+    "STATUSES",
+    "Qc",
+    "QcParams",
+    "QcRow",
+    "QcStatus",
+    "run",
+    "schema",
+    "trial_status",
+]
+
+#: Row statuses, from best to worst (``skip``: the check applies but could not run).
+STATUSES = ("pass", "skip", "warn", "fail")
+_META_KEY = b"ttpipe.qc"
+#: At most this many evenly spread frames estimate trial medians and test swap hypotheses.
+_SUBSAMPLE = 600
+_HYPOTHESIS_FRAMES = 400
+
+
+# =============================================================================================
+# Parameters
+# =============================================================================================
+@dataclass(frozen=True)
+class QcParams:
+    """Parameters of the qc stage (config section ``[qc]``).
+
+    Attributes
+    ----------
+    on_fail
+        ``"exclude"`` (default): a trial with a failing check is left out of the participant
+        and cohort statistics (its rows are kept and flagged); ``"keep"``: kept in them.
+    fail_fraction
+        A per-frame check fails the trial when it rejects more than this fraction of the
+        frames it could evaluate (default 0.2); fewer rejected frames are a warning.
+    max_speed_m_s
+        Largest plausible marker speed between consecutive valid samples (m/s, default 15:
+        hands reach 7-9 m/s in the shared sprint and racing recordings).
+    cluster_tolerance_m
+        Largest deviation of a distance between two markers of a rigid plate from its trial
+        median (m, default 0.01; real plates stay within 5 mm, 1 mm noise gives 1.4 mm SD).
+    landmark_tolerance_m
+        The same for distances involving a landmark's own (skin) marker (m, default 0.03;
+        skin movement reaches 1.6 cm in the shared recordings).
+    segment_tolerance
+        Largest relative deviation of C7-T12 and elbow centre-ulnar styloid from their trial
+        medians (-, default 0.15).
+    gh_elbow_tolerance
+        The same for GH-elbow centre (-, default 0.25: GH is estimated from the acromion,
+        which slides at high elevation; the racing trial spans -17 %..+11 %).
+    side_margin_m
+        A marker (or pair) is on the wrong side of the median plane only when more than this
+        beyond it (m, default 0.02).
+    min_sync_quality
+        Below this velocity correlation a ``wheel-angle`` sync is a warning (default 0.6).
+    trunk_length_m, shoulder_m, upper_arm_m, humerus_m, forearm_m, epicondyle_width_m,
+    wheel_track_m, wheelchair_rear_m, wheelchair_length_m
+        Plausible (min, max) trial-median lengths (m) of C7-T12, C7-acromion,
+        acromion-lateral epicondyle, GH-elbow centre, elbow centre-ulnar styloid, lateral-
+        medial epicondyle, the rear wheel centres, the rear wheelchair markers and rear
+        midpoint-front wheelchair marker.
+    """
+
+    on_fail: Literal["exclude", "keep"] = "exclude"
+    fail_fraction: float = 0.2
+    max_speed_m_s: float = 15.0
+    cluster_tolerance_m: float = 0.01
+    landmark_tolerance_m: float = 0.03
+    segment_tolerance: float = 0.15
+    gh_elbow_tolerance: float = 0.25
+    side_margin_m: float = 0.02
+    min_sync_quality: float = 0.6
+    trunk_length_m: tuple[float, float] = (0.15, 0.50)
+    shoulder_m: tuple[float, float] = (0.08, 0.35)
+    upper_arm_m: tuple[float, float] = (0.18, 0.50)
+    humerus_m: tuple[float, float] = (0.18, 0.45)
+    forearm_m: tuple[float, float] = (0.15, 0.40)
+    epicondyle_width_m: tuple[float, float] = (0.03, 0.13)
+    wheel_track_m: tuple[float, float] = (0.35, 1.20)
+    wheelchair_rear_m: tuple[float, float] = (0.05, 1.50)
+    wheelchair_length_m: tuple[float, float] = (0.20, 2.00)
+
+    def __post_init__(self) -> None:
+        if self.on_fail not in ("exclude", "keep"):
+            raise ConfigError("qc.on_fail", f"must be 'exclude' or 'keep', got {self.on_fail!r}")
+        for name in ("fail_fraction", "segment_tolerance", "gh_elbow_tolerance"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and 0 < v <= 1):
+                raise ConfigError(f"qc.{name}", f"must be a fraction in (0, 1], got {v!r}")
+        for name in ("max_speed_m_s", "cluster_tolerance_m", "landmark_tolerance_m",
+                     "side_margin_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"qc.{name}", f"must be a positive number, got {v!r}")
+        if not (isinstance(self.min_sync_quality, int | float) and 0 <= self.min_sync_quality <= 1):
+            raise ConfigError("qc.min_sync_quality", f"must be in [0, 1], got {self.min_sync_quality!r}")
+        for name, _a, _b, _what in _LENGTHS:
+            lo_hi = getattr(self, name)
+            ok = (isinstance(lo_hi, tuple | list) and len(lo_hi) == 2
+                  and all(isinstance(x, int | float) and math.isfinite(x) for x in lo_hi)
+                  and 0 <= lo_hi[0] < lo_hi[1])
+            if not ok:
+                raise ConfigError(f"qc.{name}", f"must be [min, max] metres with 0 <= min < max, got {lo_hi!r}")
+            object.__setattr__(self, name, (float(lo_hi[0]), float(lo_hi[1])))
+
+
+#: (parameter, point a, point b, what): the length checks. Points are landmark names, ``gh``
+#: (the frames stage's humerus origin), ``elbow`` (epicondyles' midpoint), ``rear`` (rear
+#: wheelchair markers' midpoint).
+_LENGTHS: tuple[tuple[str, str, str, str], ...] = (
+    ("trunk_length_m", "c7", "t12", "C7-T12"),
+    ("shoulder_m", "c7", "acromion", "C7-acromion"),
+    ("upper_arm_m", "acromion", "lateral_epicondyle", "acromion-lateral epicondyle"),
+    ("humerus_m", "gh", "elbow", "GH-elbow centre"),
+    ("forearm_m", "elbow", "ulnar_styloid", "elbow centre-ulnar styloid"),
+    ("epicondyle_width_m", "lateral_epicondyle", "medial_epicondyle", "epicondyle width"),
+    ("wheel_track_m", "wheel_centre_left", "wheel_centre_right", "rear wheel track"),
+    ("wheelchair_rear_m", "wheelchair_rear_left", "wheelchair_rear_right", "rear wheelchair markers"),
+    ("wheelchair_length_m", "rear", "wheelchair_front", "wheelchair rear-front"),
+)
+
+#: One-line documentation of every :class:`QcParams` field, with its unit.
+PARAMETER_DOCS: dict[str, str] = {
+    "on_fail": '"exclude": a failing trial leaves the statistics (rows kept, flagged); "keep": kept',
+    "fail_fraction": "a per-frame check fails the trial above this fraction of rejected frames (-)",
+    "max_speed_m_s": "largest plausible marker speed between consecutive samples (m/s)",
+    "cluster_tolerance_m": "largest deviation of a plate's inter-marker distance from its median (m)",
+    "landmark_tolerance_m": "the same for distances involving a landmark's own skin marker (m)",
+    "segment_tolerance": "largest relative deviation of C7-T12 and elbow-ulnar styloid from "
+    "their medians (-)",
+    "gh_elbow_tolerance": "largest relative deviation of GH-elbow centre from its median (-)",
+    "side_margin_m": "beyond this past the wheelchair's median plane a marker is on the wrong side (m)",
+    "min_sync_quality": "wheel-angle sync velocity correlation below which sync is a warning (-)",
+    "trunk_length_m": "plausible [min, max] C7-T12 (m)",
+    "shoulder_m": "plausible [min, max] C7-acromion (m)",
+    "upper_arm_m": "plausible [min, max] acromion-lateral epicondyle (m)",
+    "humerus_m": "plausible [min, max] GH-elbow centre (m)",
+    "forearm_m": "plausible [min, max] elbow centre-ulnar styloid (m)",
+    "epicondyle_width_m": "plausible [min, max] lateral-medial epicondyle (m)",
+    "wheel_track_m": "plausible [min, max] distance of the rear wheel centres (m)",
+    "wheelchair_rear_m": "plausible [min, max] distance of the rear wheelchair markers (m)",
+    "wheelchair_length_m": "plausible [min, max] rear midpoint to front wheelchair marker (m)",
+}
+assert set(PARAMETER_DOCS) == {f.name for f in fields(QcParams)}
+
+
+# =============================================================================================
+# Result
+# =============================================================================================
+@dataclass(frozen=True)
+class QcRow:
+    """One check of one trial (a row of the ``qc`` table, without the id columns).
+
+    ``value``/``limit``/``unit``: the measured quantity and the bound it was compared with
+    (NaN when none); ``frames``: frames where the check's condition is violated;
+    ``rejected_frames``: of those, the frames the check rejects (``qc_ok`` False);
+    ``first_frame``: marker frame number of the first violating frame (None if none);
+    ``labels``: marker labels implicated; ``message``: one sentence to act on;
+    ``suggestion``: a tested fix, ``""`` when none.
+    """
+
+    check: str
+    status: str
+    value: float = math.nan
+    limit: float = math.nan
+    unit: str = ""
+    frames: int = 0
+    rejected_frames: int = 0
+    first_frame: int | None = None
+    labels: tuple[str, ...] = ()
+    message: str = ""
+    suggestion: str = ""
+
+    def __post_init__(self) -> None:
+        if self.status not in STATUSES:
+            raise ShapeError(f"qc status must be one of {STATUSES}, got {self.status!r}")
+        object.__setattr__(self, "labels", tuple(str(x) for x in self.labels))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: (list(self.labels) if f.name == "labels" else getattr(self, f.name))
+                for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class QcStatus:
+    """The trial-level outcome of the checks.
+
+    ``status``: ``"fail"`` if any row fails, else ``"warn"`` if any warns, else ``"pass"``.
+    ``reason``: ``""`` unless failed, else ``"qc: <check>: <message>[; <check>: ...]"`` with
+    each suggestion in parentheses (for the manifest's ``trial_status`` reason).
+    """
+
+    status: str
+    reason: str
+    failed: tuple[str, ...] = ()
+    warned: tuple[str, ...] = ()
+
+    @property
+    def ok(self) -> bool:
+        return self.status != "fail"
+
+
+def _status_of(rows: Iterable[QcRow] | Iterable[Mapping[str, Any]]) -> QcStatus:
+    failed, warned, parts = [], [], []
+    for r in rows:
+        get = r.get if isinstance(r, Mapping) else lambda k, r=r: getattr(r, k)
+        if get("status") == "fail":
+            failed.append(get("check"))
+            sugg = get("suggestion") or ""
+            parts.append(f"{get('check')}: {get('message')}" + (f" ({sugg})" if sugg else ""))
+        elif get("status") == "warn":
+            warned.append(get("check"))
+    if failed:
+        return QcStatus("fail", "qc: " + "; ".join(parts), tuple(failed), tuple(warned))
+    return QcStatus("warn" if warned else "pass", "", (), tuple(warned))
+
+
+def trial_status(qc: Qc | pa.Table | Sequence[QcRow]) -> QcStatus:
+    """Pass, warn or fail of one trial, with the reason string ``"qc: ..."`` when failed.
+
+    Accepts the stage result, its rows, or the trial's rows of the ``qc`` table (e.g. read
+    back from ``OUT/qc``; only ``check``, ``status``, ``message`` and ``suggestion`` are used).
+    """
+    if isinstance(qc, Qc):
+        return _status_of(qc.rows)
+    if isinstance(qc, pa.Table):
+        cols = ["check", "status", "message", "suggestion"]
+        return _status_of(qc.select(cols).to_pylist())
+    return _status_of(qc)
+
+
+def schema() -> pa.Schema:
+    """Arrow schema of :meth:`Qc.table` (the ``qc`` table without the id columns)."""
+    return pa.schema(
+        [
+            pa.field("check", pa.string(), nullable=False),
+            pa.field("status", pa.string(), nullable=False),
+            pa.field("value", pa.float64()),
+            pa.field("limit", pa.float64()),
+            pa.field("unit", pa.string(), nullable=False),
+            pa.field("frames", pa.int64(), nullable=False),
+            pa.field("rejected_frames", pa.int64(), nullable=False),
+            pa.field("first_frame", pa.int64()),
+            pa.field("labels", pa.list_(pa.string()), nullable=False),
+            pa.field("message", pa.string(), nullable=False),
+            pa.field("suggestion", pa.string(), nullable=False),
+        ]
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class Qc:
+    """Result of the qc stage for one trial.
+
+    Attributes
+    ----------
+    rows
+        One :class:`QcRow` per check.
+    frame, time_s
+        (N,) marker frame numbers and times (s from the first frame).
+    rejected
+        (N,) int64 bitmask: bit k set where ``reject_checks[k]`` rejects the frame.
+    reject_checks
+        Names of the per-frame checks that rejected at least one frame (at most 63).
+    source
+        File the trial came from.
+    """
+
+    rows: tuple[QcRow, ...]
+    frame: np.ndarray
+    time_s: np.ndarray
+    rejected: np.ndarray
+    reject_checks: tuple[str, ...] = ()
+    source: str = "<memory>"
+
+    def __post_init__(self) -> None:
+        n = np.asarray(self.frame).shape[0]
+        for name, dt in (("frame", np.int64), ("time_s", np.float64), ("rejected", np.int64)):
+            arr = np.ascontiguousarray(getattr(self, name), dtype=dt)
+            if arr.shape != (n,):
+                raise ShapeError(f"Qc.{name} must be ({n},), got {arr.shape}")
+            object.__setattr__(self, name, arr)
+        if len(self.reject_checks) > 63:
+            raise ShapeError("at most 63 per-frame checks can reject frames")
+        object.__setattr__(self, "rows", tuple(self.rows))
+        object.__setattr__(self, "reject_checks", tuple(self.reject_checks))
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.frame.shape[0])
+
+    @property
+    def qc_ok(self) -> np.ndarray:
+        """(N,) bool: no per-frame check rejects the frame (the angles table's ``qc_ok``)."""
+        return self.rejected == 0
+
+    def rejecting(self, check: str) -> np.ndarray:
+        """(N,) bool: frames rejected by ``check`` (all False if it rejected none)."""
+        if check not in self.reject_checks:
+            return np.zeros(self.n_frames, dtype=bool)
+        return (self.rejected >> self.reject_checks.index(check)) & 1 == 1
+
+    def frame_reasons(self) -> np.ndarray:
+        """(N,) object: None where the frame is kept, else ``"qc: <check>[, <check>]"``."""
+        out = np.full(self.n_frames, None, dtype=object)
+        codes, inverse = np.unique(self.rejected, return_inverse=True)
+        for j, code in enumerate(codes.tolist()):
+            if code:
+                names = [c for k, c in enumerate(self.reject_checks) if (code >> k) & 1]
+                out[inverse == j] = "qc: " + ", ".join(names)
+        return out
+
+    def phase_reasons(
+        self, start_s: np.ndarray, end_s: np.ndarray, max_fraction: float
+    ) -> list[str | None]:
+        """Per phase [start_s, end_s) (marker clock, s): ``"qc: <check>"`` naming the check that
+        rejects most of its frames when more than ``max_fraction`` of them are rejected, else
+        None (the phases' ``max_missing_fraction`` rule)."""
+        start = np.asarray(start_s, dtype=np.float64)
+        end = np.asarray(end_s, dtype=np.float64)
+        lo = np.searchsorted(self.time_s, start, side="left")
+        hi = np.searchsorted(self.time_s, end, side="left")
+        bad = np.concatenate([[0], np.cumsum(self.rejected != 0)])
+        per_check = [np.concatenate([[0], np.cumsum(self.rejecting(c))]) for c in self.reject_checks]
+        out: list[str | None] = []
+        for a, b in zip(lo.tolist(), hi.tolist(), strict=True):
+            n = b - a
+            if n <= 0 or (bad[b] - bad[a]) <= max_fraction * n:
+                out.append(None)
+                continue
+            counts = [int(c[b] - c[a]) for c in per_check]
+            out.append(f"qc: {self.reject_checks[int(np.argmax(counts))]}")
+        return out
+
+    def status(self) -> QcStatus:
+        """See :func:`trial_status`."""
+        return _status_of(self.rows)
+
+    def table(self) -> pa.Table:
+        """The ``qc`` output table, one row per check, WITHOUT the trial id columns (the
+        runner prepends participant, session, trial, sprint, side; schemas/tables/qc.json)."""
+        rows = self.rows
+        return pa.table(
+            {
+                "check": pa.array([r.check for r in rows], pa.string()),
+                "status": pa.array([r.status for r in rows], pa.string()),
+                "value": pa.array([r.value for r in rows], pa.float64()),
+                "limit": pa.array([r.limit for r in rows], pa.float64()),
+                "unit": pa.array([r.unit for r in rows], pa.string()),
+                "frames": pa.array([r.frames for r in rows], pa.int64()),
+                "rejected_frames": pa.array([r.rejected_frames for r in rows], pa.int64()),
+                "first_frame": pa.array([r.first_frame for r in rows], pa.int64()),
+                "labels": pa.array([list(r.labels) for r in rows], pa.list_(pa.string())),
+                "message": pa.array([r.message for r in rows], pa.string()),
+                "suggestion": pa.array([r.suggestion for r in rows], pa.string()),
+            },
+            schema=schema(),
+        )
+
+    # -- cache codec --------------------------------------------------------------------
+    def to_table(self) -> pa.Table:
+        """Cache form: one row per frame (``frame``, ``time_s``, ``rejected``), the rows,
+        the per-frame check names and the source as JSON in the schema metadata
+        (``ttpipe.qc``; NaN written as NaN, floats round-trip exactly)."""
+        meta = {
+            "stage": "qc",
+            "rows": [r.to_dict() for r in self.rows],
+            "reject_checks": list(self.reject_checks),
+            "source": self.source,
+        }
+        table = pa.table(
+            {
+                "frame": pa.array(self.frame, pa.int64()),
+                "time_s": pa.array(self.time_s, pa.float64()),
+                "rejected": pa.array(self.rejected, pa.int64()),
+            }
+        )
+        return table.replace_schema_metadata({_META_KEY: json.dumps(meta).encode()})
+
+    @classmethod
+    def from_table(cls, table: pa.Table) -> Qc:
+        """Inverse of :meth:`to_table` (bit-exact)."""
+        raw = (table.schema.metadata or {}).get(_META_KEY)
+        if raw is None:
+            raise ShapeError("not a qc table: schema metadata 'ttpipe.qc' is missing")
+        meta = json.loads(raw)
+        if meta.get("stage") != "qc":
+            raise ShapeError(f"table is a {meta.get('stage')!r} table, not 'qc'")
+        rows = tuple(QcRow(**{**r, "labels": tuple(r["labels"])}) for r in meta["rows"])
+
+        def col(name: str, dt: type) -> np.ndarray:
+            return np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=dt)
+
+        return cls(rows, col("frame", np.int64), col("time_s", np.float64),
+                   col("rejected", np.int64), tuple(meta["reject_checks"]),
+                   meta.get("source", "<memory>"))
+
+
+# =============================================================================================
+# Small numerical helpers
+# =============================================================================================
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot product of (N, 3) arrays."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+
+
+def _norm(v: np.ndarray) -> np.ndarray:
+    return np.sqrt(_dot(v, v))
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = _norm(v)[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 1e-12, v / n, np.nan)
+
+
+def _median(x: np.ndarray) -> float:
+    """NaN-ignoring median of a 1-D array (NaN when nothing is finite), without the
+    machinery of ``np.nanmedian`` (this stage takes a few dozen medians per trial)."""
+    x = np.asarray(x, dtype=np.float64)
+    x = x[~np.isnan(x)]
+    n = x.size
+    if n == 0:
+        return math.nan
+    k = n // 2
+    if n % 2:
+        return float(np.partition(x, k)[k])
+    part = np.partition(x, (k - 1, k))
+    return 0.5 * float(part[k - 1] + part[k])
+
+
+def _median_rows(x: np.ndarray) -> np.ndarray:
+    """NaN-ignoring median of each row of a 2-D array, vectorised (NaN for an all-NaN row).
+
+    NaN are moved to the end as +inf; the two middle order statistics of each row's finite
+    values are then found with one partition per distinct count of finite values.
+    """
+    r, m = x.shape
+    out = np.full(r, np.nan)
+    if r == 0 or m == 0:
+        return out
+    v = np.where(np.isnan(x), np.inf, x)
+    c = m - np.isinf(v).sum(axis=1)
+    counts = np.unique(c)
+    if counts.size > 3:  # many distinct counts (occlusion): one sort of every row
+        v.sort(axis=1)
+        ok = c > 0
+        lo = np.take_along_axis(v, np.maximum((c - 1) // 2, 0)[:, None], axis=1)[:, 0]
+        hi = np.take_along_axis(v, np.maximum(c // 2, 0)[:, None], axis=1)[:, 0]
+        out[ok] = 0.5 * (lo[ok] + hi[ok])
+        return out
+    for cnt in counts.tolist():
+        if cnt == 0:
+            continue
+        rows = np.flatnonzero(c == cnt)
+        lo, hi = (cnt - 1) // 2, cnt // 2
+        part = np.partition(v[rows], (lo, hi), axis=1)
+        out[rows] = 0.5 * (part[:, lo] + part[:, hi])
+    return out
+
+
+def _spread(n: int, k: int) -> np.ndarray:
+    """At most ``k`` evenly spread, increasing indices of ``range(n)``, first and last included."""
+    if n <= k:
+        return np.arange(n)
+    return np.arange(k, dtype=np.int64) * (n - 1) // (k - 1)
+
+
+def _first(mask: np.ndarray, frame: np.ndarray) -> int | None:
+    hit = np.flatnonzero(mask)
+    return int(frame[hit[0]]) if hit.size else None
+
+
+def _fill_median(v: np.ndarray) -> np.ndarray:
+    """(N, 3) with NaN rows replaced by the median of the finite rows (all NaN stays)."""
+    ok = np.isfinite(v).all(axis=1)
+    if ok.all() or not ok.any():
+        return v
+    out = v.copy()
+    out[~ok] = np.median(v[ok], axis=0)
+    return out
+
+
+def _fmt(x: float, unit: str = "") -> str:
+    if not math.isfinite(x):
+        return "n/a"
+    if unit == "m":
+        if abs(x) < 0.01:
+            return f"{x * 1000:.3g} mm"
+        return f"{x * 100:.1f} cm" if abs(x) < 1 else f"{x:.3g} m"
+    return f"{x:.3g}{(' ' + unit) if unit and unit != '-' else ''}"
+
+
+# =============================================================================================
+# Side tokens in labels
+# =============================================================================================
+_SIDE = re.compile(r"(?:(?<=^)|(?<=[a-z0-9_.\- ]))([LR])(?=$|[0-9A-Z_.\- ])")
+
+
+def _side_of(label: str) -> tuple[str | None, str]:
+    """(side "L"/"R" or None, key with the side letters replaced by '?') of a marker label.
+
+    Side letters are an ``L`` or ``R`` at a word edge of the label's last component
+    (``ArmR1``, ``AcromionL``, ``LSHO``; not the L of ``LateralEpicondyleR`` or the R of
+    ``Rear``); labels whose side letters disagree have no side. Only the last component
+    (after ``:``) decides the side; a side in the prefix only (``ArmL:Marker1``) is kept in
+    the key, so ``ArmL:Marker1``/``ArmR:Marker1`` still pair, but such a label has no side
+    of its own.
+    """
+    prefix, _, last = label.rpartition(":")
+    letters = _SIDE.findall(last)
+    if not letters or len(set(letters)) != 1:
+        if prefix:
+            p_letters = _SIDE.findall(prefix)
+            if p_letters and len(set(p_letters)) == 1:
+                return "prefix-" + p_letters[0], _SIDE.sub("?", prefix) + ":" + last
+        return None, label
+    key_last = _SIDE.sub("?", last)
+    return letters[0], (prefix + ":" if prefix else "") + key_last
+
+
+def _stem(key: str) -> str:
+    """Group name of a side key: trailing digits dropped, '?' shown as [LR]."""
+    return key.rstrip("0123456789").replace("?", "[LR]") or key
+
+
+# =============================================================================================
+# The data of one evaluation (the whole trial, or a subsample under a swap hypothesis)
+# =============================================================================================
+_SIDED_PAIRS = (
+    ("wheel_centres", "wheel_centre_left", "wheel_centre_right"),
+    ("wheelchair_rear", "wheelchair_rear_left", "wheelchair_rear_right"),
+)
+_ARM = ("acromion", "lateral_epicondyle", "medial_epicondyle", "ulnar_styloid")
+
+
+@dataclass(eq=False)
+class _View:
+    """Arrays of one evaluation; ``lm`` and the humerus axes are None when unavailable."""
+
+    frame: np.ndarray  # (N,)
+    time_s: np.ndarray  # (N,)
+    raw: np.ndarray  # (N, M, 3) raw markers, lab frame (the trial's array, not copied)
+    cm: np.ndarray  # (3, M, N) the same, component-major (rows contiguous)
+    col: dict[str, int]  # label -> marker index (a swap exchanges entries)
+    mapping: MarkerMapping
+    side: str
+    trunk: str
+    lm: dict[str, np.ndarray] | None  # landmark -> (N, 3), mirrored for left trials
+    r_trunk: np.ndarray | None  # (N, 3, 3) reference frame
+    gh: np.ndarray | None  # (N, 3)
+    hum: np.ndarray | None  # (N, 3, 3) humerus frame
+    fallback: np.ndarray | None  # (N,) humerus built from the epicondyles
+    why: dict[str, str]  # stage -> why its result is missing
+    params: QcParams
+    lm_pos: np.ndarray | None = None  # (N, L, 3) the landmarks behind ``lm`` (for subsample)
+    memo: dict[str, np.ndarray | None] = field(default_factory=dict)
+
+    def hum_axis(self, k: int) -> np.ndarray | None:
+        """(N, 3) humerus axis k (0 = x, 2 = z) where the forearm defines it, else NaN."""
+        key = f"(humerus {k})"
+        if key not in self.memo:
+            self.memo[key] = None if self.hum is None else np.where(
+                (~self.fallback)[:, None], self.hum[:, :, k], np.nan)
+        return self.memo[key]
+
+    @property
+    def n(self) -> int:
+        return int(self.frame.shape[0])
+
+    def raw_of(self, label: str | None) -> np.ndarray | None:
+        """(N, 3) view of one raw marker, None if not in the recording."""
+        if label is None or label not in self.col:
+            return None
+        return self.cm[:, self.col[label], :].T
+
+    def cols(self, labels: Sequence[str]) -> np.ndarray:
+        return np.array([self.col[x] for x in labels], dtype=np.intp)
+
+    def block(self, labels: Sequence[str]) -> np.ndarray:
+        """(3, K, N) component-major positions of the raw markers ``labels`` (a copy)."""
+        return np.take(self.cm, self.cols(labels), axis=1)
+
+    def point(self, name: str) -> np.ndarray | None:
+        """(N, 3) of a landmark (or ``gh``/``elbow``/``rear``), from the landmarks when
+        available, else from the landmark's own raw marker; None if unavailable."""
+        if name in self.memo:
+            return self.memo[name]
+        self.memo[name] = out = self._point(name)
+        return out
+
+    def _point(self, name: str) -> np.ndarray | None:
+        if name == "gh":
+            return self.gh
+        if name in ("elbow", "rear"):
+            a, b = (("lateral_epicondyle", "medial_epicondyle") if name == "elbow"
+                    else ("wheelchair_rear_left", "wheelchair_rear_right"))
+            pa_, pb = self.point(a), self.point(b)
+            return None if pa_ is None or pb is None else 0.5 * (pa_ + pb)
+        if self.lm is not None:
+            return self.lm.get(name)
+        return self.raw_of(self.mapping.label(name))
+
+    def labels_of(self, *names: str) -> tuple[str, ...]:
+        out: list[str] = []
+        for name in names:
+            if name == "gh":
+                name = "acromion"
+            sub = {"elbow": ("lateral_epicondyle", "medial_epicondyle"),
+                   "rear": ("wheelchair_rear_left", "wheelchair_rear_right")}.get(name, (name,))
+            for s in sub:
+                lab = self.mapping.label(s)
+                if lab and lab not in out:
+                    out.append(lab)
+        return tuple(out)
+
+    def subsample(self, idx: np.ndarray) -> _View:
+        """The view restricted to the frames ``idx`` (copies: one row gather per array)."""
+        def take(a: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None else a[idx]
+
+        raw = self.raw[idx]
+        lm, lm_pos = None, None
+        if self.lm is not None:
+            if self.lm_pos is not None:
+                lm_pos = self.lm_pos[idx]
+                lm = {name: lm_pos[:, j, :] for j, name in enumerate(self.lm)}
+            else:
+                lm = {k: v[idx] for k, v in self.lm.items()}
+        return replace(
+            self, frame=self.frame[idx], time_s=self.time_s[idx], raw=raw,
+            cm=np.ascontiguousarray(raw.transpose(2, 1, 0)), col=dict(self.col), lm=lm,
+            lm_pos=lm_pos, r_trunk=take(self.r_trunk), gh=take(self.gh), hum=take(self.hum),
+            fallback=take(self.fallback), memo={},
+        )
+
+    def swapped(self, a: str, b: str) -> _View:
+        """This view with the markers labelled ``a`` and ``b`` exchanged (as if relabelled
+        in the recording, which for mapped labels is the same as exchanging them in the
+        mapping): the raw columns and the landmarks they provide; the reference frame is
+        rebuilt from the exchanged landmarks."""
+        col = dict(self.col)
+        if a in col and b in col:
+            col[a], col[b] = col[b], col[a]
+        elif a in col:
+            col[b] = col.pop(a)
+        elif b in col:
+            col[a] = col.pop(b)
+        out = replace(self, col=col, lm_pos=None, memo={})
+        if self.lm is not None:
+            lm = dict(self.lm)
+            by_label = {lab: name for name, lab in self.mapping.landmarks.items()}
+            na, nb = by_label.get(a), by_label.get(b)
+            if na and nb and na in lm and nb in lm:
+                lm[na], lm[nb] = lm[nb], lm[na]
+            else:  # one of them is no landmark: the other takes that marker's positions
+                for name in (na, nb):
+                    if name and name in lm:
+                        p = out.raw_of(self.mapping.label(name))
+                        lm[name] = p.copy() if p is not None else np.full_like(lm[name], np.nan)
+            out.lm = lm
+            out.r_trunk = _reference_frame(out)
+        return out
+
+
+def _reference_frame(view: _View) -> np.ndarray | None:
+    """(N, 3, 3) the trunk or wheelchair frame rebuilt from the view's landmarks (the same
+    kinematics functions as the frames stage), None if a landmark is missing."""
+    p = view.point
+    if view.trunk == "paper":
+        c7, t12, wl, wr = p("c7"), p("t12"), p("wheel_centre_left"), p("wheel_centre_right")
+        if c7 is None or t12 is None or wl is None or wr is None:
+            return None
+        return trunk_frame(c7, t12, wr - wl)[0]
+    rr, rl, fr = p("wheelchair_rear_right"), p("wheelchair_rear_left"), p("wheelchair_front")
+    if rr is None or rl is None or fr is None:
+        return None
+    return wheelchair_frame(rr, rl, fr)[0]
+
+
+# =============================================================================================
+# Checks: each returns _Check objects (a row plus the frames it rejects)
+# =============================================================================================
+@dataclass
+class _Check:
+    row: QcRow
+    reject: np.ndarray | None = None  # (N,) bool
+    fixes: tuple[str, ...] = ()  # labels whose exchange is worth testing
+
+
+def _grade(bad: np.ndarray, evaluable: int, params: QcParams) -> str:
+    nbad = int(bad.sum())
+    if nbad == 0:
+        return "pass"
+    return "fail" if nbad > params.fail_fraction * max(evaluable, 1) else "warn"
+
+
+def _skip(check: str, why: str, labels: Sequence[str] = ()) -> _Check:
+    return _Check(QcRow(check, "skip", labels=tuple(labels), message=why))
+
+
+# -- lengths and units ---------------------------------------------------------------------
+def _lengths(view: _View) -> list[_Check]:
+    out: list[_Check] = []
+    measured: list[tuple[float, tuple[float, float]]] = []
+    idx = _spread(view.n, _SUBSAMPLE)
+    applies = set(view.mapping.landmarks) | {lm for c in view.mapping.clusters for lm in c.landmarks}
+    for name, a, b, what in _LENGTHS:
+        need = {"gh": ("acromion",), "elbow": ("lateral_epicondyle", "medial_epicondyle"),
+                "rear": ("wheelchair_rear_left", "wheelchair_rear_right")}
+        names = need.get(a, (a,)) + need.get(b, (b,))
+        if not set(names) <= applies:
+            continue  # the mapping does not name them: not applicable
+        check, labels = f"length.{what.replace(' ', '_')}", view.labels_of(a, b)
+        lo, hi = getattr(view.params, name)
+        pa_, pb = view.point(a), view.point(b)
+        if pa_ is None or pb is None:
+            why = view.why.get("frames" if "gh" in (a, b) else "landmarks", "not available")
+            out.append(_skip(check, f"{what} not measurable: {why}", labels))
+            continue
+        d = _norm(pa_[idx] - pb[idx])
+        med = _median(d)
+        if not math.isfinite(med):
+            out.append(_skip(check, f"{what} never measurable (a landmark is never seen)", labels))
+            continue
+        if "gh" not in (a, b):  # GH is placed from the metadata's inter-acromial distance
+            measured.append((med, (lo, hi)))
+        if lo <= med <= hi:
+            out.append(_Check(QcRow(check, "pass", med, hi if med > 0.5 * (lo + hi) else lo, "m",
+                                    labels=labels, message=f"{what} {_fmt(med, 'm')} is within "
+                                    f"[{lo:g}, {hi:g}] m")))
+            continue
+        limit = lo if med < lo else hi
+        full = _norm(pa_ - pb)
+        off = ~((full >= lo) & (full <= hi)) & np.isfinite(full)
+        out.append(_Check(
+            QcRow(check, "fail", med, limit, "m", int(off.sum()), 0, _first(off, view.frame), labels,
+                  f"{what} is {_fmt(med, 'm')}, outside the human range [{lo:g}, {hi:g}] m: "
+                  f"a wrong marker in the mapping ({', '.join(labels)}) or wrong units"),
+            fixes=labels))
+    if measured:
+        ratios = np.array([m / math.sqrt(max(lo, 1e-3) * hi) for m, (lo, hi) in measured])
+        logs = np.log10(ratios)
+        k = int(np.round(np.median(logs)))
+        inside = [lo <= m <= hi for m, (lo, hi) in measured]
+        if k != 0 and not any(inside) and np.all(np.abs(logs - k) < 0.6):
+            unit = {3: "millimetres", 2: "centimetres", 1: "decimetres", -3: "kilometres"}.get(k)
+            msg = (f"every length is about 10^{k} times the human range: the coordinates look like "
+                   f"{unit or 'a different unit'} declared as metres" if k > 0 else
+                   f"every length is about 10^{k} times the human range: the coordinates are not "
+                   "in metres")
+            out.append(_Check(QcRow("units", "fail", float(10.0 ** np.median(logs)), 1.0, "-",
+                                    message=msg, suggestion="re-export the recording in metres or "
+                                    "correct its POINT:UNITS (ttpipe ingest converts mm, cm and m)")))
+        else:
+            out.append(_Check(QcRow("units", "pass", float(10.0 ** np.median(logs)), 1.0, "-",
+                                    message="segment lengths are of human size: coordinates in metres")))
+    return out
+
+
+# -- bilateral evidence and orientation ----------------------------------------------------
+@dataclass
+class _Evidence:
+    """Items that claim a side; an item's members are consecutive columns of ``s``."""
+
+    checks: list[str]
+    whats: list[str]
+    used: list[bool]  # the item's labels feed a landmark: its wrong frames are rejected
+    start: np.ndarray  # (I + 1,) first member column of each item
+    labels: list[tuple[str, ...]]  # per member: (label,) or (right label, left label)
+    s: np.ndarray  # (Mm, N) signed distance (m) along the plane axis, > 0 = as claimed
+    med: np.ndarray  # (Mm,) trial medians of s
+    vote: np.ndarray  # (I,) -1, 0 or +1: the side each item puts along the axis
+
+
+def _plane(view: _View) -> tuple[np.ndarray, np.ndarray, str] | None:
+    """(point (N, 3), unit axis (N, 3), the mapping pair it comes from) of the wheelchair's
+    median plane; the axis points from the mapping's left to its right item (possibly wrong:
+    the votes decide the athlete's right)."""
+    for name, left, right in _SIDED_PAIRS:
+        pl, pr = view.point(left), view.point(right)
+        if pl is None or pr is None:
+            continue
+        q, a = _fill_median(0.5 * (pl + pr)), _fill_median(_unit(pr - pl))
+        if np.isfinite(a).all(axis=1).any():
+            return q, a, name
+    return None
+
+
+def _used_labels(mapping: MarkerMapping) -> set[str]:
+    """Labels that feed a landmark: landmarks' own markers and clusters carrying one."""
+    used = set(mapping.landmarks.values())
+    for c in mapping.clusters:
+        if c.landmarks:
+            used.update(c.markers)
+    return used
+
+
+def _physical_right(view: _View, q: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+    """(up (N, 3), forward (N, 3), right = forward x up (N, 3)) from label-free evidence:
+    up from the wheels' midpoint to the shoulders; forward from the front wheelchair marker
+    (wheelchair trunk) or the forearm perpendicular to the humerus (paper trunk)."""
+    shoulder = view.point("acromion")
+    if shoulder is None or not np.isfinite(shoulder).any():
+        shoulder = view.point("c7")
+    if shoulder is None:
+        return None, None, None
+    up = _unit(shoulder - q)
+    fwd = None
+    if view.trunk == "wheelchair":
+        front = view.point("wheelchair_front")
+        if front is not None:
+            fwd = front - q
+    elif view.hum is not None:
+        fwd = view.hum_axis(0)
+    if fwd is None:
+        return up, None, None
+    fwd = _unit(fwd - _dot(fwd, up)[:, None] * up)
+    # the forearm cue is kept only if it is consistent over the trial
+    sub = fwd[_spread(view.n, _SUBSAMPLE)]
+    sub = sub[np.isfinite(sub).all(axis=1)]
+    if sub.shape[0] < 10 or _norm(np.mean(sub, axis=0)[None])[0] < 0.3:
+        return up, None, None
+    return up, fwd, _unit(np.cross(fwd, up))
+
+
+def _evidence(view: _View, q: np.ndarray, a: np.ndarray, right_phys: np.ndarray | None) -> _Evidence:
+    """Every item that claims a side, with its members' signed distances along ``a``."""
+    m, used_labels = view.mapping, _used_labels(view.mapping)
+    # (check, what, used, members as (labels, signs)): a member's s = sum(sign * S[label])
+    specs: list[tuple[str, str, bool, list[tuple[tuple[str, ...], tuple[float, ...]]]]] = []
+    claimed: set[str] = set()
+    for name, left, right in _SIDED_PAIRS:
+        lr, ll = m.label(right), m.label(left)
+        if lr and ll:
+            claimed.update((lr, ll))
+            if lr in view.col and ll in view.col:
+                specs.append((f"bilateral.{name}", f"{right} ({lr}) and {left} ({ll})", True,
+                              [((lr, ll), (1.0, -1.0))]))
+    for side, labels in sorted(m.wheels.items()):
+        sign = 1.0 if side == "right" else -1.0
+        claimed.update(labels)
+        mem = [((lab,), (sign,)) for lab in labels if lab in view.col]
+        if mem:
+            specs.append((f"bilateral.wheel_markers_{side}", f"the [wheels.{side}] markers", True, mem))
+    # L/R label pairs and single-sided labels of the recording, grouped by name
+    keyed: dict[str, dict[str, str]] = {}
+    for lab in view.col:
+        if lab not in claimed:
+            side, key = _side_of(lab)
+            if side is not None:
+                keyed.setdefault(key, {})[side] = lab
+    groups: dict[str, list[tuple[tuple[str, ...], tuple[float, ...]]]] = {}
+    for key, sides in keyed.items():
+        r = sides.get("R") or sides.get("prefix-R")
+        l_ = sides.get("L") or sides.get("prefix-L")
+        if r and l_:
+            groups.setdefault(f"bilateral.{_stem(key)}", []).append(((r, l_), (1.0, -1.0)))
+        elif len(sides) == 1 and next(iter(sides)) in ("L", "R"):
+            lab = r or l_
+            groups.setdefault(f"bilateral.{_stem(lab)}", []).append(((lab,), (1.0 if r else -1.0,)))
+    for g in sorted(groups):
+        used = any(set(labs) & used_labels for labs, _ in groups[g])
+        specs.append((g, g.removeprefix("bilateral."), used, groups[g]))
+    # the recorded arm (the trial's side)
+    sign = 1.0 if view.side == "right" else -1.0
+    arm_labels = [lab for lm in _ARM if (lab := m.label(lm)) and lab in view.col]
+    for c in m.clusters:
+        if set(c.landmarks) & set(_ARM):
+            arm_labels += [x for x in c.markers if x not in arm_labels and x in view.col]
+    if arm_labels:
+        specs.append(("orientation.arm_side", f"the {view.side} arm's markers", False,
+                      [((lab,), (sign,)) for lab in arm_labels]))
+    # signed distances of every involved marker: one gather, six operations
+    involved = list(dict.fromkeys(lab for *_, mem in specs for labs, _ in mem for lab in labs))
+    at = {lab: j for j, lab in enumerate(involved)}
+    n = view.n
+    if involved:
+        g = view.block(involved)  # (3, L, N)
+        ax = np.ascontiguousarray(a.T)
+        dist = g[0] * ax[0]
+        dist += g[1] * ax[1]
+        dist += g[2] * ax[2]
+        dist -= _dot(q, a)
+    else:
+        dist = np.zeros((0, n))
+    members = [mem for *_, ms_ in specs for mem in ms_]
+    i1 = np.array([at[labs[0]] for labs, _ in members], dtype=np.intp)
+    w1 = np.array([sg[0] for _, sg in members])
+    s_t = dist[i1] * w1[:, None]  # (Mm, N)
+    two = np.array([len(labs) == 2 for labs, _ in members], dtype=bool)
+    if two.any():
+        i2 = np.array([at[labs[1]] for labs, _ in members if len(labs) == 2], dtype=np.intp)
+        w2 = np.array([sg[1] for labs, sg in members if len(labs) == 2])
+        s_t[two] += dist[i2] * w2[:, None]
+    checks = [c for c, *_ in specs]
+    whats = [w for _, w, *_ in specs]
+    used = [u for _, _, u, _ in specs]
+    counts = [len(ms_) for *_, ms_ in specs]
+    labels = [labs for labs, _ in members]
+    scale = [view.params.side_margin_m] * len(specs)
+    if right_phys is not None:  # forward x up, a cosine along the axis
+        s_t = np.vstack([s_t, _dot(right_phys, a)[None]])
+        checks.append("(physical)")
+        whats.append("forward x up")
+        used.append(False)
+        counts.append(1)
+        labels.append(())
+        two = np.r_[two, False]
+        scale.append(0.3)
+    start = np.r_[0, np.cumsum(counts)].astype(np.intp)
+    med = _median_rows(s_t[:, _spread(n, _SUBSAMPLE)]) if s_t.shape[0] else np.zeros(0)
+    vote = np.zeros(len(checks), dtype=np.int64)
+    for k in range(len(checks)):
+        v = _median(med[start[k]:start[k + 1]])
+        vote[k] = 0 if not math.isfinite(v) or abs(v) < scale[k] else (1 if v > 0 else -1)
+    return _Evidence(checks, whats, used, start, labels, s_t, med, vote)
+
+
+def _geometry(view: _View) -> list[_Check]:
+    """Bilateral items and the orientation of the reference frame."""
+    out: list[_Check] = []
+    ori = ("orientation.up", "orientation.forward", "orientation.right", "orientation.arm_side",
+           "orientation.epicondyles")
+    plane = _plane(view)
+    if plane is None:
+        why = view.why.get("landmarks") if view.lm is None else None
+        why = why or ("the mapping has neither rear wheel centres nor rear wheelchair markers, "
+                      "so the wheelchair's median plane is unknown")
+        out.append(_skip("bilateral", f"not checked: {why}"))
+        out += [_skip(c, f"not checked: {why}") for c in ori]
+        return out
+    q, a, _pair = plane
+    up, fwd, right_phys = _physical_right(view, q) if view.lm is not None else (None, None, None)
+    ev = _evidence(view, q, a, right_phys)
+    total = int(ev.vote.sum())
+    margin = view.params.side_margin_m
+    n = view.n
+    rho = np.sign(total - ev.vote)  # per item: the other items' majority
+    counts = np.diff(ev.start)
+    rho_m = np.repeat(rho, counts)
+    with np.errstate(invalid="ignore"):
+        w = ev.s * rho_m[:, None] < -margin  # (Mm, N) member on the wrong side in that frame
+    seen = ~np.isnan(ev.s)
+    if w.shape[0]:
+        wrong_i = np.logical_or.reduceat(w, ev.start[:-1], axis=0)  # (I, N)
+        seen_i = np.logical_or.reduceat(seen, ev.start[:-1], axis=0)
+    else:
+        wrong_i = seen_i = np.zeros((0, n), dtype=bool)
+    nwrong = wrong_i.sum(axis=1)
+    evaluable = seen_i.sum(axis=1)
+    member_off = w.any(axis=1)
+    for k, check in enumerate(ev.checks):
+        if check == "(physical)":
+            continue
+        mem = range(ev.start[k], ev.start[k + 1])
+        all_labels = tuple(x for j in mem for x in ev.labels[j])
+        if rho[k] == 0:
+            out.append(_skip(check, f"{ev.whats[k]}: no other evidence of the athlete's right "
+                                    "to compare with", all_labels))
+            continue
+        med = _median(ev.med[ev.start[k]:ev.start[k + 1]]) * rho[k]
+        nw, frames = int(nwrong[k]), view.frame
+        wrong = wrong_i[k]
+        if check == "orientation.arm_side":
+            if med < 0:
+                other = "left" if view.side == "right" else "right"
+                out.append(_Check(QcRow(check, "fail", med, 0.0, "m", nw, 0, _first(wrong, frames),
+                                        all_labels, f"the recorded arm is on the athlete's {other} "
+                                        f"although the trial's side is {view.side}"), fixes=("(side)",)))
+            else:
+                out.append(_Check(QcRow(check, "pass", med, 0.0, "m",
+                                        message=f"the {view.side} arm is on the athlete's {view.side}")))
+            continue
+        wrong_members = [j for j in mem if ev.med[j] * rho[k] < 0]
+        if wrong_members:
+            labels = tuple(x for j in wrong_members for x in ev.labels[j])
+            sw = [f"{ev.labels[j][0]} and {ev.labels[j][1]}" for j in wrong_members
+                  if len(ev.labels[j]) == 2]
+            what = "; ".join(sw) if sw else ", ".join(labels)
+            msg = (f"{what} {'are' if len(labels) > 1 else 'is'} on the wrong side of the "
+                   f"wheelchair's median plane in {nw} of {int(evaluable[k])} frames, against the "
+                   "other evidence of the athlete's right")
+            if not ev.used[k]:
+                msg += " (unused by the mapping: the angles are not affected)"
+            out.append(_Check(QcRow(check, "fail" if ev.used[k] else "warn", med, 0.0, "m", nw, 0,
+                                    _first(wrong, frames), labels, msg), fixes=labels))
+        elif nw:
+            labels = tuple(x for j in mem if member_off[j] for x in ev.labels[j])
+            msg = (f"{', '.join(labels)}: on the wrong side of the wheelchair's median plane in {nw} "
+                   "frames (labels swapped in those frames?)"
+                   + ("; those frames are rejected" if ev.used[k] else ""))
+            out.append(_Check(QcRow(check, "warn", med, 0.0, "m", nw, nw if ev.used[k] else 0,
+                                    _first(wrong, frames), labels, msg),
+                              reject=wrong.copy() if ev.used[k] else None))
+        else:
+            out.append(_Check(QcRow(check, "pass", med, 0.0, "m",
+                                    message=f"{ev.whats[k]}: on the athlete's own side(s) of the "
+                                    "median plane")))
+    # orientation of the reference frame
+    if view.lm is None or view.r_trunk is None:
+        why = view.why.get("landmarks") or view.why.get("frames") or (
+            f"the {view.trunk!r} reference frame cannot be built from the mapping")
+        out += [_skip(c, f"not checked: {why}") for c in ori if c != "orientation.arm_side"]
+        return out
+    r = view.r_trunk
+    x, y, z = r[:, :, 0], r[:, :, 1], r[:, :, 2]
+    name = "trunk" if view.trunk == "paper" else "wheelchair frame"
+    own = "bilateral.wheel_centres" if view.trunk == "paper" else "bilateral.wheelchair_rear"
+    own_labels = view.labels_of(*(("c7", "t12", "wheel_centre_left", "wheel_centre_right")
+                                  if view.trunk == "paper" else
+                                  ("wheelchair_rear_right", "wheelchair_rear_left", "wheelchair_front")))
+    ref_votes = total - int(sum(v for c, v in zip(ev.checks, ev.vote, strict=True) if c == own))
+    right_ref = a * np.sign(ref_votes) if ref_votes else right_phys
+    for check, axis, ref, what, expect in (
+        ("orientation.up", y, up, "y", "up, from the wheels to the shoulders"),
+        ("orientation.forward", x, fwd, "x", "forward (the forearm flexes forward at the elbow)"),
+        ("orientation.right", z, right_ref, "z", "to the athlete's right"),
+    ):
+        if check == "orientation.forward" and view.trunk == "wheelchair":
+            continue  # its x points to the front marker by definition
+        if ref is None:
+            out.append(_skip(check, f"no label-free evidence of the direction {what} should take"))
+            continue
+        c = _dot(axis, ref)
+        med = _median(c[_spread(n, _SUBSAMPLE)])
+        if not math.isfinite(med):
+            out.append(_skip(check, f"the {name} and the evidence are never both available"))
+            continue
+        bad = c < 0
+        if med >= 0:
+            out.append(_Check(QcRow(check, "pass", med, 0.0, "-",
+                                    message=f"the {name}'s {what} axis points {expect}")))
+        else:
+            hint = ""
+            if check == "orientation.forward":
+                hint = " while y and z do: are the lab coordinates mirrored (left-handed)?"
+            out.append(_Check(QcRow(check, "fail", med, 0.0, "-", int(bad.sum()), 0,
+                                    _first(bad, view.frame), own_labels,
+                                    f"the {name}'s {what} axis does not point {expect}{hint}"),
+                              fixes=own_labels))
+    # the lateral epicondyle is lateral
+    el, em = view.point("lateral_epicondyle"), view.point("medial_epicondyle")
+    labels = view.labels_of("lateral_epicondyle", "medial_epicondyle")
+    if view.hum is None or el is None or em is None:
+        why = view.why.get("frames") or "the humerus frame is not available"
+        out.append(_skip("orientation.epicondyles", f"not checked: {why}", labels))
+    else:
+        c = _dot(_unit(el - em), view.hum_axis(2))
+        med = _median(c[_spread(n, _SUBSAMPLE)])
+        if not math.isfinite(med):
+            out.append(_skip("orientation.epicondyles", "no frame where the forearm defines the "
+                             "humerus frame (elbow always near extension or a landmark missing)", labels))
+        elif med >= 0:
+            out.append(_Check(QcRow("orientation.epicondyles", "pass", med, 0.0, "-", labels=labels,
+                                    message="the lateral epicondyle is lateral of the medial one")))
+        else:
+            bad = c < 0
+            out.append(_Check(QcRow("orientation.epicondyles", "fail", med, 0.0, "-", int(bad.sum()), 0,
+                                    _first(bad, view.frame), labels,
+                                    "the lateral epicondyle is medial of the medial one (labels "
+                                    "swapped, or the arm is not on the trial's side)"),
+                              fixes=labels + ("(side)",)))
+    return out
+
+
+# -- rigidity ------------------------------------------------------------------------------
+def _culprits(broken: np.ndarray, ia: np.ndarray, ib: np.ndarray, valid: np.ndarray, k: int) -> np.ndarray:
+    """(N, K) bool: markers in more than half of their valid pairs' broken distances."""
+    inc = np.zeros((ia.size, k))
+    inc[np.arange(ia.size), ia] = 1.0
+    inc[np.arange(ia.size), ib] = 1.0
+    nb = broken.astype(np.float64) @ inc
+    nv = valid.astype(np.float64) @ inc
+    return (nb > 0) & (2 * nb > nv)
+
+
+def _pair_sq(gt: np.ndarray, ia: np.ndarray, ib: np.ndarray) -> np.ndarray:
+    """(P, N) squared distances between markers ``ia`` and ``ib`` of a component-major
+    (3, K, N) block. (``np.take`` row gathers: ``gt[0, ia]`` mixes an integer and an array
+    index and gives a slowly strided result.)"""
+    sq = None
+    for c in range(3):
+        d = np.take(gt[c], ia, axis=0)
+        d -= np.take(gt[c], ib, axis=0)
+        if sq is None:
+            sq = d * d
+        else:
+            d *= d
+            sq += d
+    return sq
+
+
+def _clusters(view: _View, only: set[str] | None = None, sub: _View | None = None) -> list[_Check]:
+    """Rigidity of each mapping cluster (with its carried landmarks' own markers).
+
+    Every frame is screened on a cycle of K distances per cluster (each marker in two, the
+    neighbours in one block of all clusters' markers: one subtraction for all); the frames
+    it flags are analysed on all K (K - 1) / 2 distances to name the marker(s) that moved.
+    """
+    out: list[_Check] = []
+    p = view.params
+    specs = []  # (cluster, labels, first pair, local ia, local ib)
+    block: list[str] = []  # every cluster's labels, one cluster after the other
+    ia_l: list[np.ndarray] = []
+    ib_l: list[np.ndarray] = []
+    tol_l: list[np.ndarray] = []
+    npairs = 0
+    for cluster in view.mapping.clusters:
+        if only is not None and cluster.name not in only:
+            continue
+        own = [lab for lm in cluster.landmarks if (lab := view.mapping.label(lm)) and lab in view.col]
+        labels = [x for x in cluster.markers if x in view.col]
+        labels += [x for x in own if x not in labels]
+        if len(labels) < 2:
+            out.append(_skip(f"rigidity.{cluster.name}", f"fewer than 2 of the {cluster.name} "
+                             "markers are in the recording", cluster.markers))
+            continue
+        k, o = len(labels), len(block)
+        is_own = np.array([x in own for x in labels])
+        ia, ib = (np.array(v, dtype=np.intp) for v in zip(*combinations(range(k), 2), strict=True))
+        specs.append((cluster, labels, npairs, ia, ib, o))
+        npairs += ia.size
+        block += labels
+        ia_l.append(ia + o)
+        ib_l.append(ib + o)
+        tol_l.append(np.where(is_own[ia] | is_own[ib], p.landmark_tolerance_m, p.cluster_tolerance_m))
+    if not specs:
+        return out
+    g = view.cols(block)  # block position -> marker index of cm
+    ia, ib, tol = (np.concatenate(x) for x in (ia_l, ib_l, tol_l))
+    sub_cm = (sub or view).cm  # trial medians from evenly spread frames
+    # screening pairs: each cluster's neighbours (j, j + 1) and its closing pair (first, last)
+    pair_of = {(int(x), int(y)): j for j, (x, y) in enumerate(zip(ia, ib, strict=True))}
+    rows_l, owner_l = [], []
+    for c_i, (_c, labels, _p0, _a, _b, o) in enumerate(specs):
+        k = len(labels)
+        cyc = [(j, j + 1) for j in range(o, o + k - 1)] + ([(o, o + k - 1)] if k > 2 else [])
+        rows_l += [pair_of[x] for x in cyc]
+        owner_l += [c_i] * len(cyc)
+    rows_c = np.array(rows_l, dtype=np.intp)  # pair index of each screening row
+    owner_a = np.array(owner_l, dtype=np.intp)
+    ref = np.full(ia.size, np.nan)
+    ref[rows_c] = np.sqrt(_median_rows(_pair_sq(sub_cm, g[ia[rows_c]], g[ib[rows_c]])))
+    sq = _pair_sq(view.cm, g[ia[rows_c]], g[ib[rows_c]])  # (C, N)
+    hi = ((ref[rows_c] + tol[rows_c]) ** 2)[:, None]
+    lo = (np.maximum(ref[rows_c] - tol[rows_c], 0.0) ** 2)[:, None]
+    with np.errstate(invalid="ignore"):
+        broken_c = (sq > hi) | (sq < lo)
+        far = np.fmax(np.sqrt(np.fmax.reduce(sq, axis=1)) - ref[rows_c],
+                      ref[rows_c] - np.sqrt(np.fmin.reduce(sq, axis=1)))
+    valid_c = ~np.isnan(sq)
+    bounds = np.r_[0, np.flatnonzero(np.diff(owner_a)) + 1, owner_a.size]
+    owner = owner_a
+    for c_i, (cluster, labels, p0, cia, cib, _o) in enumerate(specs):
+        check = f"rigidity.{cluster.name}"
+        rs = slice(bounds[c_i], bounds[c_i + 1])  # this cluster's screening rows
+        bad = broken_c[rs].any(axis=0)
+        evaluable = int(valid_c[rs].any(axis=0).sum())
+        if evaluable == 0:
+            out.append(_skip(check, f"no frame with two {cluster.name} markers seen together", labels))
+            continue
+        rows = np.flatnonzero(bad)
+        sel = owner == c_i
+        if rows.size == 0:
+            ratio = far[sel] / tol[rows_c][sel]
+            j = int(np.nanargmax(ratio)) if np.isfinite(ratio).any() else 0
+            worst, limit = float(far[sel][j]), float(tol[rows_c][sel][j])
+            out.append(_Check(QcRow(check, "pass", worst, limit, "m", labels=tuple(labels),
+                                    message=f"the {cluster.name} cluster is rigid (largest deviation "
+                                    f"{worst * 1000:.1f} mm, limit {limit * 1000:.0f} mm)")))
+            continue
+        pr = slice(p0, p0 + cia.size)  # this cluster's pairs among all
+        ref[pr] = np.sqrt(_median_rows(_pair_sq(sub_cm, g[ia[pr]], g[ib[pr]])))
+        at = np.take(view.cm, rows, axis=2)
+        dist = np.sqrt(_pair_sq(at, g[ia[pr]], g[ib[pr]])).T  # (R, P) in the flagged frames
+        dev = np.abs(dist - ref[pr])
+        pvalid = ~np.isnan(dev)
+        with np.errstate(invalid="ignore"):
+            broken = dev > tol[pr]
+        ratio = np.where(pvalid, dev / tol[pr], -np.inf)
+        jj = int(np.unravel_index(np.argmax(ratio), ratio.shape)[1])
+        worst, limit = float(np.nanmax(dev[:, jj])), float(tol[pr][jj])
+        counts = _culprits(broken, cia, cib, pvalid, len(labels)).sum(axis=0)
+        named = [labels[i] for i in np.argsort(-counts, kind="stable") if counts[i] > 0]
+        if not named:  # no single marker stands out: the markers of the broken distances
+            pc = broken.sum(axis=0)
+            named = sorted({labels[i] for j2 in np.flatnonzero(pc) for i in (cia[j2], cib[j2])})
+        status = _grade(bad, evaluable, p)
+        reject = bad.copy() if cluster.landmarks else None
+        nb = int(rows.size)
+        msg = (f"{', '.join(named[:3])} {'leave' if len(named) > 1 else 'leaves'} the rigid "
+               f"{cluster.name} cluster by up to {_fmt(worst, 'm')} in {nb} of {evaluable} frames: "
+               "a label swapped with another marker, a loose marker or a wrong marker in the mapping")
+        msg += "; those frames are rejected" if reject is not None else (
+            " (the cluster carries no landmark: the angles are not affected)")
+        out.append(_Check(QcRow(check, status, worst, limit, "m", nb, nb if reject is not None else 0,
+                                _first(bad, view.frame), tuple(named), msg),
+                          reject=reject, fixes=tuple(named[:4])))
+    return out
+
+
+def _segments(view: _View) -> list[_Check]:
+    out: list[_Check] = []
+    p, n = view.params, view.n
+    ref_idx = _spread(n, _SUBSAMPLE)
+    for a, b, tol, what in (("c7", "t12", p.segment_tolerance, "C7-T12"),
+                            ("gh", "elbow", p.gh_elbow_tolerance, "GH-elbow centre"),
+                            ("elbow", "ulnar_styloid", p.segment_tolerance,
+                             "elbow centre-ulnar styloid")):
+        names = {"gh": ("acromion",), "elbow": ("lateral_epicondyle", "medial_epicondyle")}
+        need = names.get(a, (a,)) + names.get(b, (b,))
+        applies = set(view.mapping.landmarks) | {lm for c in view.mapping.clusters for lm in c.landmarks}
+        if not set(need) <= applies:
+            continue
+        check = f"rigidity.{a}-{b}"
+        labels = view.labels_of(a, b)
+        if view.lm is None or (a == "gh" and view.gh is None):
+            why = view.why.get("frames" if a == "gh" else "landmarks", "not available")
+            out.append(_skip(check, f"not checked: {why}", labels))
+            continue
+        pa_, pb = view.point(a), view.point(b)
+        d = _norm(pa_ - pb)
+        ref = _median(d[ref_idx])
+        if not math.isfinite(ref) or ref <= 0:
+            out.append(_skip(check, f"{what} is never measurable", labels))
+            continue
+        rel = np.abs(d - ref) / ref
+        with np.errstate(invalid="ignore"):
+            bad = rel > tol
+        evaluable = int(np.isfinite(rel).sum())
+        worst = float(np.nanmax(rel)) if evaluable else math.nan
+        status = _grade(bad, evaluable, p)
+        if status == "pass":
+            out.append(_Check(QcRow(check, "pass", worst, tol, "-", labels=labels,
+                                    message=f"{what} stays within {tol:.0%} of its median "
+                                    f"{_fmt(ref, 'm')} (largest deviation {worst:.1%})")))
+            continue
+        nb = int(bad.sum())
+        out.append(_Check(QcRow(check, status, worst, tol, "-", nb, nb, _first(bad, view.frame), labels,
+                                f"{what} departs from its median {_fmt(ref, 'm')} by more than "
+                                f"{tol:.0%} (up to {worst:.0%}) in {nb} of {evaluable} frames: a "
+                                "label jumping to another marker or a bad cluster fit; those frames "
+                                "are rejected"), reject=bad))
+    return out
+
+
+# -- jumps ---------------------------------------------------------------------------------
+def _displaced(valid: np.ndarray, jumps: np.ndarray, excess: np.ndarray, tol: float) -> np.ndarray:
+    """(N,) bool: frames of one marker displaced by its jumps.
+
+    Each visible run is cut at its jumps; a piece whose accumulated jump (``excess``, the
+    jump minus the motion its neighbours imply) differs from the longest piece's by more
+    than ``tol`` is displaced. Loops over jumps only.
+    """
+    n = valid.size
+    out = np.zeros(n, dtype=bool)
+    edges = np.flatnonzero(np.diff(np.r_[0, valid.astype(np.int8), 0]))
+    starts, ends = edges[0::2], edges[1::2]
+    jidx = np.flatnonzero(jumps)
+    for s, e in zip(starts.tolist(), ends.tolist(), strict=True):
+        inside = jidx[(jidx > s) & (jidx < e)]
+        if inside.size == 0:
+            continue
+        cuts = np.r_[s, inside, e]
+        offset = np.vstack([np.zeros(3), np.cumsum(excess[inside], axis=0)])
+        lengths = np.diff(cuts)
+        ref = offset[int(np.argmax(lengths))]
+        far = np.linalg.norm(offset - ref, axis=1) > tol
+        for k in np.flatnonzero(far):
+            out[cuts[k]:cuts[k + 1]] = True
+    return out
+
+
+def _jumps(view: _View) -> list[_Check]:
+    """Marker speeds between consecutive valid samples of every mapped marker."""
+    m, p, n = view.mapping, view.params, view.n
+    # the landmarks' own markers (cluster markers are screened by the rigidity checks)
+    mapped = list(dict.fromkeys(lab for lab in m.landmarks.values() if lab in view.col))
+    if not mapped or n < 2:
+        return [_skip("jumps", "no landmark marker in the recording" if not mapped else "one frame only")]
+    used = _used_labels(m)
+    gt = view.block(mapped)  # (3, K, N)
+    t = view.time_s
+    dt = np.diff(t)
+    d = np.diff(gt, axis=2)  # (3, K, N - 1)
+    sq = d[0] * d[0]
+    sq += d[1] * d[1]
+    sq += d[2] * d[2]
+    lim2 = (p.max_speed_m_s * dt) ** 2
+    with np.errstate(invalid="ignore"):
+        fast = sq > lim2  # consecutive valid frames only (NaN compares False)
+        speed2 = np.fmax.reduce(sq / (dt * dt), axis=None)
+    valid = np.isfinite(gt[0]) & np.isfinite(gt[1]) & np.isfinite(gt[2])  # (K, N)
+    # the first sample after a gap, against the last one before it
+    gk, gi = np.nonzero(valid[:, 1:] & ~valid[:, :-1])
+    gap_prev: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    if gk.size:
+        last = np.where(valid, np.arange(n), -1)
+        np.maximum.accumulate(last, axis=1, out=last)
+        prev = last[gk, gi]  # last valid frame before the gap (-1: none)
+        has = prev >= 0
+        gk, after, prev = gk[has], gi[has] + 1, prev[has]
+        dd = gt[:, gk, after] - gt[:, gk, prev]
+        d2 = dd[0] * dd[0] + dd[1] * dd[1] + dd[2] * dd[2]
+        dtt = t[after] - t[prev]
+        fast[gk, after - 1] = d2 > (p.max_speed_m_s * dtt) ** 2
+        if d2.size:
+            speed2 = max(speed2, float(np.max(d2 / (dtt * dtt))))
+        for k in np.unique(gk).tolist():
+            sel = gk == k
+            gap_prev[k] = (after[sel], prev[sel])
+    speed_max = math.sqrt(speed2) if math.isfinite(speed2) else math.nan
+    if not fast.any():
+        return [_Check(QcRow("jumps", "pass", speed_max, p.max_speed_m_s, "m/s",
+                             message=f"no landmark marker moves faster than {p.max_speed_m_s:g} m/s "
+                             f"(fastest {speed_max:.3g} m/s)"))]
+    affected = np.zeros(n, dtype=bool)
+    reject = np.zeros(n, dtype=bool)
+    named: list[tuple[int, str]] = []
+    tol = 0.5 * p.max_speed_m_s * float(np.median(dt))
+    for k in np.flatnonzero(fast.any(axis=1)).tolist():
+        jumps = np.r_[False, fast[k]]
+        step = np.zeros((n, 3))
+        step[1:] = np.where(np.isfinite(d[:, k]), d[:, k], 0.0).T
+        if k in gap_prev:  # across a gap: the whole displacement
+            after, prev = gap_prev[k]
+            step[after] = (gt[:, k, after] - gt[:, k, prev]).T
+        # a jump's excess over the motion of its neighbouring frames
+        idx = np.flatnonzero(jumps)
+        before = np.where((idx >= 2)[:, None], step[np.maximum(idx - 1, 0)], 0.0)
+        nxt = np.where((idx + 1 < n)[:, None], step[np.minimum(idx + 1, n - 1)], 0.0)
+        excess = np.zeros((n, 3))
+        excess[idx] = step[idx] - 0.5 * (before + nxt)
+        disp = _displaced(valid[k], jumps, excess, tol)
+        affected |= disp
+        if mapped[k] in used:
+            reject |= disp
+        named.append((int(disp.sum()), mapped[k]))
+    named.sort(key=lambda x: -x[0])
+    labels = tuple(lab for _, lab in named)
+    status = _grade(affected, n, p)
+    nb, nr = int(affected.sum()), int(reject.sum())
+    msg = (f"{', '.join(labels[:3])} {'jump' if len(labels) > 1 else 'jumps'} faster than "
+           f"{p.max_speed_m_s:g} m/s (up to {speed_max:.3g} m/s) in {nb} frames: a label switching "
+           "to another marker or a ghost marker")
+    msg += f"; {nr} frames are rejected" if nr else " (unused markers: the angles are not affected)"
+    return [_Check(QcRow("jumps", status, speed_max, p.max_speed_m_s, "m/s", nb, nr,
+                         _first(affected, view.frame), labels, msg),
+                   reject=reject if nr else None)]
+
+
+# -- sync and phases -----------------------------------------------------------------------
+def _signals(sync: pa.Table | None, phases: Any, params: QcParams, why: Mapping[str, str],
+             wheels: Iterable[str]) -> list[_Check]:
+    out: list[_Check] = []
+    if sync is None:
+        for side in sorted(wheels):
+            out.append(_skip(f"sync.{side}", why.get("sync", "sync not run (ttpipe check runs "
+                                                            "load, landmarks and frames only)")))
+    else:
+        for r in sync.select([c for c in ("wheel", "method", "quality", "notes")
+                              if c in sync.column_names]).to_pylist():
+            check = f"sync.{r['wheel']}"
+            q = r.get("quality")
+            q = math.nan if q is None else float(q)
+            notes = r.get("notes") or ""
+            if "fell back" in notes:
+                why_fb = re.search(r"wheel-angle sync impossible \(([^)]*)\)", notes)
+                out.append(_Check(QcRow(check, "warn", q, params.min_sync_quality, "-",
+                                        message=f"the wheel-angle sync of the {r['wheel']} SmartWheel "
+                                        f"failed ({why_fb.group(1) if why_fb else 'see the sync notes'}); "
+                                        f"the {r['method']} clock is used: push boundaries may be off by "
+                                        "the transport latency (a few ms)")))
+            elif r["method"] == "wheel-angle" and not (q >= params.min_sync_quality):
+                out.append(_Check(QcRow(check, "warn", q, params.min_sync_quality, "-",
+                                        message=f"the {r['wheel']} SmartWheel matches the mocap wheel "
+                                        f"only weakly (velocity correlation {q:.2f}): check the wheel "
+                                        "markers and the SmartWheel file")))
+            else:
+                out.append(_Check(QcRow(check, "pass", q, params.min_sync_quality, "-",
+                                        message=f"{r['wheel']} SmartWheel synchronised ({r['method']}"
+                                        + (f", velocity correlation {q:.2f})" if math.isfinite(q) else ")"))))
+    if phases is None:
+        out.append(_skip("phases.saturation", why.get("phases", "phases not run")))
+        return out
+    reason = getattr(phases, "reason", None)
+    if reason:
+        out.append(_skip("phases.saturation", f"no phases: {reason}"))
+        return out
+    excluded = list(getattr(phases, "excluded_reason", ()))
+    kinds = list(getattr(phases, "phase", ()))
+    sat = [i for i, r in enumerate(excluded) if r and "saturated" in r]
+    pushes = sum(1 for x in kinds if x == "push")
+    if not sat:
+        out.append(_Check(QcRow("phases.saturation", "pass", 0.0, 0.0, "phases",
+                                message=f"no phase overlaps a SmartWheel saturation ({pushes} pushes)")))
+    else:
+        first = next(part.strip() for part in excluded[sat[0]].split(";") if "saturated" in part)
+        out.append(_Check(QcRow("phases.saturation", "warn", float(len(sat)), 0.0, "phases",
+                                message=f"{len(sat)} phase(s) excluded for SmartWheel saturation "
+                                f"({first}): check the SmartWheel's range and calibration")))
+    return out
+
+
+# =============================================================================================
+# Swap hypotheses
+# =============================================================================================
+def _trial_level(view: _View, clusters: set[str]) -> dict[str, str]:
+    checks = _lengths(view) + _geometry(view) + _clusters(view, clusters)
+    return {c.row.check: c.row.status for c in checks}
+
+
+def _suggest(view: _View, checks: list[_Check]) -> None:
+    """Test the exchanges that could explain the failing trial-level checks; write the ones
+    that make them pass (and fail nothing new) into their rows' ``suggestion``."""
+    failing = [c for c in checks if c.row.status == "fail" and c.fixes]
+    if not failing:
+        return
+    m = view.mapping
+    cand: list[tuple[str, str]] = []
+
+    def add(a: str | None, b: str | None) -> None:
+        if a and b and a != b and (a, b) not in cand and (b, a) not in cand:
+            cand.append((a, b))
+
+    fix_labels = {x for c in failing for x in c.fixes if x != "(side)"}
+    for x, y in (("c7", "t12"), ("wheel_centre_left", "wheel_centre_right"),
+                 ("wheelchair_rear_left", "wheelchair_rear_right"),
+                 ("lateral_epicondyle", "medial_epicondyle")):
+        lx, ly = m.label(x), m.label(y)
+        if lx in fix_labels or ly in fix_labels:
+            add(lx, ly)
+    for c in failing:
+        if c.row.check.startswith("bilateral."):
+            for k in range(0, len(c.fixes) - 1, 2):
+                add(c.fixes[k], c.fixes[k + 1])
+    lm_labels = [x for x in fix_labels if x in set(m.landmarks.values())]
+    for a, b in combinations(sorted(lm_labels), 2):
+        add(a, b)
+    cl = [x for c in failing if c.row.check.startswith("rigidity.") for x in c.fixes]
+    for a, b in combinations(sorted(set(cl)), 2):
+        add(a, b)
+    sub = view.subsample(_spread(view.n, _HYPOTHESIS_FRAMES))
+    clusters = {c.row.check.removeprefix("rigidity.") for c in failing if c.row.check.startswith("rigidity.")}
+    base = _trial_level(sub, clusters)
+    fails = {k for k, s in base.items() if s == "fail"}
+    best: dict[str, tuple[int, str]] = {}
+    for a, b in cand[:24]:
+        after = _trial_level(sub.swapped(a, b), clusters)
+        fixed = {k for k in fails if after.get(k) not in ("fail", None)}
+        new = {k for k, s in after.items() if s == "fail" and k not in fails}
+        if not fixed or new:
+            continue
+        names = {lab: name for name, lab in m.landmarks.items()}
+        if a in names and b in names:
+            text = (f'swap {a} and {b} in the mapping ({names[a]} = "{b}", {names[b]} = "{a}")')
+        else:
+            text = f"swap the labels {a} and {b} (in the recording or the mapping)"
+        for k in fixed:
+            if k not in best or len(fixed) > best[k][0]:
+                best[k] = (len(fixed), text)
+    # the other side: arm_side and the epicondyles flip sign with the mirroring
+    side_fail = [c for c in failing if "(side)" in c.fixes]
+    if any(c.row.check == "orientation.arm_side" for c in side_fail):
+        other = "left" if view.side == "right" else "right"
+        text = f'set the trial\'s side to "{other}" (ttpipe ingest --side {other})'
+        for c in side_fail:
+            if c.row.check not in best or best[c.row.check][0] <= len(side_fail):
+                best[c.row.check] = (len(side_fail), text)
+    for c in failing:
+        if c.row.check in best:
+            c.row = replace(c.row, suggestion=best[c.row.check][1])
+
+
+# =============================================================================================
+# The stage
+# =============================================================================================
+def run(
+    trial: Trial,
+    mapping: MarkerMapping,
+    landmarks: Any = None,
+    frames: Any = None,
+    params: QcParams = QcParams(),
+    *,
+    sync: pa.Table | None = None,
+    phases: Any = None,
+    why: Mapping[str, str] | None = None,
+) -> Qc:
+    """Run every check on one trial.
+
+    Parameters
+    ----------
+    trial
+        The trial as loaded (raw markers in metres, lab frame; its ``info.side``).
+    mapping
+        The trial's marker mapping.
+    landmarks
+        The landmarks stage's :class:`~pipeline.stages.landmarks.Landmarks` (mirrored for
+        left trials), or None when it could not be built (see ``why``).
+    frames
+        The frames stage's :class:`~pipeline.stages.frames.Frames`, or None.
+    params
+        :class:`QcParams`.
+    sync
+        The sync stage's summary table (``SyncResult.summary_table()``), or None.
+    phases
+        The phases stage's :class:`~pipeline.stages.phases.Phases`, or None.
+    why
+        Why a missing input is missing, by stage name (``"landmarks"``, ``"frames"``,
+        ``"sync"``, ``"phases"``): the text of the ``skip`` rows.
+
+    Returns
+    -------
+    Qc
+        The rows (every applicable check, pass included) and the per-frame rejections.
+    """
+    ms = trial.markers
+    n = ms.n_frames
+    why = dict(why or {})
+    if landmarks is None:
+        why.setdefault("landmarks", "the landmarks stage did not run")
+        why.setdefault("frames", why["landmarks"])
+    if frames is None:
+        why.setdefault("frames", "the frames stage did not run")
+    lm = None
+    if landmarks is not None:
+        if landmarks.n_frames != n:
+            raise ShapeError(f"landmarks have {landmarks.n_frames} frames, the trial {n}")
+        lm = {name: landmarks.positions[:, j, :] for j, name in enumerate(landmarks.names)}
+    r_trunk = gh = hum = fallback = None
+    if frames is not None:
+        if frames.n_frames != n:
+            raise ShapeError(f"frames have {frames.n_frames} frames, the trial {n}")
+        r_trunk, gh = frames.trunk_rotation, frames.humerus_origin
+        hum, fallback = frames.humerus_rotation, frames.fallback
+    view = _View(
+        frame=ms.frame, time_s=ms.time_s(), raw=ms.positions,
+        cm=np.ascontiguousarray(ms.positions.transpose(2, 1, 0)),
+        col={lab: k for k, lab in enumerate(ms.labels)}, mapping=mapping, side=trial.info.side,
+        trunk=mapping.trunk, lm=lm, r_trunk=r_trunk, gh=gh, hum=hum, fallback=fallback, why=why,
+        params=params, lm_pos=None if landmarks is None else landmarks.positions,
+    )
+    if view.r_trunk is None and lm is not None:
+        view.r_trunk = _reference_frame(view)
+    # trial-level geometry on evenly spread frames; the whole trial only to count the
+    # frames of what does not pass
+    sub = view.subsample(_spread(n, _SUBSAMPLE)) if n > _SUBSAMPLE else view
+    lengths = _lengths(sub)
+    if sub is not view and any(c.row.status == "fail" for c in lengths):
+        lengths = _lengths(view)
+    units = next((c for c in lengths if c.row.check == "units"), None)
+    if units is not None and units.row.status == "fail":
+        # distances in the wrong unit make every tolerance meaningless: say so once
+        why_u = "not checked: the coordinates are not in metres (see the units check)"
+        checks = [_skip(c, why_u) for c in ("orientation", "bilateral", "rigidity", "jumps")]
+        checks += lengths
+    else:
+        checks = _geometry(sub)
+        if sub is not view and any(c.row.status in ("warn", "fail") for c in checks):
+            checks = _geometry(view)
+        checks += lengths
+        checks += _clusters(view, sub=sub)
+        checks += _segments(view)
+        checks += _jumps(view)
+    checks += _signals(sync, phases, params, why, trial.wheels)
+    if any(c.row.status == "fail" and c.fixes for c in checks):
+        _suggest(view, checks)
+    rejected = np.zeros(n, dtype=np.int64)
+    names: list[str] = []
+    for c in checks:
+        if c.reject is not None and c.reject.any():
+            if len(names) == 63:
+                raise ShapeError("more than 63 per-frame checks reject frames")
+            rejected |= c.reject.astype(np.int64) << len(names)
+            names.append(c.row.check)
+    return Qc(tuple(c.row for c in checks), ms.frame, view.time_s, rejected, tuple(names), trial.source)
+
