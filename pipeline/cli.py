@@ -17,6 +17,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("query", "query", "run read-only SQL (DuckDB) over a run's output tables"),
     ("simulate", "simulate", "simulate a wheelchair-sprint cohort as MCAP files + ground truth"),
     ("ingest", "ingest", "convert C3D and SmartWheel files into a trial MCAP"),
+    ("check", "check", "plausibility checks of recordings (load, landmarks, frames, qc)"),
     ("inspect", "inspect", "summarise an MCAP recording: topics, rates, occlusion, gaps"),
     ("config", "config", "print the effective configuration (TOML)"),
     ("cache", "cache", "cache housekeeping: stats and gc"),

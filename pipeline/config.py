@@ -58,6 +58,7 @@ STAGE_PARAMS: dict[str, tuple[str, str]] = {
     "sync": ("pipeline.stages.sync", "SyncParams"),
     "landmarks": ("pipeline.stages.landmarks", "LandmarkParams"),
     "frames": ("pipeline.stages.frames", "FrameParams"),
+    "qc": ("pipeline.stages.qc", "QcParams"),
     "angles": ("pipeline.stages.angles", "AngleParams"),
     "phases": ("pipeline.stages.phases", "PhaseParams"),
     "stats": ("pipeline.stages.stats", "StatsParams"),

@@ -68,6 +68,7 @@ _TYPES: dict[str, pa.DataType] = {
     "int32": pa.int32(),
     "int64": pa.int64(),
     "float64": pa.float64(),
+    "list<string>": pa.list_(pa.string()),
 }
 
 

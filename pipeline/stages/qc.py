@@ -889,10 +889,12 @@ def _used_labels(mapping: MarkerMapping) -> set[str]:
     return used
 
 
-def _physical_right(view: _View, q: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
-    """(up (N, 3), forward (N, 3), right = forward x up (N, 3)) from label-free evidence:
-    up from the wheels' midpoint to the shoulders; forward from the front wheelchair marker
-    (wheelchair trunk) or the forearm perpendicular to the humerus (paper trunk)."""
+def _physical_right(view: _View, q: np.ndarray, a: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+    """(up (N, 3), forward (N, 3), right = forward x up (N, 3)) from evidence that no label
+    exchange changes: up from the wheels' midpoint to the shoulders; forward from the front
+    wheelchair marker (wheelchair trunk), or the acromion's offset from C7 across the trunk
+    line and the mediolateral axis ``a`` (paper trunk: the acromion lies in front of the C7
+    spinous process; exchanging C7 and T12 or the wheel centres flips neither)."""
     shoulder = view.point("acromion")
     if shoulder is None or not np.isfinite(shoulder).any():
         shoulder = view.point("c7")
@@ -904,16 +906,22 @@ def _physical_right(view: _View, q: np.ndarray) -> tuple[np.ndarray | None, np.n
         front = view.point("wheelchair_front")
         if front is not None:
             fwd = front - q
-    elif view.hum is not None:
-        fwd = view.hum_axis(0)
+            fwd = fwd - _dot(fwd, up)[:, None] * up
+    else:
+        c7, t12, acr = view.point("c7"), view.point("t12"), view.point("acromion")
+        if c7 is not None and t12 is not None and acr is not None:
+            line = _unit(c7 - t12)
+            v = acr - c7
+            v = v - _dot(v, line)[:, None] * line
+            fwd = v - _dot(v, a)[:, None] * a
+            with np.errstate(invalid="ignore"):
+                fwd[~(_norm(fwd) > 0.01)] = np.nan  # less than 1 cm in front: no evidence
     if fwd is None:
         return up, None, None
-    fwd = _unit(fwd - _dot(fwd, up)[:, None] * up)
-    # the forearm cue is kept only if it is consistent over the trial
-    sub = fwd[_spread(view.n, _SUBSAMPLE)]
-    sub = sub[np.isfinite(sub).all(axis=1)]
-    if sub.shape[0] < 10 or _norm(np.mean(sub, axis=0)[None])[0] < 0.3:
-        return up, None, None
+    fwd = _unit(fwd)
+    ok = ~np.isnan(fwd[:, 0])
+    if ok.sum() < 10 or _norm(np.mean(fwd[ok], axis=0)[None])[0] < 0.5:
+        return up, None, None  # not consistent over the trial
     return up, fwd, _unit(np.cross(fwd, up))
 
 
@@ -1024,7 +1032,7 @@ def _geometry(view: _View) -> list[_Check]:
         out += [_skip(c, f"not checked: {why}") for c in ori]
         return out
     q, a, _pair = plane
-    up, fwd, right_phys = _physical_right(view, q) if view.lm is not None else (None, None, None)
+    up, fwd, right_phys = _physical_right(view, q, a) if view.lm is not None else (None, None, None)
     ev = _evidence(view, q, a, right_phys)
     total = int(ev.vote.sum())
     margin = view.params.side_margin_m
@@ -1105,33 +1113,39 @@ def _geometry(view: _View) -> list[_Check]:
                                   ("wheelchair_rear_right", "wheelchair_rear_left", "wheelchair_front")))
     ref_votes = total - int(sum(v for c, v in zip(ev.checks, ev.vote, strict=True) if c == own))
     right_ref = a * np.sign(ref_votes) if ref_votes else right_phys
+    axes_out: dict[str, _Check] = {}
     for check, axis, ref, what, expect in (
         ("orientation.up", y, up, "y", "up, from the wheels to the shoulders"),
-        ("orientation.forward", x, fwd, "x", "forward (the forearm flexes forward at the elbow)"),
+        ("orientation.forward", x, fwd, "x", "forward (the acromion lies in front of C7)"),
         ("orientation.right", z, right_ref, "z", "to the athlete's right"),
     ):
         if check == "orientation.forward" and view.trunk == "wheelchair":
-            continue  # its x points to the front marker by definition
+            axes_out[check] = _Check(QcRow(check, "pass", 1.0, 0.0, "-", labels=own_labels[2:],
+                                           message="the wheelchair frame's x axis points to its "
+                                           "front marker by definition"))
+            continue
         if ref is None:
-            out.append(_skip(check, f"no label-free evidence of the direction {what} should take"))
+            axes_out[check] = _skip(check, f"no label-free evidence of the direction {what} should take")
             continue
         c = _dot(axis, ref)
         med = _median(c[_spread(n, _SUBSAMPLE)])
         if not math.isfinite(med):
-            out.append(_skip(check, f"the {name} and the evidence are never both available"))
-            continue
-        bad = c < 0
-        if med >= 0:
-            out.append(_Check(QcRow(check, "pass", med, 0.0, "-",
-                                    message=f"the {name}'s {what} axis points {expect}")))
+            axes_out[check] = _skip(check, f"the {name} and the evidence are never both available")
+        elif med >= 0:
+            axes_out[check] = _Check(QcRow(check, "pass", med, 0.0, "-",
+                                           message=f"the {name}'s {what} axis points {expect}"))
         else:
-            hint = ""
-            if check == "orientation.forward":
-                hint = " while y and z do: are the lab coordinates mirrored (left-handed)?"
-            out.append(_Check(QcRow(check, "fail", med, 0.0, "-", int(bad.sum()), 0,
-                                    _first(bad, view.frame), own_labels,
-                                    f"the {name}'s {what} axis does not point {expect}{hint}"),
-                              fixes=own_labels))
+            bad = c < 0
+            axes_out[check] = _Check(QcRow(check, "fail", med, 0.0, "-", int(bad.sum()), 0,
+                                           _first(bad, view.frame), own_labels,
+                                           f"the {name}'s {what} axis does not point {expect}"),
+                                     fixes=own_labels)
+    fw = axes_out["orientation.forward"]
+    if fw.row.status == "fail" and all(axes_out[c].row.status == "pass"
+                                       for c in ("orientation.up", "orientation.right")):
+        fw.row = replace(fw.row, message=fw.row.message + " while y and z do: are the lab "
+                         "coordinates mirrored (a left-handed frame)?")
+    out += axes_out.values()
     # the lateral epicondyle is lateral
     el, em = view.point("lateral_epicondyle"), view.point("medial_epicondyle")
     labels = view.labels_of("lateral_epicondyle", "medial_epicondyle")
