@@ -833,7 +833,7 @@ def _lengths(view: _View) -> list[_Check]:
             fixes=labels))
     if measured:
         ratios = np.array([m / math.sqrt(max(lo, 1e-3) * hi) for m, (lo, hi) in measured])
-        logs = np.log10(ratios)
+        logs = np.log10(np.maximum(ratios, 1e-12))
         k = int(np.round(np.median(logs)))
         inside = [lo <= m <= hi for m, (lo, hi) in measured]
         if k != 0 and not any(inside) and np.all(np.abs(logs - k) < 0.6):
@@ -875,7 +875,12 @@ def _plane(view: _View) -> tuple[np.ndarray, np.ndarray, str] | None:
         if pl is None or pr is None:
             continue
         q, a = _fill_median(0.5 * (pl + pr)), _fill_median(_unit(pr - pl))
-        if np.isfinite(a).all(axis=1).any():
+        ok = ~np.isnan(a[:, 0])
+        if ok.any():
+            # one sign over the trial (the median axis'): a pair swapped in some frames must
+            # not turn the axis with it
+            flip = _dot(a, np.median(a[ok], axis=0)[None]) < 0
+            a[flip] = -a[flip]
             return q, a, name
     return None
 
