@@ -16,10 +16,11 @@ Checks (limits in :class:`QcParams`; ``ttpipe config`` documents them)
 ``orientation.up`` / ``.forward`` / ``.right``
     The reference frame (paper trunk or wheelchair) is upright and right-handed: its y axis
     points from the wheels to the shoulders (acromion or C7 minus the rear wheel centres' or
-    rear wheelchair markers' midpoint), its x axis forward (the forearm's direction
-    perpendicular to the humerus, which elbow flexion makes anterior whatever the labels:
-    paper trunk only, the wheelchair frame's x is its front marker by definition), its z axis
-    to the athlete's right (the evidence below). Trial-level (median cosine > 0).
+    rear wheelchair markers' midpoint), its x axis forward (paper trunk: the acromion lies in
+    front of the C7 spinous process, across the trunk line and the mediolateral axis, which
+    no exchange of C7/T12 or of the wheel centres changes; the wheelchair frame's x is its
+    front marker by definition), its z axis to the athlete's right (the evidence below).
+    Trial-level (median cosine > 0, on evenly spread frames).
 ``orientation.arm_side``
     The recorded arm's markers (acromion, epicondyles, ulnar styloid, their clusters) lie on
     the recorded side of the wheelchair's median plane.
@@ -34,8 +35,9 @@ Checks (limits in :class:`QcParams`; ``ttpipe config`` documents them)
     ``bilateral.Scapula[LR]``) and every label with a side but no partner (``AcromionR``).
     The athlete's right is decided by the *other* items' majority (each item, the recorded
     arm and the physical right = forward x up count one vote), so a swapped pair stands out
-    against the rest. Consistently on the wrong side: fail; in some frames: warn, and those
-    frames are rejected when the labels feed a landmark.
+    against the rest. Consistently on the wrong side: fail (warn for labels the mapping does
+    not use: the angles are not affected); in some frames: warn, and those frames are
+    rejected when the labels feed a landmark.
 ``rigidity.<cluster>``
     Inter-marker distances of each mapping cluster, with the own markers of the landmarks it
     carries, stay within ``cluster_tolerance_m`` (plate markers) or ``landmark_tolerance_m``
@@ -48,11 +50,13 @@ Checks (limits in :class:`QcParams`; ``ttpipe config`` documents them)
     Trial-median lengths inside human ranges (C7-T12, C7-acromion, acromion-lateral
     epicondyle, GH-elbow, elbow-ulnar styloid, epicondyle width, wheel track, wheelchair
     markers), from the landmarks or, without them, the raw labels; ``units`` fails when
-    every length is off by the same power of ten (millimetres declared as metres).
+    every length is off by the same power of ten (millimetres declared as metres), and the
+    checks whose tolerances are in metres are then ``skip``.
 ``jumps``
-    Every mapped marker's speed between consecutive valid samples stays below
-    ``max_speed_m_s``; a marker that jumps is rejected from the jump until it jumps back (the
-    stretch off its trial's longest run), frames rejected when the marker feeds a landmark.
+    The speed of each landmark's own marker between consecutive valid samples stays below
+    ``max_speed_m_s`` (cluster markers are screened by the rigidity checks); a marker that
+    jumps is rejected from the jump until it jumps back (the stretches offset from the
+    longest one of each visible run), and so are those frames.
 ``sync.<wheel>``, ``phases.saturation``
     The sync stage's velocity correlation and fallbacks, the phases excluded for SmartWheel
     saturation: warnings, so that ``qc`` is the one place to look.
@@ -80,6 +84,7 @@ import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
+from functools import lru_cache
 from itertools import combinations
 from typing import Any, Literal
 
@@ -313,6 +318,11 @@ def trial_status(qc: Qc | pa.Table | Sequence[QcRow]) -> QcStatus:
 
     Accepts the stage result, its rows, or the trial's rows of the ``qc`` table (e.g. read
     back from ``OUT/qc``; only ``check``, ``status``, ``message`` and ``suggestion`` are used).
+
+    >>> st = trial_status([QcRow("units", "pass"), QcRow("bilateral.wheelchair_rear", "fail",
+    ...     message="A and B are on the wrong side", suggestion="swap A and B in the mapping")])
+    >>> st.status, st.reason
+    ('fail', 'qc: bilateral.wheelchair_rear: A and B are on the wrong side (swap A and B in the mapping)')
     """
     if isinstance(qc, Qc):
         return _status_of(qc.rows)
@@ -523,32 +533,19 @@ def _median(x: np.ndarray) -> float:
 
 
 def _median_rows(x: np.ndarray) -> np.ndarray:
-    """NaN-ignoring median of each row of a 2-D array, vectorised (NaN for an all-NaN row).
-
-    NaN are moved to the end as +inf; the two middle order statistics of each row's finite
-    values are then found with one partition per distinct count of finite values.
-    """
+    """NaN-ignoring median of each row of a 2-D array, vectorised: one sort with NaN as
+    +inf, then the two middle order statistics of each row's finite values (NaN for a row
+    without any)."""
     r, m = x.shape
-    out = np.full(r, np.nan)
     if r == 0 or m == 0:
-        return out
+        return np.full(r, np.nan)
     v = np.where(np.isnan(x), np.inf, x)
+    v.sort(axis=1)
     c = m - np.isinf(v).sum(axis=1)
-    counts = np.unique(c)
-    if counts.size > 3:  # many distinct counts (occlusion): one sort of every row
-        v.sort(axis=1)
-        ok = c > 0
-        lo = np.take_along_axis(v, np.maximum((c - 1) // 2, 0)[:, None], axis=1)[:, 0]
-        hi = np.take_along_axis(v, np.maximum(c // 2, 0)[:, None], axis=1)[:, 0]
-        out[ok] = 0.5 * (lo[ok] + hi[ok])
-        return out
-    for cnt in counts.tolist():
-        if cnt == 0:
-            continue
-        rows = np.flatnonzero(c == cnt)
-        lo, hi = (cnt - 1) // 2, cnt // 2
-        part = np.partition(v[rows], (lo, hi), axis=1)
-        out[rows] = 0.5 * (part[:, lo] + part[:, hi])
+    lo = np.take_along_axis(v, np.maximum((c - 1) // 2, 0)[:, None], axis=1)[:, 0]
+    hi = np.take_along_axis(v, np.maximum(c // 2, 0)[:, None], axis=1)[:, 0]
+    out = 0.5 * (lo + hi)
+    out[c == 0] = np.nan
     return out
 
 
@@ -566,11 +563,20 @@ def _first(mask: np.ndarray, frame: np.ndarray) -> int | None:
 
 def _fill_median(v: np.ndarray) -> np.ndarray:
     """(N, 3) with NaN rows replaced by the median of the finite rows (all NaN stays)."""
-    ok = np.isfinite(v).all(axis=1)
+    ok = ~np.isnan(v[:, 0])
     if ok.all() or not ok.any():
         return v
     out = v.copy()
-    out[~ok] = np.median(v[ok], axis=0)
+    out[~ok] = _median_rows(v[ok].T)
+    return out
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (N, 3) arrays (``np.cross`` without its generality)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
     return out
 
 
@@ -590,6 +596,7 @@ def _fmt(x: float, unit: str = "") -> str:
 _SIDE = re.compile(r"(?:(?<=^)|(?<=[a-z0-9_.\- ]))([LR])(?=$|[0-9A-Z_.\- ])")
 
 
+@lru_cache(maxsize=4096)
 def _side_of(label: str) -> tuple[str | None, str]:
     """(side "L"/"R" or None, key with the side letters replaced by '?') of a marker label.
 
@@ -648,6 +655,12 @@ class _View:
     params: QcParams
     lm_pos: np.ndarray | None = None  # (N, L, 3) the landmarks behind ``lm`` (for subsample)
     memo: dict[str, np.ndarray | None] = field(default_factory=dict)
+
+    def spread(self) -> np.ndarray:
+        """The evenly spread frames trial medians are taken on (memoised)."""
+        if "(spread)" not in self.memo:
+            self.memo["(spread)"] = _spread(self.n, _SUBSAMPLE)
+        return self.memo["(spread)"]
 
     def hum_axis(self, k: int) -> np.ndarray | None:
         """(N, 3) humerus axis k (0 = x, 2 = z) where the forearm defines it, else NaN."""
@@ -793,60 +806,70 @@ def _skip(check: str, why: str, labels: Sequence[str] = ()) -> _Check:
 
 
 # -- lengths and units ---------------------------------------------------------------------
+_NEEDS = {"gh": ("acromion",), "elbow": ("lateral_epicondyle", "medial_epicondyle"),
+          "rear": ("wheelchair_rear_left", "wheelchair_rear_right")}
+
+
 def _lengths(view: _View) -> list[_Check]:
+    """Trial-median lengths against human ranges, and the units they imply (all lengths in
+    one pass; run on evenly spread frames, on every frame when one fails, to count them)."""
     out: list[_Check] = []
-    measured: list[tuple[float, tuple[float, float]]] = []
-    idx = _spread(view.n, _SUBSAMPLE)
     applies = set(view.mapping.landmarks) | {lm for c in view.mapping.clusters for lm in c.landmarks}
+    todo = []
     for name, a, b, what in _LENGTHS:
-        need = {"gh": ("acromion",), "elbow": ("lateral_epicondyle", "medial_epicondyle"),
-                "rear": ("wheelchair_rear_left", "wheelchair_rear_right")}
-        names = need.get(a, (a,)) + need.get(b, (b,))
-        if not set(names) <= applies:
+        if not set(_NEEDS.get(a, (a,)) + _NEEDS.get(b, (b,))) <= applies:
             continue  # the mapping does not name them: not applicable
         check, labels = f"length.{what.replace(' ', '_')}", view.labels_of(a, b)
-        lo, hi = getattr(view.params, name)
         pa_, pb = view.point(a), view.point(b)
         if pa_ is None or pb is None:
             why = view.why.get("frames" if "gh" in (a, b) else "landmarks", "not available")
             out.append(_skip(check, f"{what} not measurable: {why}", labels))
             continue
-        d = _norm(pa_[idx] - pb[idx])
-        med = _median(d)
+        todo.append((check, labels, getattr(view.params, name), what, "gh" in (a, b), pa_ - pb))
+    if not todo:
+        return out
+    diff = np.stack([x[-1].T for x in todo])  # (L, 3, N)
+    dist = np.sqrt(np.einsum("lci,lci->li", diff, diff))
+    med_all = _median_rows(dist)
+    measured: list[tuple[float, tuple[float, float]]] = []
+    for k, (check, labels, (lo, hi), what, uses_gh, _d) in enumerate(todo):
+        med = float(med_all[k])
         if not math.isfinite(med):
             out.append(_skip(check, f"{what} never measurable (a landmark is never seen)", labels))
             continue
-        if "gh" not in (a, b):  # GH is placed from the metadata's inter-acromial distance
+        if not uses_gh:  # GH is placed from the metadata's inter-acromial distance
             measured.append((med, (lo, hi)))
         if lo <= med <= hi:
             out.append(_Check(QcRow(check, "pass", med, hi if med > 0.5 * (lo + hi) else lo, "m",
                                     labels=labels, message=f"{what} {_fmt(med, 'm')} is within "
                                     f"[{lo:g}, {hi:g}] m")))
             continue
-        limit = lo if med < lo else hi
-        full = _norm(pa_ - pb)
-        off = ~((full >= lo) & (full <= hi)) & np.isfinite(full)
+        with np.errstate(invalid="ignore"):
+            off = ~((dist[k] >= lo) & (dist[k] <= hi)) & ~np.isnan(dist[k])
         out.append(_Check(
-            QcRow(check, "fail", med, limit, "m", int(off.sum()), 0, _first(off, view.frame), labels,
+            QcRow(check, "fail", med, lo if med < lo else hi, "m", int(off.sum()), 0,
+                  _first(off, view.frame), labels,
                   f"{what} is {_fmt(med, 'm')}, outside the human range [{lo:g}, {hi:g}] m: "
                   f"a wrong marker in the mapping ({', '.join(labels)}) or wrong units"),
             fixes=labels))
     if measured:
         ratios = np.array([m / math.sqrt(max(lo, 1e-3) * hi) for m, (lo, hi) in measured])
         logs = np.log10(np.maximum(ratios, 1e-12))
-        k = int(np.round(np.median(logs)))
+        med_log = _median(logs)
+        k = int(np.round(med_log))
         inside = [lo <= m <= hi for m, (lo, hi) in measured]
+        ratio = float(10.0 ** med_log)
         if k != 0 and not any(inside) and np.all(np.abs(logs - k) < 0.6):
-            unit = {3: "millimetres", 2: "centimetres", 1: "decimetres", -3: "kilometres"}.get(k)
+            unit = {3: "millimetres", 2: "centimetres", 1: "decimetres"}.get(k)
             msg = (f"every length is about 10^{k} times the human range: the coordinates look like "
-                   f"{unit or 'a different unit'} declared as metres" if k > 0 else
+                   f"{unit} declared as metres" if unit else
                    f"every length is about 10^{k} times the human range: the coordinates are not "
                    "in metres")
-            out.append(_Check(QcRow("units", "fail", float(10.0 ** np.median(logs)), 1.0, "-",
-                                    message=msg, suggestion="re-export the recording in metres or "
-                                    "correct its POINT:UNITS (ttpipe ingest converts mm, cm and m)")))
+            out.append(_Check(QcRow("units", "fail", ratio, 1.0, "-", message=msg,
+                                    suggestion="re-export the recording in metres or correct its "
+                                    "POINT:UNITS (ttpipe ingest converts mm, cm and m)")))
         else:
-            out.append(_Check(QcRow("units", "pass", float(10.0 ** np.median(logs)), 1.0, "-",
+            out.append(_Check(QcRow("units", "pass", ratio, 1.0, "-",
                                     message="segment lengths are of human size: coordinates in metres")))
     return out
 
@@ -863,6 +886,7 @@ class _Evidence:
     labels: list[tuple[str, ...]]  # per member: (label,) or (right label, left label)
     s: np.ndarray  # (Mm, N) signed distance (m) along the plane axis, > 0 = as claimed
     med: np.ndarray  # (Mm,) trial medians of s
+    item_med: np.ndarray  # (I,) an item's median (of its members' medians)
     vote: np.ndarray  # (I,) -1, 0 or +1: the side each item puts along the axis
 
 
@@ -927,12 +951,19 @@ def _physical_right(view: _View, q: np.ndarray, a: np.ndarray) -> tuple[np.ndarr
     ok = ~np.isnan(fwd[:, 0])
     if ok.sum() < 10 or _norm(np.mean(fwd[ok], axis=0)[None])[0] < 0.5:
         return up, None, None  # not consistent over the trial
-    return up, fwd, _unit(np.cross(fwd, up))
+    return up, fwd, _unit(_cross(fwd, up))
 
 
-def _evidence(view: _View, q: np.ndarray, a: np.ndarray, right_phys: np.ndarray | None) -> _Evidence:
-    """Every item that claims a side, with its members' signed distances along ``a``."""
-    m, used_labels = view.mapping, _used_labels(view.mapping)
+_SpecList = list[tuple[str, str, bool, list[tuple[tuple[str, ...], tuple[float, ...]]]]]
+
+
+@lru_cache(maxsize=256)
+def _evidence_specs(present: tuple[str, ...], mapping_json: str, trial_side: str) -> _SpecList:
+    """The side-claiming items of a recording's labels and mapping (data-free, memoised: a
+    cohort's trials share them): (check, what, used, members as (labels, signs))."""
+    m = MarkerMapping.from_dict(json.loads(mapping_json))
+    used_labels = _used_labels(m)
+    col = dict.fromkeys(present)
     # (check, what, used, members as (labels, signs)): a member's s = sum(sign * S[label])
     specs: list[tuple[str, str, bool, list[tuple[tuple[str, ...], tuple[float, ...]]]]] = []
     claimed: set[str] = set()
@@ -940,18 +971,18 @@ def _evidence(view: _View, q: np.ndarray, a: np.ndarray, right_phys: np.ndarray 
         lr, ll = m.label(right), m.label(left)
         if lr and ll:
             claimed.update((lr, ll))
-            if lr in view.col and ll in view.col:
+            if lr in col and ll in col:
                 specs.append((f"bilateral.{name}", f"{right} ({lr}) and {left} ({ll})", True,
                               [((lr, ll), (1.0, -1.0))]))
     for side, labels in sorted(m.wheels.items()):
         sign = 1.0 if side == "right" else -1.0
         claimed.update(labels)
-        mem = [((lab,), (sign,)) for lab in labels if lab in view.col]
+        mem = [((lab,), (sign,)) for lab in labels if lab in col]
         if mem:
             specs.append((f"bilateral.wheel_markers_{side}", f"the [wheels.{side}] markers", True, mem))
     # L/R label pairs and single-sided labels of the recording, grouped by name
     keyed: dict[str, dict[str, str]] = {}
-    for lab in view.col:
+    for lab in col:
         if lab not in claimed:
             side, key = _side_of(lab)
             if side is not None:
@@ -969,14 +1000,21 @@ def _evidence(view: _View, q: np.ndarray, a: np.ndarray, right_phys: np.ndarray 
         used = any(set(labs) & used_labels for labs, _ in groups[g])
         specs.append((g, g.removeprefix("bilateral."), used, groups[g]))
     # the recorded arm (the trial's side)
-    sign = 1.0 if view.side == "right" else -1.0
-    arm_labels = [lab for lm in _ARM if (lab := m.label(lm)) and lab in view.col]
+    sign = 1.0 if trial_side == "right" else -1.0
+    arm_labels = [lab for lm in _ARM if (lab := m.label(lm)) and lab in col]
     for c in m.clusters:
         if set(c.landmarks) & set(_ARM):
-            arm_labels += [x for x in c.markers if x not in arm_labels and x in view.col]
+            arm_labels += [x for x in c.markers if x not in arm_labels and x in col]
     if arm_labels:
-        specs.append(("orientation.arm_side", f"the {view.side} arm's markers", False,
+        specs.append(("orientation.arm_side", f"the {trial_side} arm's markers", False,
                       [((lab,), (sign,)) for lab in arm_labels]))
+    return specs
+
+
+def _evidence(view: _View, q: np.ndarray, a: np.ndarray, right_phys: np.ndarray | None) -> _Evidence:
+    """Every item that claims a side, with its members' signed distances along ``a``."""
+    mapping_json = json.dumps(view.mapping.to_dict(), sort_keys=True)
+    specs = _evidence_specs(tuple(view.col), mapping_json, view.side)
     # signed distances of every involved marker: one gather, six operations
     involved = list(dict.fromkeys(lab for *_, mem in specs for labs, _ in mem for lab in labs))
     at = {lab: j for j, lab in enumerate(involved)}
@@ -1015,12 +1053,17 @@ def _evidence(view: _View, q: np.ndarray, a: np.ndarray, right_phys: np.ndarray 
         two = np.r_[two, False]
         scale.append(0.3)
     start = np.r_[0, np.cumsum(counts)].astype(np.intp)
-    med = _median_rows(s_t[:, _spread(n, _SUBSAMPLE)]) if s_t.shape[0] else np.zeros(0)
-    vote = np.zeros(len(checks), dtype=np.int64)
-    for k in range(len(checks)):
-        v = _median(med[start[k]:start[k + 1]])
-        vote[k] = 0 if not math.isfinite(v) or abs(v) < scale[k] else (1 if v > 0 else -1)
-    return _Evidence(checks, whats, used, start, labels, s_t, med, vote)
+    med = _median_rows(s_t[:, view.spread()]) if s_t.shape[0] else np.zeros(0)
+    # an item's median: its member's, or the median of its members' medians
+    counts_a = np.diff(start)
+    item_med = np.full(len(checks), np.nan)
+    single = counts_a == 1
+    item_med[single] = med[start[:-1][single]]
+    for k in np.flatnonzero(~single).tolist():
+        item_med[k] = _median(med[start[k]:start[k + 1]])
+    with np.errstate(invalid="ignore"):
+        vote = np.where(np.abs(item_med) >= np.array(scale), np.sign(item_med), 0).astype(np.int64)
+    return _Evidence(checks, whats, used, start, labels, s_t, med, item_med, vote)
 
 
 def _geometry(view: _View) -> list[_Check]:
@@ -1065,7 +1108,7 @@ def _geometry(view: _View) -> list[_Check]:
             out.append(_skip(check, f"{ev.whats[k]}: no other evidence of the athlete's right "
                                     "to compare with", all_labels))
             continue
-        med = _median(ev.med[ev.start[k]:ev.start[k + 1]]) * rho[k]
+        med = float(ev.item_med[k] * rho[k])
         nw, frames = int(nwrong[k]), view.frame
         wrong = wrong_i[k]
         if check == "orientation.arm_side":
@@ -1119,11 +1162,15 @@ def _geometry(view: _View) -> list[_Check]:
     ref_votes = total - int(sum(v for c, v in zip(ev.checks, ev.vote, strict=True) if c == own))
     right_ref = a * np.sign(ref_votes) if ref_votes else right_phys
     axes_out: dict[str, _Check] = {}
-    for check, axis, ref, what, expect in (
-        ("orientation.up", y, up, "y", "up, from the wheels to the shoulders"),
-        ("orientation.forward", x, fwd, "x", "forward (the acromion lies in front of C7)"),
-        ("orientation.right", z, right_ref, "z", "to the athlete's right"),
-    ):
+    axes = [("orientation.up", y, up, "y", "up, from the wheels to the shoulders"),
+            ("orientation.forward", x, fwd, "x", "forward (the acromion lies in front of C7)"),
+            ("orientation.right", z, right_ref, "z", "to the athlete's right")]
+    todo = [ax for ax in axes if ax[2] is not None
+            and not (ax[0] == "orientation.forward" and view.trunk == "wheelchair")]
+    cos = np.stack([_dot(axis, ref) for _, axis, ref, *_ in todo]) if todo else np.zeros((0, n))
+    meds = _median_rows(cos[:, view.spread()]) if todo else np.zeros(0)
+    at = {ax[0]: k for k, ax in enumerate(todo)}
+    for check, _axis, ref, what, expect in axes:
         if check == "orientation.forward" and view.trunk == "wheelchair":
             axes_out[check] = _Check(QcRow(check, "pass", 1.0, 0.0, "-", labels=own_labels[2:],
                                            message="the wheelchair frame's x axis points to its "
@@ -1132,15 +1179,15 @@ def _geometry(view: _View) -> list[_Check]:
         if ref is None:
             axes_out[check] = _skip(check, f"no label-free evidence of the direction {what} should take")
             continue
-        c = _dot(axis, ref)
-        med = _median(c[_spread(n, _SUBSAMPLE)])
+        med = float(meds[at[check]])
         if not math.isfinite(med):
             axes_out[check] = _skip(check, f"the {name} and the evidence are never both available")
         elif med >= 0:
             axes_out[check] = _Check(QcRow(check, "pass", med, 0.0, "-",
                                            message=f"the {name}'s {what} axis points {expect}"))
         else:
-            bad = c < 0
+            with np.errstate(invalid="ignore"):
+                bad = cos[at[check]] < 0
             axes_out[check] = _Check(QcRow(check, "fail", med, 0.0, "-", int(bad.sum()), 0,
                                            _first(bad, view.frame), own_labels,
                                            f"the {name}'s {what} axis does not point {expect}"),
@@ -1159,7 +1206,7 @@ def _geometry(view: _View) -> list[_Check]:
         out.append(_skip("orientation.epicondyles", f"not checked: {why}", labels))
     else:
         c = _dot(_unit(el - em), view.hum_axis(2))
-        med = _median(c[_spread(n, _SUBSAMPLE)])
+        med = _median(c[view.spread()])
         if not math.isfinite(med):
             out.append(_skip("orientation.epicondyles", "no frame where the forearm defines the "
                              "humerus frame (elbow always near extension or a landmark missing)", labels))
@@ -1276,7 +1323,7 @@ def _clusters(view: _View, only: set[str] | None = None, sub: _View | None = Non
         sel = owner == c_i
         if rows.size == 0:
             ratio = far[sel] / tol[rows_c][sel]
-            j = int(np.nanargmax(ratio)) if np.isfinite(ratio).any() else 0
+            j = int(np.argmax(np.where(np.isnan(ratio), -np.inf, ratio)))
             worst, limit = float(far[sel][j]), float(tol[rows_c][sel][j])
             out.append(_Check(QcRow(check, "pass", worst, limit, "m", labels=tuple(labels),
                                     message=f"the {cluster.name} cluster is rigid (largest deviation "
@@ -1312,48 +1359,61 @@ def _clusters(view: _View, only: set[str] | None = None, sub: _View | None = Non
     return out
 
 
-def _segments(view: _View) -> list[_Check]:
+_SEGMENTS = (("c7", "t12", "segment_tolerance", "C7-T12"),
+             ("gh", "elbow", "gh_elbow_tolerance", "GH-elbow centre"),
+             ("elbow", "ulnar_styloid", "segment_tolerance", "elbow centre-ulnar styloid"))
+_PARTS = {"gh": ("acromion",), "elbow": ("lateral_epicondyle", "medial_epicondyle")}
+
+
+def _segments(view: _View, sub: _View | None = None) -> list[_Check]:
+    """C7-T12, GH-elbow centre and elbow centre-ulnar styloid against their trial medians,
+    every frame (component-major rows; the medians from ``sub``'s evenly spread frames)."""
     out: list[_Check] = []
-    p, n = view.params, view.n
-    ref_idx = _spread(n, _SUBSAMPLE)
-    for a, b, tol, what in (("c7", "t12", p.segment_tolerance, "C7-T12"),
-                            ("gh", "elbow", p.gh_elbow_tolerance, "GH-elbow centre"),
-                            ("elbow", "ulnar_styloid", p.segment_tolerance,
-                             "elbow centre-ulnar styloid")):
-        names = {"gh": ("acromion",), "elbow": ("lateral_epicondyle", "medial_epicondyle")}
-        need = names.get(a, (a,)) + names.get(b, (b,))
-        applies = set(view.mapping.landmarks) | {lm for c in view.mapping.clusters for lm in c.landmarks}
-        if not set(need) <= applies:
+    p = view.params
+    applies = set(view.mapping.landmarks) | {lm for c in view.mapping.clusters for lm in c.landmarks}
+    todo = []
+    for a, b, tol_name, what in _SEGMENTS:
+        if not set(_PARTS.get(a, (a,)) + _PARTS.get(b, (b,))) <= applies:
             continue
-        check = f"rigidity.{a}-{b}"
-        labels = view.labels_of(a, b)
+        check, labels = f"rigidity.{a}-{b}", view.labels_of(a, b)
         if view.lm is None or (a == "gh" and view.gh is None):
             why = view.why.get("frames" if a == "gh" else "landmarks", "not available")
             out.append(_skip(check, f"not checked: {why}", labels))
             continue
         pa_, pb = view.point(a), view.point(b)
-        d = _norm(pa_ - pb)
-        ref = _median(d[ref_idx])
-        if not math.isfinite(ref) or ref <= 0:
+        if pa_ is None or pb is None:
+            out.append(_skip(check, f"{what}: a landmark is not available", labels))
+            continue
+        todo.append((check, labels, getattr(p, tol_name), what, pa_, pb))
+    if not todo:
+        return out
+    # (S, 3, N) differences, rows contiguous: squared lengths in three passes for all
+    diff = np.stack([(pa_ - pb).T for *_, pa_, pb in todo])
+    d = np.sqrt(np.einsum("sci,sci->si", diff, diff))
+    ref = _median_rows(d[:, view.spread()])
+    tol = np.array([x[2] for x in todo])[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rel = np.abs(d - ref[:, None]) / ref[:, None]
+        bad_all = rel > tol
+        worst_all = np.fmax.reduce(rel, axis=1)
+    evaluable_all = (~np.isnan(rel)).sum(axis=1)
+    for k, (check, labels, tl, what, _a, _b) in enumerate(todo):
+        if not (ref[k] > 0):
             out.append(_skip(check, f"{what} is never measurable", labels))
             continue
-        rel = np.abs(d - ref) / ref
-        with np.errstate(invalid="ignore"):
-            bad = rel > tol
-        evaluable = int(np.isfinite(rel).sum())
-        worst = float(np.nanmax(rel)) if evaluable else math.nan
+        bad, worst, evaluable = bad_all[k], float(worst_all[k]), int(evaluable_all[k])
         status = _grade(bad, evaluable, p)
         if status == "pass":
-            out.append(_Check(QcRow(check, "pass", worst, tol, "-", labels=labels,
-                                    message=f"{what} stays within {tol:.0%} of its median "
-                                    f"{_fmt(ref, 'm')} (largest deviation {worst:.1%})")))
+            out.append(_Check(QcRow(check, "pass", worst, tl, "-", labels=labels,
+                                    message=f"{what} stays within {tl:.0%} of its median "
+                                    f"{_fmt(ref[k], 'm')} (largest deviation {worst:.1%})")))
             continue
         nb = int(bad.sum())
-        out.append(_Check(QcRow(check, status, worst, tol, "-", nb, nb, _first(bad, view.frame), labels,
-                                f"{what} departs from its median {_fmt(ref, 'm')} by more than "
-                                f"{tol:.0%} (up to {worst:.0%}) in {nb} of {evaluable} frames: a "
+        out.append(_Check(QcRow(check, status, worst, tl, "-", nb, nb, _first(bad, view.frame), labels,
+                                f"{what} departs from its median {_fmt(ref[k], 'm')} by more than "
+                                f"{tl:.0%} (up to {worst:.0%}) in {nb} of {evaluable} frames: a "
                                 "label jumping to another marker or a bad cluster fit; those frames "
-                                "are rejected"), reject=bad))
+                                "are rejected"), reject=bad.copy()))
     return out
 
 
