@@ -109,6 +109,14 @@ def test_clean_long_trial_passes_with_sync_and_phases():
     assert by["sync.left"].status == "pass"
     assert by["sync.left"].value == pytest.approx(float(sy.wheels["left"].quality))
     assert by["phases.saturation"].status == "pass"
+    # the runner may run qc before the phases (they use its rejections) and add these after
+    early = qc.run(trial, mapping, lm, fr)
+    assert rows(early)["sync.left"].status == "skip"
+    late = early.with_signals(sy.summary_table(), ph)
+    assert [r.to_dict() for r in late.rows if r.check.startswith(("sync.", "phases."))] == [
+        r.to_dict() for r in result.rows if r.check.startswith(("sync.", "phases."))]
+    assert {r.check for r in late.rows} == {r.check for r in result.rows}
+    np.testing.assert_array_equal(late.rejected, result.rejected)
 
 
 def test_bundled_fixtures_pass(fixtures_dir):
@@ -451,3 +459,30 @@ def test_basketball_sprint_has_no_failing_check(shared_data, tmp_path):
     d = np.linalg.norm(ms.get("BodyL:C7") - ms.get("BodyL:AcromionL"), axis=1)
     assert by["length.C7-acromion"].value == pytest.approx(np.nanmedian(d), abs=0.003)
     assert result.qc_ok.all()
+
+
+def test_sync_fallback_low_quality_and_saturation_are_warnings(sim):
+    from types import SimpleNamespace
+
+    side = sim.info.side
+    summary = pa.table({
+        "wheel": [side, "right" if side == "left" else "left"],
+        "method": ["recorder", "wheel-angle"],
+        "offset_s": [0.1, 0.1], "drift_ppm": [0.0, 0.0], "quality": [float("nan"), 0.41],
+        "n_samples": [10, 10], "rate_hz": [240.0, 240.0],
+        "notes": ["wheel-angle sync impossible (the wheel hardly moves); fell back to recorder", ""],
+    })
+    ph = SimpleNamespace(reason=None, phase=("push", "recovery", "push", "recovery"),
+                         excluded_reason=(None, None, "wheel saturated: forces constant from 1.000 s "
+                                          "to 1.300 s (> max_constant_s 0.1 s)", None))
+    mapping = MarkerMapping.from_dict(sim.info.mapping)
+    result = qc.run(sim, mapping, sync=summary, phases=ph)
+    by = rows(result)
+    assert by[f"sync.{side}"].status == "warn" and "the wheel hardly moves" in by[f"sync.{side}"].message
+    other = "right" if side == "left" else "left"
+    assert by[f"sync.{other}"].status == "warn" and by[f"sync.{other}"].value == 0.41
+    assert by["phases.saturation"].status == "warn" and by["phases.saturation"].value == 1.0
+    assert "from 1.000 s to 1.300 s" in by["phases.saturation"].message
+    assert result.status().status == "warn"  # warnings change nothing
+    none = SimpleNamespace(reason="no SmartWheel on the right side", phase=(), excluded_reason=())
+    assert rows(qc.run(sim, mapping, phases=none))["phases.saturation"].status == "skip"

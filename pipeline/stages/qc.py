@@ -439,6 +439,26 @@ class Qc:
         """See :func:`trial_status`."""
         return _status_of(self.rows)
 
+    def with_signals(
+        self,
+        sync: pa.Table | None = None,
+        phases: Any = None,
+        params: QcParams = QcParams(),
+        wheels: Iterable[str] = (),
+        why: Mapping[str, str] | None = None,
+    ) -> Qc:
+        """This result with its ``sync.<wheel>`` and ``phases.saturation`` rows recomputed
+        from the sync summary table and the phases (see :func:`run`). The phases use the
+        per-frame rejections to exclude phases, so a runner can run qc before the phases and
+        add these two checks after; the per-frame rejections are unchanged."""
+        wheels = set(wheels)
+        if sync is not None and "wheel" in sync.column_names:
+            wheels |= set(sync.column("wheel").to_pylist())
+        wheels |= {r.check.removeprefix("sync.") for r in self.rows if r.check.startswith("sync.")}
+        kept = [r for r in self.rows if not (r.check.startswith("sync.") or r.check == "phases.saturation")]
+        new = [c.row for c in _signals(sync, phases, params, dict(why or {}), wheels)]
+        return replace(self, rows=tuple(kept + new))
+
     def table(self) -> pa.Table:
         """The ``qc`` output table, one row per check, WITHOUT the trial id columns (the
         runner prepends participant, session, trial, sprint, side; schemas/tables/qc.json)."""
@@ -1528,8 +1548,7 @@ def _signals(sync: pa.Table | None, phases: Any, params: QcParams, why: Mapping[
     out: list[_Check] = []
     if sync is None:
         for side in sorted(wheels):
-            out.append(_skip(f"sync.{side}", why.get("sync", "sync not run (ttpipe check runs "
-                                                            "load, landmarks and frames only)")))
+            out.append(_skip(f"sync.{side}", why.get("sync", "the sync stage did not run")))
     else:
         for r in sync.select([c for c in ("wheel", "method", "quality", "notes")
                               if c in sync.column_names]).to_pylist():
@@ -1554,7 +1573,7 @@ def _signals(sync: pa.Table | None, phases: Any, params: QcParams, why: Mapping[
                                         message=f"{r['wheel']} SmartWheel synchronised ({r['method']}"
                                         + (f", velocity correlation {q:.2f})" if math.isfinite(q) else ")"))))
     if phases is None:
-        out.append(_skip("phases.saturation", why.get("phases", "phases not run")))
+        out.append(_skip("phases.saturation", why.get("phases", "the phases stage did not run")))
         return out
     reason = getattr(phases, "reason", None)
     if reason:
