@@ -486,3 +486,20 @@ def test_sync_fallback_low_quality_and_saturation_are_warnings(sim):
     assert result.status().status == "warn"  # warnings change nothing
     none = SimpleNamespace(reason="no SmartWheel on the right side", phase=(), excluded_reason=())
     assert rows(qc.run(sim, mapping, phases=none))["phases.saturation"].status == "skip"
+
+
+def test_mirrored_lab_coordinates_fail_forward_without_a_label_swap(sim):
+    """One lab axis negated (a left-handed export): the labels and sides still agree, but the
+    trunk's x (built with right-handed cross products) points backwards and the humerus
+    frame sees the arm reversed."""
+    pos = sim.markers.positions.copy()
+    pos[..., 1] *= -1.0  # the simulator's lab y (to the left) negated
+    result = run_qc(with_positions(sim, pos))
+    failed = rows(result, "fail")
+    assert set(failed) == {"orientation.forward", "orientation.epicondyles"}
+    assert "mirrored" in failed["orientation.forward"].message
+    assert failed["orientation.forward"].suggestion == "re-export the recording with right-handed axes"
+    assert failed["orientation.epicondyles"].suggestion == ""  # no label exchange explains it
+    by = rows(result)
+    assert by["orientation.up"].status == by["orientation.right"].status == "pass"
+    assert by["bilateral.wheel_centres"].status == "pass"

@@ -1215,8 +1215,11 @@ def _geometry(view: _View) -> list[_Check]:
     fw = axes_out["orientation.forward"]
     if fw.row.status == "fail" and all(axes_out[c].row.status == "pass"
                                        for c in ("orientation.up", "orientation.right")):
-        fw.row = replace(fw.row, message=fw.row.message + " while y and z do: are the lab "
-                         "coordinates mirrored (a left-handed frame)?")
+        # alone, it rests on one anatomical cue: a warning, not a failure
+        fw.row = replace(fw.row, status="warn", message=fw.row.message + " while y and z do: "
+                         "are the lab coordinates mirrored (a left-handed frame), or is the "
+                         "acromion marker behind C7?", labels=())
+        fw.fixes = ()
     out += axes_out.values()
     # the lateral epicondyle is lateral
     el, em = view.point("lateral_epicondyle"), view.point("medial_epicondyle")
@@ -1234,12 +1237,23 @@ def _geometry(view: _View) -> list[_Check]:
             out.append(_Check(QcRow("orientation.epicondyles", "pass", med, 0.0, "-", labels=labels,
                                     message="the lateral epicondyle is lateral of the medial one")))
         else:
-            bad = c < 0
-            out.append(_Check(QcRow("orientation.epicondyles", "fail", med, 0.0, "-", int(bad.sum()), 0,
-                                    _first(bad, view.frame), labels,
-                                    "the lateral epicondyle is medial of the medial one (labels "
-                                    "swapped, or the arm is not on the trial's side)"),
-                              fixes=labels + ("(side)",)))
+            with np.errstate(invalid="ignore"):
+                bad = c < 0
+            epi = _Check(QcRow("orientation.epicondyles", "fail", med, 0.0, "-", int(bad.sum()), 0,
+                               _first(bad, view.frame), labels,
+                               "the lateral epicondyle is medial of the medial one (labels "
+                               "swapped, or the arm is not on the trial's side)"),
+                         fixes=labels + ("(side)",))
+            if fw.row.status == "warn":
+                # x backwards while y and z are right, and the arm reversed: a mirrored lab
+                msg = ("the lab coordinates are mirrored (a left-handed frame): the trunk's x axis "
+                       "points backwards and the epicondyles are reversed although the labels "
+                       "and sides agree")
+                fw.row = replace(fw.row, status="fail", message=msg,
+                                 suggestion="re-export the recording with right-handed axes")
+                epi.row = replace(epi.row, message=msg + " (see orientation.forward)")
+                epi.fixes = ()
+            out.append(epi)
     return out
 
 
