@@ -112,7 +112,7 @@ __all__ = [
 STATUSES = ("pass", "skip", "warn", "fail")
 _META_KEY = b"ttpipe.qc"
 #: At most this many evenly spread frames estimate trial medians and test swap hypotheses.
-_SUBSAMPLE = 600
+_SUBSAMPLE = 300
 _HYPOTHESIS_FRAMES = 400
 
 
@@ -522,19 +522,23 @@ class Qc:
 # =============================================================================================
 # Small numerical helpers
 # =============================================================================================
+# The helpers below are called a few dozen times per trial on (N, 3) arrays: one einsum per
+# dot product instead of slicing columns keeps their fixed cost low. NaN in, NaN out; the
+# stage runs under ``np.errstate(invalid="ignore", divide="ignore")`` (see :func:`run`).
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise dot product of (N, 3) arrays."""
-    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+    return np.einsum("ij,ij->i", a, b)
 
 
 def _norm(v: np.ndarray) -> np.ndarray:
-    return np.sqrt(_dot(v, v))
+    return np.sqrt(np.einsum("ij,ij->i", v, v))
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    n = _norm(v)[:, None]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(n > 1e-12, v / n, np.nan)
+    """Row-wise unit vectors; NaN where the norm is NaN or below 1e-12 m."""
+    n = _norm(v)
+    n[~(n > 1e-12)] = np.nan
+    return v / n[:, None]
 
 
 def _median(x: np.ndarray) -> float:
@@ -561,10 +565,9 @@ def _median_rows(x: np.ndarray) -> np.ndarray:
         return np.full(r, np.nan)
     v = np.where(np.isnan(x), np.inf, x)
     v.sort(axis=1)
-    c = m - np.isinf(v).sum(axis=1)
-    lo = np.take_along_axis(v, np.maximum((c - 1) // 2, 0)[:, None], axis=1)[:, 0]
-    hi = np.take_along_axis(v, np.maximum(c // 2, 0)[:, None], axis=1)[:, 0]
-    out = 0.5 * (lo + hi)
+    c = np.count_nonzero(v < np.inf, axis=1)
+    rows = np.arange(r)
+    out = 0.5 * (v[rows, np.maximum((c - 1) // 2, 0)] + v[rows, np.maximum(c // 2, 0)])
     out[c == 0] = np.nan
     return out
 
@@ -674,7 +677,13 @@ class _View:
     why: dict[str, str]  # stage -> why its result is missing
     params: QcParams
     lm_pos: np.ndarray | None = None  # (N, L, 3) the landmarks behind ``lm`` (for subsample)
-    memo: dict[str, np.ndarray | None] = field(default_factory=dict)
+    memo: dict[str, Any] = field(default_factory=dict)
+
+    def mapping_json(self) -> str:
+        """The mapping as canonical JSON (the key of the memoised data-free plans)."""
+        if "(mapping)" not in self.memo:
+            self.memo["(mapping)"] = json.dumps(self.mapping.to_dict(), sort_keys=True)
+        return self.memo["(mapping)"]
 
     def spread(self) -> np.ndarray:
         """The evenly spread frames trial medians are taken on (memoised)."""
@@ -728,6 +737,14 @@ class _View:
         return self.raw_of(self.mapping.label(name))
 
     def labels_of(self, *names: str) -> tuple[str, ...]:
+        """The own marker labels of landmarks (``gh``: the acromion's; ``elbow``, ``rear``:
+        both of theirs), memoised."""
+        key = "(labels)" + ",".join(names)
+        if key not in self.memo:
+            self.memo[key] = self._labels_of(names)
+        return self.memo[key]
+
+    def _labels_of(self, names: tuple[str, ...]) -> tuple[str, ...]:
         out: list[str] = []
         for name in names:
             if name == "gh":
@@ -864,8 +881,7 @@ def _lengths(view: _View) -> list[_Check]:
                                     labels=labels, message=f"{what} {_fmt(med, 'm')} is within "
                                     f"[{lo:g}, {hi:g}] m")))
             continue
-        with np.errstate(invalid="ignore"):
-            off = ~((dist[k] >= lo) & (dist[k] <= hi)) & ~np.isnan(dist[k])
+        off = ~((dist[k] >= lo) & (dist[k] <= hi)) & ~np.isnan(dist[k])
         out.append(_Check(
             QcRow(check, "fail", med, lo if med < lo else hi, "m", int(off.sum()), 0,
                   _first(off, view.frame), labels,
@@ -963,8 +979,7 @@ def _physical_right(view: _View, q: np.ndarray, a: np.ndarray) -> tuple[np.ndarr
             v = acr - c7
             v = v - _dot(v, line)[:, None] * line
             fwd = v - _dot(v, a)[:, None] * a
-            with np.errstate(invalid="ignore"):
-                fwd[~(_norm(fwd) > 0.01)] = np.nan  # less than 1 cm in front: no evidence
+            fwd[~(_norm(fwd) > 0.01)] = np.nan  # less than 1 cm in front: no evidence
     if fwd is None:
         return up, None, None
     fwd = _unit(fwd)
@@ -1031,16 +1046,50 @@ def _evidence_specs(present: tuple[str, ...], mapping_json: str, trial_side: str
     return specs
 
 
+@dataclass(frozen=True, eq=False)
+class _EvidencePlan:
+    """The data-free part of the side-claiming items: a member's signed distance is
+    ``w1 * S[i1] (+ w2 * S[i2] for a pair)`` with S the involved markers' distances."""
+
+    checks: tuple[str, ...]
+    whats: tuple[str, ...]
+    used: tuple[bool, ...]
+    labels: tuple[tuple[str, ...], ...]  # per member
+    involved: tuple[str, ...]
+    i1: np.ndarray
+    w1: np.ndarray
+    two: np.ndarray  # (Mm,) bool: the member is a pair
+    i2: np.ndarray
+    w2: np.ndarray
+    start: np.ndarray  # (I + 1,)
+
+
+@lru_cache(maxsize=256)
+def _evidence_plan(present: tuple[str, ...], mapping_json: str, trial_side: str) -> _EvidencePlan:
+    specs = _evidence_specs(present, mapping_json, trial_side)
+    involved = tuple(dict.fromkeys(lab for *_, mem in specs for labs, _ in mem for lab in labs))
+    at = {lab: j for j, lab in enumerate(involved)}
+    members = [mem for *_, ms_ in specs for mem in ms_]
+    pairs = [(labs, sg) for labs, sg in members if len(labs) == 2]
+    return _EvidencePlan(
+        checks=tuple(c for c, *_ in specs), whats=tuple(w for _, w, *_ in specs),
+        used=tuple(u for _, _, u, _ in specs), labels=tuple(labs for labs, _ in members),
+        involved=involved,
+        i1=np.array([at[labs[0]] for labs, _ in members], dtype=np.intp),
+        w1=np.array([sg[0] for _, sg in members], dtype=np.float64),
+        two=np.array([len(labs) == 2 for labs, _ in members], dtype=bool),
+        i2=np.array([at[labs[1]] for labs, _ in pairs], dtype=np.intp),
+        w2=np.array([sg[1] for _, sg in pairs], dtype=np.float64),
+        start=np.r_[0, np.cumsum([len(ms_) for *_, ms_ in specs])].astype(np.intp),
+    )
+
+
 def _evidence(view: _View, q: np.ndarray, a: np.ndarray, right_phys: np.ndarray | None) -> _Evidence:
     """Every item that claims a side, with its members' signed distances along ``a``."""
-    mapping_json = json.dumps(view.mapping.to_dict(), sort_keys=True)
-    specs = _evidence_specs(tuple(view.col), mapping_json, view.side)
-    # signed distances of every involved marker: one gather, six operations
-    involved = list(dict.fromkeys(lab for *_, mem in specs for labs, _ in mem for lab in labs))
-    at = {lab: j for j, lab in enumerate(involved)}
+    plan = _evidence_plan(tuple(view.col), view.mapping_json(), view.side)
     n = view.n
-    if involved:
-        g = view.block(involved)  # (3, L, N)
+    if plan.involved:  # signed distances of every involved marker: one gather, six operations
+        g = view.block(plan.involved)  # (3, L, N)
         ax = np.ascontiguousarray(a.T)
         dist = g[0] * ax[0]
         dist += g[1] * ax[1]
@@ -1048,41 +1097,29 @@ def _evidence(view: _View, q: np.ndarray, a: np.ndarray, right_phys: np.ndarray 
         dist -= _dot(q, a)
     else:
         dist = np.zeros((0, n))
-    members = [mem for *_, ms_ in specs for mem in ms_]
-    i1 = np.array([at[labs[0]] for labs, _ in members], dtype=np.intp)
-    w1 = np.array([sg[0] for _, sg in members])
-    s_t = dist[i1] * w1[:, None]  # (Mm, N)
-    two = np.array([len(labs) == 2 for labs, _ in members], dtype=bool)
-    if two.any():
-        i2 = np.array([at[labs[1]] for labs, _ in members if len(labs) == 2], dtype=np.intp)
-        w2 = np.array([sg[1] for labs, sg in members if len(labs) == 2])
-        s_t[two] += dist[i2] * w2[:, None]
-    checks = [c for c, *_ in specs]
-    whats = [w for _, w, *_ in specs]
-    used = [u for _, _, u, _ in specs]
-    counts = [len(ms_) for *_, ms_ in specs]
-    labels = [labs for labs, _ in members]
-    scale = [view.params.side_margin_m] * len(specs)
+    s_t = dist[plan.i1] * plan.w1[:, None]  # (Mm, N)
+    if plan.i2.size:
+        s_t[plan.two] += dist[plan.i2] * plan.w2[:, None]
+    checks, whats, used, labels = list(plan.checks), list(plan.whats), list(plan.used), list(plan.labels)
+    start = plan.start
+    scale = np.full(len(checks), view.params.side_margin_m)
     if right_phys is not None:  # forward x up, a cosine along the axis
         s_t = np.vstack([s_t, _dot(right_phys, a)[None]])
         checks.append("(physical)")
         whats.append("forward x up")
         used.append(False)
-        counts.append(1)
         labels.append(())
-        two = np.r_[two, False]
-        scale.append(0.3)
-    start = np.r_[0, np.cumsum(counts)].astype(np.intp)
+        start = np.r_[start, start[-1] + 1]
+        scale = np.r_[scale, 0.3]
     med = _median_rows(s_t[:, view.spread()]) if s_t.shape[0] else np.zeros(0)
     # an item's median: its member's, or the median of its members' medians
-    counts_a = np.diff(start)
+    counts = np.diff(start)
     item_med = np.full(len(checks), np.nan)
-    single = counts_a == 1
+    single = counts == 1
     item_med[single] = med[start[:-1][single]]
     for k in np.flatnonzero(~single).tolist():
         item_med[k] = _median(med[start[k]:start[k + 1]])
-    with np.errstate(invalid="ignore"):
-        vote = np.where(np.abs(item_med) >= np.array(scale), np.sign(item_med), 0).astype(np.int64)
+    vote = np.where(np.abs(item_med) >= scale, np.sign(item_med), 0).astype(np.int64)
     return _Evidence(checks, whats, used, start, labels, s_t, med, item_med, vote)
 
 
@@ -1108,8 +1145,7 @@ def _geometry(view: _View) -> list[_Check]:
     rho = np.sign(total - ev.vote)  # per item: the other items' majority
     counts = np.diff(ev.start)
     rho_m = np.repeat(rho, counts)
-    with np.errstate(invalid="ignore"):
-        w = ev.s * rho_m[:, None] < -margin  # (Mm, N) member on the wrong side in that frame
+    w = ev.s * rho_m[:, None] < -margin  # (Mm, N) member on the wrong side in that frame
     seen = ~np.isnan(ev.s)
     if w.shape[0]:
         wrong_i = np.logical_or.reduceat(w, ev.start[:-1], axis=0)  # (I, N)
@@ -1206,8 +1242,7 @@ def _geometry(view: _View) -> list[_Check]:
             axes_out[check] = _Check(QcRow(check, "pass", med, 0.0, "-",
                                            message=f"the {name}'s {what} axis points {expect}"))
         else:
-            with np.errstate(invalid="ignore"):
-                bad = cos[at[check]] < 0
+            bad = cos[at[check]] < 0
             axes_out[check] = _Check(QcRow(check, "fail", med, 0.0, "-", int(bad.sum()), 0,
                                            _first(bad, view.frame), own_labels,
                                            f"the {name}'s {what} axis does not point {expect}"),
@@ -1237,8 +1272,7 @@ def _geometry(view: _View) -> list[_Check]:
             out.append(_Check(QcRow("orientation.epicondyles", "pass", med, 0.0, "-", labels=labels,
                                     message="the lateral epicondyle is lateral of the medial one")))
         else:
-            with np.errstate(invalid="ignore"):
-                bad = c < 0
+            bad = c < 0
             epi = _Check(QcRow("orientation.epicondyles", "fail", med, 0.0, "-", int(bad.sum()), 0,
                                _first(bad, view.frame), labels,
                                "the lateral epicondyle is medial of the medial one (labels "
@@ -1284,68 +1318,88 @@ def _pair_sq(gt: np.ndarray, ia: np.ndarray, ib: np.ndarray) -> np.ndarray:
     return sq
 
 
+@dataclass(frozen=True, eq=False)
+class _ClusterPlan:
+    """The data-free part of the rigidity checks of one set of labels and mapping."""
+
+    skips: tuple[tuple[str, str, tuple[str, ...]], ...]  # (check, message, labels)
+    specs: tuple[tuple[Any, tuple[str, ...], int, np.ndarray, np.ndarray], ...]
+    ia: np.ndarray  # (P,) marker index (of the view's cm) of every pair's first marker
+    ib: np.ndarray
+    tol: np.ndarray  # (P,) m
+    rows_c: np.ndarray  # (C,) pair index of each screening row
+    bounds: np.ndarray  # (clusters + 1,) screening rows of each cluster
+
+
+@lru_cache(maxsize=256)
+def _cluster_plan(col: tuple[tuple[str, int], ...], mapping_json: str, only: tuple[str, ...] | None,
+                  cluster_tol: float, landmark_tol: float) -> _ClusterPlan:
+    """Pairs, tolerances and screening cycles of every cluster (memoised: a cohort's trials
+    share them). A cluster's screening cycle is (j, j + 1) and its closing pair (first, last)."""
+    m = MarkerMapping.from_dict(json.loads(mapping_json))
+    index = dict(col)
+    skips, specs, ia_l, ib_l, tol_l, rows_l, bounds = [], [], [], [], [], [], [0]
+    npairs = 0
+    for cluster in m.clusters:
+        if only is not None and cluster.name not in only:
+            continue
+        own = [lab for lm in cluster.landmarks if (lab := m.label(lm)) and lab in index]
+        labels = [x for x in cluster.markers if x in index]
+        labels += [x for x in own if x not in labels]
+        if len(labels) < 2:
+            skips.append((f"rigidity.{cluster.name}", f"fewer than 2 of the {cluster.name} "
+                          "markers are in the recording", tuple(cluster.markers)))
+            continue
+        k = len(labels)
+        g = np.array([index[x] for x in labels], dtype=np.intp)
+        is_own = np.array([x in own for x in labels])
+        ia, ib = (np.array(v, dtype=np.intp) for v in zip(*combinations(range(k), 2), strict=True))
+        pair_of = {(int(x), int(y)): j for j, (x, y) in enumerate(zip(ia, ib, strict=True))}
+        cyc = [(j, j + 1) for j in range(k - 1)] + ([(0, k - 1)] if k > 2 else [])
+        rows_l += [npairs + pair_of[x] for x in cyc]
+        bounds.append(len(rows_l))
+        specs.append((cluster, tuple(labels), npairs, ia, ib))
+        npairs += ia.size
+        ia_l.append(g[ia])
+        ib_l.append(g[ib])
+        tol_l.append(np.where(is_own[ia] | is_own[ib], landmark_tol, cluster_tol))
+    def cat(parts: list[np.ndarray], dtype: type) -> np.ndarray:
+        return np.concatenate(parts) if parts else np.zeros(0, dtype)
+
+    return _ClusterPlan(tuple(skips), tuple(specs), cat(ia_l, np.intp), cat(ib_l, np.intp),
+                        cat(tol_l, np.float64), np.array(rows_l, dtype=np.intp),
+                        np.array(bounds, dtype=np.intp))
+
+
 def _clusters(view: _View, only: set[str] | None = None, sub: _View | None = None) -> list[_Check]:
     """Rigidity of each mapping cluster (with its carried landmarks' own markers).
 
-    Every frame is screened on a cycle of K distances per cluster (each marker in two, the
-    neighbours in one block of all clusters' markers: one subtraction for all); the frames
-    it flags are analysed on all K (K - 1) / 2 distances to name the marker(s) that moved.
+    Every frame is screened on a cycle of K distances per cluster (each marker in two), all
+    clusters at once; the frames it flags are analysed on all K (K - 1) / 2 distances to name
+    the marker(s) that moved.
     """
-    out: list[_Check] = []
     p = view.params
-    specs = []  # (cluster, labels, first pair, local ia, local ib)
-    block: list[str] = []  # every cluster's labels, one cluster after the other
-    ia_l: list[np.ndarray] = []
-    ib_l: list[np.ndarray] = []
-    tol_l: list[np.ndarray] = []
-    npairs = 0
-    for cluster in view.mapping.clusters:
-        if only is not None and cluster.name not in only:
-            continue
-        own = [lab for lm in cluster.landmarks if (lab := view.mapping.label(lm)) and lab in view.col]
-        labels = [x for x in cluster.markers if x in view.col]
-        labels += [x for x in own if x not in labels]
-        if len(labels) < 2:
-            out.append(_skip(f"rigidity.{cluster.name}", f"fewer than 2 of the {cluster.name} "
-                             "markers are in the recording", cluster.markers))
-            continue
-        k, o = len(labels), len(block)
-        is_own = np.array([x in own for x in labels])
-        ia, ib = (np.array(v, dtype=np.intp) for v in zip(*combinations(range(k), 2), strict=True))
-        specs.append((cluster, labels, npairs, ia, ib, o))
-        npairs += ia.size
-        block += labels
-        ia_l.append(ia + o)
-        ib_l.append(ib + o)
-        tol_l.append(np.where(is_own[ia] | is_own[ib], p.landmark_tolerance_m, p.cluster_tolerance_m))
-    if not specs:
+    plan = _cluster_plan(tuple(view.col.items()), view.mapping_json(),
+                         None if only is None else tuple(sorted(only)),
+                         p.cluster_tolerance_m, p.landmark_tolerance_m)
+    out = [_skip(c, msg, labs) for c, msg, labs in plan.skips]
+    if not plan.specs:
         return out
-    g = view.cols(block)  # block position -> marker index of cm
-    ia, ib, tol = (np.concatenate(x) for x in (ia_l, ib_l, tol_l))
+    ia, ib, tol, rows_c = plan.ia, plan.ib, plan.tol, plan.rows_c
     sub_cm = (sub or view).cm  # trial medians from evenly spread frames
-    # screening pairs: each cluster's neighbours (j, j + 1) and its closing pair (first, last)
-    pair_of = {(int(x), int(y)): j for j, (x, y) in enumerate(zip(ia, ib, strict=True))}
-    rows_l, owner_l = [], []
-    for c_i, (_c, labels, _p0, _a, _b, o) in enumerate(specs):
-        k = len(labels)
-        cyc = [(j, j + 1) for j in range(o, o + k - 1)] + ([(o, o + k - 1)] if k > 2 else [])
-        rows_l += [pair_of[x] for x in cyc]
-        owner_l += [c_i] * len(cyc)
-    rows_c = np.array(rows_l, dtype=np.intp)  # pair index of each screening row
-    owner_a = np.array(owner_l, dtype=np.intp)
     ref = np.full(ia.size, np.nan)
-    ref[rows_c] = np.sqrt(_median_rows(_pair_sq(sub_cm, g[ia[rows_c]], g[ib[rows_c]])))
-    sq = _pair_sq(view.cm, g[ia[rows_c]], g[ib[rows_c]])  # (C, N)
+    ref[rows_c] = np.sqrt(_median_rows(_pair_sq(sub_cm, ia[rows_c], ib[rows_c])))
+    sq = _pair_sq(view.cm, ia[rows_c], ib[rows_c])  # (C, N)
     hi = ((ref[rows_c] + tol[rows_c]) ** 2)[:, None]
     lo = (np.maximum(ref[rows_c] - tol[rows_c], 0.0) ** 2)[:, None]
-    with np.errstate(invalid="ignore"):
-        broken_c = (sq > hi) | (sq < lo)
-        far = np.fmax(np.sqrt(np.fmax.reduce(sq, axis=1)) - ref[rows_c],
-                      ref[rows_c] - np.sqrt(np.fmin.reduce(sq, axis=1)))
+    broken_c = (sq > hi) | (sq < lo)
+    far = np.fmax(np.sqrt(np.fmax.reduce(sq, axis=1)) - ref[rows_c],
+                  ref[rows_c] - np.sqrt(np.fmin.reduce(sq, axis=1)))
     valid_c = ~np.isnan(sq)
-    bounds = np.r_[0, np.flatnonzero(np.diff(owner_a)) + 1, owner_a.size]
-    owner = owner_a
-    for c_i, (cluster, labels, p0, cia, cib, _o) in enumerate(specs):
+    bounds = plan.bounds
+    owner = np.repeat(np.arange(len(plan.specs)), np.diff(bounds))
+    for c_i, (cluster, labels_t, p0, cia, cib) in enumerate(plan.specs):
+        labels = list(labels_t)
         check = f"rigidity.{cluster.name}"
         rs = slice(bounds[c_i], bounds[c_i + 1])  # this cluster's screening rows
         bad = broken_c[rs].any(axis=0)
@@ -1364,13 +1418,12 @@ def _clusters(view: _View, only: set[str] | None = None, sub: _View | None = Non
                                     f"{worst * 1000:.1f} mm, limit {limit * 1000:.0f} mm)")))
             continue
         pr = slice(p0, p0 + cia.size)  # this cluster's pairs among all
-        ref[pr] = np.sqrt(_median_rows(_pair_sq(sub_cm, g[ia[pr]], g[ib[pr]])))
+        ref[pr] = np.sqrt(_median_rows(_pair_sq(sub_cm, ia[pr], ib[pr])))
         at = np.take(view.cm, rows, axis=2)
-        dist = np.sqrt(_pair_sq(at, g[ia[pr]], g[ib[pr]])).T  # (R, P) in the flagged frames
+        dist = np.sqrt(_pair_sq(at, ia[pr], ib[pr])).T  # (R, P) in the flagged frames
         dev = np.abs(dist - ref[pr])
         pvalid = ~np.isnan(dev)
-        with np.errstate(invalid="ignore"):
-            broken = dev > tol[pr]
+        broken = dev > tol[pr]
         ratio = np.where(pvalid, dev / tol[pr], -np.inf)
         jj = int(np.unravel_index(np.argmax(ratio), ratio.shape)[1])
         worst, limit = float(np.nanmax(dev[:, jj])), float(tol[pr][jj])
@@ -1421,15 +1474,12 @@ def _segments(view: _View, sub: _View | None = None) -> list[_Check]:
         todo.append((check, labels, getattr(p, tol_name), what, pa_, pb))
     if not todo:
         return out
-    # (S, 3, N) differences, rows contiguous: squared lengths in three passes for all
-    diff = np.stack([(pa_ - pb).T for *_, pa_, pb in todo])
-    d = np.sqrt(np.einsum("sci,sci->si", diff, diff))
+    d = np.stack([_norm(pa_ - pb) for *_, pa_, pb in todo])  # (S, N) segment lengths
     ref = _median_rows(d[:, view.spread()])
     tol = np.array([x[2] for x in todo])[:, None]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rel = np.abs(d - ref[:, None]) / ref[:, None]
-        bad_all = rel > tol
-        worst_all = np.fmax.reduce(rel, axis=1)
+    rel = np.abs(d - ref[:, None]) / ref[:, None]
+    bad_all = rel > tol
+    worst_all = np.fmax.reduce(rel, axis=1)
     evaluable_all = (~np.isnan(rel)).sum(axis=1)
     for k, (check, labels, tl, what, _a, _b) in enumerate(todo):
         if not (ref[k] > 0):
@@ -1494,19 +1544,20 @@ def _jumps(view: _View) -> list[_Check]:
     sq += d[1] * d[1]
     sq += d[2] * d[2]
     lim2 = (p.max_speed_m_s * dt) ** 2
-    with np.errstate(invalid="ignore"):
-        fast = sq > lim2  # consecutive valid frames only (NaN compares False)
-        speed2 = np.fmax.reduce(sq / (dt * dt), axis=None)
-    valid = np.isfinite(gt[0]) & np.isfinite(gt[1]) & np.isfinite(gt[2])  # (K, N)
-    # the first sample after a gap, against the last one before it
-    gk, gi = np.nonzero(valid[:, 1:] & ~valid[:, :-1])
+    fast = sq > lim2  # consecutive valid frames only (NaN compares False)
+    speed2 = np.fmax.reduce(sq / (dt * dt), axis=None)
+    valid = ~np.isnan(gt[0])  # (K, N); a marker's coordinates are NaN together
+    # the first sample after a gap, against the last one before it: the runs of valid
+    # frames start where valid turns on and end where it turns off, in row order
+    edge = np.diff(valid.view(np.int8), axis=1)
+    sk, si = np.nonzero(edge == 1)  # a run starts at si + 1
+    ek, ei = np.nonzero(edge == -1)  # a run ends at ei (its last valid frame)
     gap_prev: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    if gk.size:
-        last = np.where(valid, np.arange(n), -1)
-        np.maximum.accumulate(last, axis=1, out=last)
-        prev = last[gk, gi]  # last valid frame before the gap (-1: none)
-        has = prev >= 0
-        gk, after, prev = gk[has], gi[has] + 1, prev[has]
+    if sk.size and ek.size:
+        # the run before a start is the last one that ends before it in that row
+        j = np.searchsorted(ek * n + ei, sk * n + si) - 1
+        has = (j >= 0) & (ek[np.maximum(j, 0)] == sk)
+        gk, after, prev = sk[has], si[has] + 1, ei[j[has]]
         dd = gt[:, gk, after] - gt[:, gk, prev]
         d2 = dd[0] * dd[0] + dd[1] * dd[1] + dd[2] * dd[2]
         dtt = t[after] - t[prev]
@@ -1720,6 +1771,12 @@ def run(
     Qc
         The rows (every applicable check, pass included) and the per-frame rejections.
     """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return _run(trial, mapping, landmarks, frames, params, sync, phases, why)
+
+
+def _run(trial: Trial, mapping: MarkerMapping, landmarks: Any, frames: Any, params: QcParams,
+         sync: pa.Table | None, phases: Any, why: Mapping[str, str] | None) -> Qc:
     ms = trial.markers
     n = ms.n_frames
     why = dict(why or {})
