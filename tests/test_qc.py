@@ -503,3 +503,43 @@ def test_mirrored_lab_coordinates_fail_forward_without_a_label_swap(sim):
     by = rows(result)
     assert by["orientation.up"].status == by["orientation.right"].status == "pass"
     assert by["bilateral.wheel_centres"].status == "pass"
+
+
+def test_cluster_markers_exchanged_between_clusters_fail_both_with_the_swap(sim):
+    d = dict(sim.info.mapping)
+    cl = {k: dict(v) for k, v in d["clusters"].items()}
+    arm, fore = list(cl["arm"]["markers"]), list(cl["forearm"]["markers"])
+    a, b = arm[0], fore[0]
+    arm[0], fore[0] = b, a
+    cl["arm"]["markers"], cl["forearm"]["markers"] = arm, fore
+    result = run_qc(sim.with_info(mapping={**d, "clusters": cl}))
+    failed = rows(result, "fail")
+    assert failed["rigidity.arm"].labels[0] == b and failed["rigidity.forearm"].labels[0] == a
+    for check in ("rigidity.arm", "rigidity.forearm"):
+        assert failed[check].suggestion in (f"swap the labels {a} and {b} (in the recording or the mapping)",
+                                            f"swap the labels {b} and {a} (in the recording or the mapping)")
+
+
+@pytest.mark.realdata
+def test_racing_label_pairs_swapped_in_the_recording(racing_mcap):
+    """An L/R pair the mapping uses (ArmR2 of the ArmR cluster) fails with the exchange; one
+    it does not use (GloveL1/GloveR1) warns: the angles do not depend on it."""
+    from pipeline.io import read_trial
+
+    trial = read_trial(racing_mcap)
+    ms = trial.markers
+    pos = ms.positions.copy()
+    for x, y in (("GloveL1", "GloveR1"), ("ArmL2", "ArmR2")):
+        i, j = ms.index(x), ms.index(y)
+        pos[:, [i, j]] = pos[:, [j, i]]
+    result = run_qc(with_positions(trial, pos))
+    by = rows(result)
+    assert by["bilateral.Glove[LR]"].status == "warn"
+    assert set(by["bilateral.Glove[LR]"].labels) == {"GloveL1", "GloveR1"}
+    assert by["bilateral.Glove[LR]"].suggestion == "swap the labels GloveR1 and GloveL1 in the recording"
+    assert by["bilateral.Arm[LR]"].status == "fail"
+    assert by["bilateral.Arm[LR]"].suggestion == "swap the labels ArmR2 and ArmL2 (in the recording or the mapping)"
+    assert by["rigidity.ArmR"].status == "fail" and by["rigidity.ArmR"].labels[0] == "ArmR2"
+    assert by["rigidity.ArmR"].suggestion == by["bilateral.Arm[LR]"].suggestion
+    # the other pairs of the groups still pass: only the exchanged ones are named
+    assert "ArmR1" not in by["bilateral.Arm[LR]"].labels

@@ -937,9 +937,9 @@ def _plane(view: _View) -> tuple[np.ndarray, np.ndarray, str] | None:
         q, a = _fill_median(0.5 * (pl + pr)), _fill_median(_unit(pr - pl))
         ok = ~np.isnan(a[:, 0])
         if ok.any():
-            # one sign over the trial (the median axis'): a pair swapped in some frames must
+            # one sign over the trial (the mean axis'): a pair swapped in some frames must
             # not turn the axis with it
-            flip = _dot(a, np.median(a[ok], axis=0)[None]) < 0
+            flip = _dot(a, a[ok].sum(axis=0)[None]) < 0
             a[flip] = -a[flip]
             return q, a, name
     return None
@@ -1186,10 +1186,13 @@ def _geometry(view: _View) -> list[_Check]:
             msg = (f"{what} {'are' if len(labels) > 1 else 'is'} on the wrong side of the "
                    f"wheelchair's median plane in {nw} of {int(evaluable[k])} frames, against the "
                    "other evidence of the athlete's right")
+            suggestion = ""
             if not ev.used[k]:
                 msg += " (unused by the mapping: the angles are not affected)"
+                if sw:  # a pair on the wrong sides is on the right ones exchanged (a sign)
+                    suggestion = "; ".join(f"swap the labels {x} in the recording" for x in sw)
             out.append(_Check(QcRow(check, "fail" if ev.used[k] else "warn", med, 0.0, "m", nw, 0,
-                                    _first(wrong, frames), labels, msg), fixes=labels))
+                                    _first(wrong, frames), labels, msg, suggestion), fixes=labels))
         elif nw:
             labels = tuple(x for j in mem if member_off[j] for x in ev.labels[j])
             msg = (f"{', '.join(labels)}: on the wrong side of the wheelchair's median plane in {nw} "
