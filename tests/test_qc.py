@@ -417,11 +417,9 @@ def test_racing_mapped_as_labelled_fails_naming_both_labels_with_the_swap(racing
     failed = rows(result, "fail")
     row = failed["bilateral.wheelchair_rear"]
     assert set(row.labels) == {"WheelchairRearR", "WheelchairRearL"}
-    assert row.suggestion == ('swap WheelchairRearL and WheelchairRearR in the mapping '
-                              '(wheelchair_rear_left = "WheelchairRearR", wheelchair_rear_right '
-                              '= "WheelchairRearL")') or row.suggestion == (
-        'swap WheelchairRearR and WheelchairRearL in the mapping (wheelchair_rear_right = '
-        '"WheelchairRearL", wheelchair_rear_left = "WheelchairRearR")')
+    assert row.suggestion == ('swap WheelchairRearR and WheelchairRearL in the mapping '
+                              '(wheelchair_rear_right = "WheelchairRearL", wheelchair_rear_left '
+                              '= "WheelchairRearR")')
     # on the wrong side by their whole distance, in every frame (ezc3d, numpy)
     labels, xyz, _ = read_c3d_points(shared_data / "kinematics_racing_full.c3d")
     d = np.linalg.norm(xyz[:, labels.index("WheelchairRearR")] - xyz[:, labels.index("WheelchairRearL")], axis=1)

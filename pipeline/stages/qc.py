@@ -1684,8 +1684,8 @@ def _suggest(view: _View, checks: list[_Check]) -> None:
             cand.append((a, b))
 
     fix_labels = {x for c in failing for x in c.fixes if x != "(side)"}
-    for x, y in (("c7", "t12"), ("wheel_centre_left", "wheel_centre_right"),
-                 ("wheelchair_rear_left", "wheelchair_rear_right"),
+    for x, y in (("c7", "t12"), ("wheel_centre_right", "wheel_centre_left"),
+                 ("wheelchair_rear_right", "wheelchair_rear_left"),
                  ("lateral_epicondyle", "medial_epicondyle")):
         lx, ly = m.label(x), m.label(y)
         if lx in fix_labels or ly in fix_labels:
