@@ -251,7 +251,9 @@ def test_wheel_centres_swapped_for_some_frames_warn_and_reject_them():
 
 def test_jump_speed_is_the_fastest_landmark_marker_against_a_plain_loop(sim):
     result = run_qc(sim)
-    labels = set(sim.info.mapping["landmarks"].values())
+    carried = {lm for c in sim.info.mapping["clusters"].values() for lm in c["landmarks"]}
+    labels = {lab for lm, lab in sim.info.mapping["landmarks"].items() if lm not in carried}
+    assert labels == {"C7", "T12", sim.info.mapping["landmarks"]["acromion"]}
     ms, t = sim.markers, sim.markers.time_s()
     fastest = 0.0
     for lab in labels:  # the last valid sample before each valid one, frame by frame

@@ -54,7 +54,8 @@ Checks (limits in :class:`QcParams`; ``ttpipe config`` documents them)
     checks whose tolerances are in metres are then ``skip``.
 ``jumps``
     The speed of each landmark's own marker between consecutive valid samples stays below
-    ``max_speed_m_s`` (cluster markers are screened by the rigidity checks); a marker that
+    ``max_speed_m_s`` (cluster markers and the markers of the landmarks a cluster carries are
+    screened by the rigidity checks); a marker that
     jumps is rejected from the jump until it jumps back (the stretches offset from the
     longest one of each visible run), and so are those frames.
 ``sync.<wheel>``, ``phases.saturation``
@@ -677,6 +678,7 @@ class _View:
     why: dict[str, str]  # stage -> why its result is missing
     params: QcParams
     lm_pos: np.ndarray | None = None  # (N, L, 3) the landmarks behind ``lm`` (for subsample)
+    cm_index: dict[str, int] | None = None  # label -> row of cm when cm holds some markers only
     memo: dict[str, Any] = field(default_factory=dict)
 
     def mapping_json(self) -> str:
@@ -707,14 +709,22 @@ class _View:
         """(N, 3) view of one raw marker, None if not in the recording."""
         if label is None or label not in self.col:
             return None
-        return self.cm[:, self.col[label], :].T
-
-    def cols(self, labels: Sequence[str]) -> np.ndarray:
-        return np.array([self.col[x] for x in labels], dtype=np.intp)
+        if self.cm_index is None or label in self.cm_index:
+            j = self.col[label] if self.cm_index is None else self.cm_index[label]
+            return self.cm[:, j, :].T
+        return self.raw[:, self.col[label], :]
 
     def block(self, labels: Sequence[str]) -> np.ndarray:
         """(3, K, N) component-major positions of the raw markers ``labels`` (a copy)."""
-        return np.take(self.cm, self.cols(labels), axis=1)
+        index = self.col if self.cm_index is None else self.cm_index
+        if all(x in index for x in labels):
+            return np.take(self.cm, [index[x] for x in labels], axis=1)
+        cols = [self.col[x] for x in labels]
+        return np.ascontiguousarray(np.take(self.raw, cols, axis=1).transpose(2, 1, 0))
+
+    def cm_items(self) -> tuple[tuple[str, int], ...]:
+        """(label, row of ``cm``) of every marker ``cm`` holds."""
+        return tuple((self.col if self.cm_index is None else self.cm_index).items())
 
     def point(self, name: str) -> np.ndarray | None:
         """(N, 3) of a landmark (or ``gh``/``elbow``/``rear``), from the landmarks when
@@ -774,7 +784,7 @@ class _View:
             self, frame=self.frame[idx], time_s=self.time_s[idx], raw=raw,
             cm=np.ascontiguousarray(raw.transpose(2, 1, 0)), col=dict(self.col), lm=lm,
             lm_pos=lm_pos, r_trunk=take(self.r_trunk), gh=take(self.gh), hum=take(self.hum),
-            fallback=take(self.fallback), memo={},
+            fallback=take(self.fallback), cm_index=None, memo={},
         )
 
     def swapped(self, a: str, b: str) -> _View:
@@ -789,6 +799,8 @@ class _View:
             col[b] = col.pop(a)
         elif b in col:
             col[a] = col.pop(b)
+        if self.cm_index is not None:
+            raise ShapeError("swap hypotheses are tested on subsampled views (whole cm)")
         out = replace(self, col=col, lm_pos=None, memo={})
         if self.lm is not None:
             lm = dict(self.lm)
@@ -1374,7 +1386,7 @@ def _cluster_plan(col: tuple[tuple[str, int], ...], mapping_json: str, only: tup
                         np.array(bounds, dtype=np.intp))
 
 
-def _clusters(view: _View, only: set[str] | None = None, sub: _View | None = None) -> list[_Check]:
+def _clusters(view: _View, only: set[str] | None = None) -> list[_Check]:
     """Rigidity of each mapping cluster (with its carried landmarks' own markers).
 
     Every frame is screened on a cycle of K distances per cluster (each marker in two), all
@@ -1382,14 +1394,15 @@ def _clusters(view: _View, only: set[str] | None = None, sub: _View | None = Non
     the marker(s) that moved.
     """
     p = view.params
-    plan = _cluster_plan(tuple(view.col.items()), view.mapping_json(),
+    plan = _cluster_plan(view.cm_items(), view.mapping_json(),
                          None if only is None else tuple(sorted(only)),
                          p.cluster_tolerance_m, p.landmark_tolerance_m)
     out = [_skip(c, msg, labs) for c, msg, labs in plan.skips]
     if not plan.specs:
         return out
     ia, ib, tol, rows_c = plan.ia, plan.ib, plan.tol, plan.rows_c
-    sub_cm = (sub or view).cm  # trial medians from evenly spread frames
+    # trial medians from evenly spread frames (the plan's indices are rows of view.cm)
+    sub_cm = np.take(view.cm, view.spread(), axis=2) if view.n > _SUBSAMPLE else view.cm
     ref = np.full(ia.size, np.nan)
     ref[rows_c] = np.sqrt(_median_rows(_pair_sq(sub_cm, ia[rows_c], ib[rows_c])))
     sq = _pair_sq(view.cm, ia[rows_c], ib[rows_c])  # (C, N)
@@ -1455,9 +1468,9 @@ _SEGMENTS = (("c7", "t12", "segment_tolerance", "C7-T12"),
 _PARTS = {"gh": ("acromion",), "elbow": ("lateral_epicondyle", "medial_epicondyle")}
 
 
-def _segments(view: _View, sub: _View | None = None) -> list[_Check]:
-    """C7-T12, GH-elbow centre and elbow centre-ulnar styloid against their trial medians,
-    every frame (component-major rows; the medians from ``sub``'s evenly spread frames)."""
+def _segments(view: _View) -> list[_Check]:
+    """C7-T12, GH-elbow centre and elbow centre-ulnar styloid against their trial medians
+    (taken on evenly spread frames), every frame."""
     out: list[_Check] = []
     p = view.params
     applies = set(view.mapping.landmarks) | {lm for c in view.mapping.clusters for lm in c.landmarks}
@@ -1534,10 +1547,16 @@ def _displaced(valid: np.ndarray, jumps: np.ndarray, excess: np.ndarray, tol: fl
 def _jumps(view: _View) -> list[_Check]:
     """Marker speeds between consecutive valid samples of every mapped marker."""
     m, p, n = view.mapping, view.params, view.n
-    # the landmarks' own markers (cluster markers are screened by the rigidity checks)
-    mapped = list(dict.fromkeys(lab for lab in m.landmarks.values() if lab in view.col))
+    # the landmarks' own markers; those a cluster carries (and the cluster markers) are
+    # screened by the rigidity checks, frame by frame, already
+    covered = {lm for c in m.clusters if sum(x in view.col for x in c.markers) >= 2
+               for lm in c.landmarks}
+    mapped = list(dict.fromkeys(lab for lm, lab in m.landmarks.items()
+                                if lab in view.col and lm not in covered))
     if not mapped or n < 2:
-        return [_skip("jumps", "no landmark marker in the recording" if not mapped else "one frame only")]
+        why = "one frame only" if mapped else (
+            "every landmark marker is screened by a cluster's rigidity check")
+        return [_skip("jumps", why)]
     used = _used_labels(m)
     gt = view.block(mapped)  # (3, K, N)
     t = view.time_s
@@ -1799,12 +1818,21 @@ def _run(trial: Trial, mapping: MarkerMapping, landmarks: Any, frames: Any, para
             raise ShapeError(f"frames have {frames.n_frames} frames, the trial {n}")
         r_trunk, gh = frames.trunk_rotation, frames.humerus_origin
         hum, fallback = frames.humerus_rotation, frames.fallback
+    col = {lab: k for k, lab in enumerate(ms.labels)}
+    # the markers the per-frame checks read on every frame, component-major: a transpose of
+    # the whole array, or a gather of these when they are a small part of the recording
+    need = [x for x in dict.fromkeys([*mapping.landmarks.values(),
+                                      *(x for c in mapping.clusters for x in c.markers)]) if x in col]
+    if 3 * len(need) < len(col):
+        cm = np.ascontiguousarray(np.take(ms.positions, [col[x] for x in need], axis=1).transpose(2, 1, 0))
+        cm_index: dict[str, int] | None = {x: k for k, x in enumerate(need)}
+    else:
+        cm, cm_index = np.ascontiguousarray(ms.positions.transpose(2, 1, 0)), None
     view = _View(
-        frame=ms.frame, time_s=ms.time_s(), raw=ms.positions,
-        cm=np.ascontiguousarray(ms.positions.transpose(2, 1, 0)),
-        col={lab: k for k, lab in enumerate(ms.labels)}, mapping=mapping, side=trial.info.side,
-        trunk=mapping.trunk, lm=lm, r_trunk=r_trunk, gh=gh, hum=hum, fallback=fallback, why=why,
-        params=params, lm_pos=None if landmarks is None else landmarks.positions,
+        frame=ms.frame, time_s=ms.time_s(), raw=ms.positions, cm=cm, col=col, mapping=mapping,
+        side=trial.info.side, trunk=mapping.trunk, lm=lm, r_trunk=r_trunk, gh=gh, hum=hum,
+        fallback=fallback, why=why, params=params,
+        lm_pos=None if landmarks is None else landmarks.positions, cm_index=cm_index,
     )
     if view.r_trunk is None and lm is not None:
         view.r_trunk = _reference_frame(view)
@@ -1825,7 +1853,7 @@ def _run(trial: Trial, mapping: MarkerMapping, landmarks: Any, frames: Any, para
         if sub is not view and any(c.row.status in ("warn", "fail") for c in checks):
             checks = _geometry(view)
         checks += lengths
-        checks += _clusters(view, sub=sub)
+        checks += _clusters(view)
         checks += _segments(view)
         checks += _jumps(view)
     checks += _signals(sync, phases, params, why, trial.wheels)
