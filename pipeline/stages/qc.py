@@ -112,8 +112,11 @@ __all__ = [
 #: Row statuses, from best to worst (``skip``: the check applies but could not run).
 STATUSES = ("pass", "skip", "warn", "fail")
 _META_KEY = b"ttpipe.qc"
-#: At most this many evenly spread frames estimate trial medians and test swap hypotheses.
-_SUBSAMPLE = 300
+#: The trial-level checks (orientation, sides, lengths) run on at most this many evenly
+#: spread frames (and on every frame only to count the frames of a check that does not pass);
+#: the per-frame checks take their reference medians on at most _REF_FRAMES of them.
+_SUBSAMPLE = 150
+_REF_FRAMES = 300
 _HYPOTHESIS_FRAMES = 400
 
 
@@ -690,7 +693,7 @@ class _View:
     def spread(self) -> np.ndarray:
         """The evenly spread frames trial medians are taken on (memoised)."""
         if "(spread)" not in self.memo:
-            self.memo["(spread)"] = _spread(self.n, _SUBSAMPLE)
+            self.memo["(spread)"] = _spread(self.n, _REF_FRAMES)
         return self.memo["(spread)"]
 
     def hum_axis(self, k: int) -> np.ndarray | None:
@@ -784,7 +787,8 @@ class _View:
             self, frame=self.frame[idx], time_s=self.time_s[idx], raw=raw,
             cm=np.ascontiguousarray(raw.transpose(2, 1, 0)), col=dict(self.col), lm=lm,
             lm_pos=lm_pos, r_trunk=take(self.r_trunk), gh=take(self.gh), hum=take(self.hum),
-            fallback=take(self.fallback), cm_index=None, memo={},
+            fallback=take(self.fallback), cm_index=None,
+            memo={k: v for k, v in self.memo.items() if k.startswith(("(mapping)", "(labels)"))},
         )
 
     def swapped(self, a: str, b: str) -> _View:
@@ -1402,7 +1406,7 @@ def _clusters(view: _View, only: set[str] | None = None) -> list[_Check]:
         return out
     ia, ib, tol, rows_c = plan.ia, plan.ib, plan.tol, plan.rows_c
     # trial medians from evenly spread frames (the plan's indices are rows of view.cm)
-    sub_cm = np.take(view.cm, view.spread(), axis=2) if view.n > _SUBSAMPLE else view.cm
+    sub_cm = np.take(view.cm, view.spread(), axis=2) if view.n > _REF_FRAMES else view.cm
     ref = np.full(ia.size, np.nan)
     ref[rows_c] = np.sqrt(_median_rows(_pair_sq(sub_cm, ia[rows_c], ib[rows_c])))
     sq = _pair_sq(view.cm, ia[rows_c], ib[rows_c])  # (C, N)
@@ -1838,6 +1842,7 @@ def _run(trial: Trial, mapping: MarkerMapping, landmarks: Any, frames: Any, para
         view.r_trunk = _reference_frame(view)
     # trial-level geometry on evenly spread frames; the whole trial only to count the
     # frames of what does not pass
+    view.mapping_json()  # memoised once, shared with the subsampled view
     sub = view.subsample(_spread(n, _SUBSAMPLE)) if n > _SUBSAMPLE else view
     lengths = _lengths(sub)
     if sub is not view and any(c.row.status == "fail" for c in lengths):
