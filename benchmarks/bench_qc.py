@@ -1,6 +1,6 @@
 """Cost of the qc stage beside the other per-trial stages, on simulated 4 s and 60 s trials.
 
-    python -m benchmarks.bench_qc [--trials 4] [--repeat 7]
+    python -m benchmarks.bench_qc [--trials 4] [--repeat 7] [--no-run]
 
 For each duration, ``--trials`` simulated trials (right and left alternating, default noise and
 occlusion) are written as MCAP files; each stage is then run on them as the runner does
@@ -8,8 +8,10 @@ occlusion) are written as MCAP files; each stage is then run on them as the runn
 the phases) ``--repeat`` times, interleaved, and the smallest CPU time (``time.process_time``)
 of each stage per trial is kept. Printed: ms per trial of every stage, their sum, qc's own
 time and the time of its two tables (output rows and cache codec), and qc as a fraction of the
-sum of the other stages. CPU time, min of repeats, side by side in one process: robust to the
-other jobs of a shared machine, which inflate wall times.
+sum of the other stages. Then (unless ``--no-run``) a cold ``pipeline.runner.run`` of the same
+trials (``jobs=1``, fresh output folder, as ``ttpipe run``; it does not run qc yet) beside qc
+with its tables, as a share of the run's CPU time per trial. CPU time, min of repeats, side by
+side in one process: robust to the other jobs of a shared machine, which inflate wall times.
 """
 
 from __future__ import annotations
@@ -54,10 +56,34 @@ def _one_pass(path: Path) -> dict[str, float]:
     return t
 
 
+def _run_cpu_per_trial(tmp: Path, paths: list[Path], repeat: int) -> float:
+    """Smallest CPU time (ms per trial) of a cold ``runner.run`` of ``paths``, in-process."""
+    import shutil
+
+    from pipeline import runner
+    from pipeline.config import Config
+
+    src = tmp / "inputs"
+    shutil.rmtree(src, ignore_errors=True)
+    src.mkdir()
+    for p in paths:
+        shutil.copy(p, src / p.name)
+    config = Config.load()
+    best = float("inf")
+    for _ in range(repeat):
+        out = tmp / "out"
+        shutil.rmtree(out, ignore_errors=True)
+        c0 = time.process_time()
+        runner.run([str(src)], str(out), config, jobs=1, progress=False)
+        best = min(best, time.process_time() - c0)
+    return best / len(paths) * 1e3
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=4)
     ap.add_argument("--repeat", type=int, default=7)
+    ap.add_argument("--no-run", action="store_true", help="skip the cold runner.run comparison")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         for duration in (4.0, 60.0):
@@ -85,6 +111,10 @@ def main(argv: list[str] | None = None) -> None:
             print(f"  sum of the other stages {others:8.2f}")
             print(f"  qc / other stages: {q / others:.1%} (stage), {(q + qt) / others:.1%} "
                   "(with its tables)")
+            if not args.no_run:
+                run_ms = _run_cpu_per_trial(Path(tmp), paths, max(args.repeat // 2, 2))
+                print(f"  cold runner.run (jobs=1, without qc): {run_ms:8.2f} ms per trial; qc with its "
+                      f"tables {(q + qt) / run_ms:.1%} of it")
 
 
 if __name__ == "__main__":
