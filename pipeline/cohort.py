@@ -26,8 +26,14 @@ import pyarrow.parquet as pq
 
 from pipeline import __version__, graph
 from pipeline.cache import canonical
-from pipeline.errors import CacheError, TtpipeError
-from pipeline.io.tables import ParquetStream, atomic_write_table, conform, dictionary_column
+from pipeline.errors import CacheError, InputError, TtpipeError
+from pipeline.io.tables import (
+    ParquetStream,
+    atomic_write_table,
+    conform,
+    dictionary_column,
+    load_schema,
+)
 from pipeline.records import PartitionResult, PartitionTask, StageRecord, TrialOutcome, provenance
 from pipeline.trial_pipeline import TrialPipeline
 
@@ -64,6 +70,19 @@ def _failed(outcome: TrialOutcome, exc: BaseException) -> None:
         outcome.records.append(StageRecord("(trial)", "failed", 0.0, "", outcome.error))
 
 
+def _judge(outcome: TrialOutcome, pipe: TrialPipeline) -> None:
+    """The qc's verdict on a trial whose rows are built: a failing check fails it (rows
+    kept, ``qc: ...`` as its reason; its phases are already out of the statistics unless
+    ``[qc] on_fail = "keep"``); warnings are listed in its notes."""
+    status, excluded = pipe.qc_status()
+    if status.warned:
+        outcome.note(f"qc warnings: {', '.join(status.warned)} (see the qc table)")
+    if status.status == "fail":
+        outcome.status, outcome.error, outcome.kept = "failed", status.reason, True
+        how = "left out of the statistics" if excluded else "kept in the statistics ([qc] on_fail = \"keep\")"
+        outcome.records.append(StageRecord("(qc)", "failed", 0.0, "", f"{status.reason}; {how}"))
+
+
 def run_trial(task: Any) -> TrialOutcome:
     """Executor task: make every cached stage the trial's tables need present in the cache
     (a warm-up pass, run in parallel when there are fewer partitions than workers). Never
@@ -72,7 +91,13 @@ def run_trial(task: Any) -> TrialOutcome:
     try:
         pipe = TrialPipeline(task, outcome)
         outcome.ids = pipe.ids()
-        pipe.ensure(graph.cached_inputs(task.tables))
+        for name in graph.cached_inputs(task.tables):
+            try:
+                pipe.ensure((name,))
+            except InputError:
+                # what the trial's data or mapping cannot give: the partition pass decides
+                # whether the trial is partial or failed (and records why)
+                outcome.records = [r for r in outcome.records if r.status != "failed"]
     except Exception as exc:  # one trial never stops the cohort
         _failed(outcome, exc)
     return outcome
@@ -113,11 +138,13 @@ def write_partition(task: PartitionTask) -> PartitionResult:
             try:
                 pipe = TrialPipeline(tt, outcome)
                 tables = pipe.output_tables(task.tables)
+                _judge(outcome, pipe)
             except Exception as exc:  # one trial never stops the cohort
                 _failed(outcome, exc)
                 continue
             for t in per_trial:
-                streams[t].write(tables[t])
+                if t in tables:  # a partial trial has no rows in the tables it cannot give
+                    streams[t].write(tables[t])
             if "phase_stats" in tables:
                 ps_parts.append(tables["phase_stats"])
             if "profiles" in tables:
@@ -145,7 +172,9 @@ def write_partition(task: PartitionTask) -> PartitionResult:
         if "phase_stats" in task.tables:
             for part in ps_parts:
                 streams["phase_stats"].write(part)
-        for s in streams.values():
+        for t, s in streams.items():
+            if not s.started:  # no trial of the participant has rows in it: an empty table
+                s.write(load_schema(t).empty_table().drop(["participant"]))
             s.metadata.update(meta)
             s.close()
         atomic_write_table(out / files["participant_stats"], pstats.drop(["participant"]), meta, durable=False)
@@ -161,7 +190,10 @@ def _participant_stats(ps_parts: list[pa.Table], participant: str) -> pa.Table:
     """participant_stats of one participant (with its ``participant`` column)."""
     from pipeline.stages import stats
 
-    ps = pa.concat_tables([t.replace_schema_metadata(None) for t in ps_parts]).unify_dictionaries()
+    if not ps_parts:  # no trial of the participant has angles (partial trials only)
+        ps = load_schema("phase_stats").empty_table()
+    else:
+        ps = pa.concat_tables([t.replace_schema_metadata(None) for t in ps_parts]).unify_dictionaries()
     ps = ps.select([c for c in _PARTICIPANT_INPUTS if c in ps.column_names])
     return conform(stats.participant_stats(_with_participant(ps, participant)), "participant_stats")
 

@@ -4,14 +4,21 @@ Per trial (``<-``: inputs)::
 
     load                              the MCAP (not cached: the file is its own cache)
     info         <- load              the trial record (ids, side, rates, mapping), notes
-    mapping      <- load              the marker mapping checked against the file (not cached)
+    mapping      <- load              the marker mapping (not cached)
+    mapping_check <- load, mapping    the mapping can give shoulder angles (not cached)
     sync         <- load, mapping     cached as its clock model
     landmarks    <- load, mapping
-    frames       <- landmarks, info
+    frames       <- mapping_check, landmarks, info
     angles       <- frames, landmarks
-    phases       <- sync, info, angles
-    labelled     <- angles, phases    the angles with phase, cycle, included (not cached)
-    trial_stats  <- labelled, phases
+    qc           <- load, mapping, landmarks?, frames?, sync?   plausibility checks
+    phases       <- sync, info, angles?, qc
+    qc_final     <- qc, phases        the qc with the phases' saturation check (not cached)
+    labelled     <- angles, phases, qc  the angles with phase, cycle, included, qc_ok (not cached)
+    trial_stats  <- labelled, phases  (frames that qc rejects never enter them)
+
+(``?``: an optional input. When it fails with an :class:`~pipeline.errors.InputError` the
+node gets ``None`` and the reason in ``ctx.why``: the qc still checks what it can, the phases
+still come from the SmartWheel when the trial has no angles.)
 
 A :class:`Stage` names its ``inputs`` (other nodes), its parameter ``section`` of the
 configuration (``[sync]``, ... ; the frozen ``*Params`` dataclass of its module), the
@@ -99,6 +106,8 @@ class Context:
     notes, partial
         What the function reported through :meth:`note` and :meth:`mark_partial`; the
         trial pipeline stores both with a cached result and replays them on a cache hit.
+    why
+        For each optional input that is None: the error that made it so.
     """
 
     def __init__(self, params: Any, source: str, mapping: dict[str, Any] | None) -> None:
@@ -107,6 +116,7 @@ class Context:
         self.mapping = mapping
         self.notes: list[str] = []
         self.partial = False
+        self.why: dict[str, str] = {}  # optional input -> why it is None
 
     def note(self, text: str) -> None:
         """A remark for the trial's manifest rows and the run summary."""
@@ -163,6 +173,9 @@ class Stage:
     files
         ``files(params) -> digests``: the content digests of files the parameters name
         (e.g. ``[phases] baseline``), inputs of the key beside the nodes'.
+    optional
+        Inputs the node can do without: one that fails with an
+        :class:`~pipeline.errors.InputError` is passed as None (the error in ``ctx.why``).
     """
 
     name: str
@@ -175,6 +188,7 @@ class Stage:
     version: str = "1"
     recorded: bool = True
     files: Callable[[Any], tuple[str, ...]] | None = None
+    optional: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -186,6 +200,8 @@ class Output:
     be rebuilt without what decoding needs (the sync table needs the clock model only, not
     the samples it is applied to). ``default`` tables are written unless opted out;
     ``landmarks`` is opt-in (``[outputs] landmarks = true`` or ``ttpipe run --tables``).
+    ``angles``: the table needs the shoulder angles; a trial whose mapping cannot give them
+    (:class:`~pipeline.errors.MappingError`) has no rows in it and is ``partial``.
     """
 
     name: str
@@ -194,6 +210,7 @@ class Output:
     modules: tuple[str, ...] = ()
     entries: tuple[str, ...] = ()
     default: bool = True
+    angles: bool = False
 
 
 # ------------------------------------------------------------------------------ functions
@@ -214,9 +231,14 @@ def _info(ctx: Context, load: Any) -> Any:
 def _mapping(ctx: Context, load: Any) -> Any:
     from pipeline.mapping import MarkerMapping
 
-    m = MarkerMapping.from_dict(load.info.mapping, load.source)
-    m.check(load.markers.labels, load.source)
-    return m
+    return MarkerMapping.from_dict(load.info.mapping, load.source)
+
+
+def _mapping_check(ctx: Context, load: Any, mapping: Any) -> Any:
+    """The mapping, if it can give the shoulder angles: else one MappingError listing every
+    landmark the trunk and the ISB humerus frame would need."""
+    mapping.check(load.markers.labels, load.source)
+    return mapping
 
 
 def _sync(ctx: Context, load: Any, mapping: Any) -> Any:
@@ -247,7 +269,7 @@ def _landmarks(ctx: Context, load: Any, mapping: Any) -> Any:
     return landmarks.run(load, mapping, ctx.params)
 
 
-def _frames(ctx: Context, landmarks: Any, info: Any) -> Any:
+def _frames(ctx: Context, mapping_check: Any, landmarks: Any, info: Any) -> Any:
     from pipeline.mapping import MarkerMapping
     from pipeline.stages import frames
 
@@ -261,11 +283,33 @@ def _angles(ctx: Context, frames: Any, landmarks: Any) -> Any:
     return angles.run(frames, landmarks, ctx.params)
 
 
-def _phases(ctx: Context, sync: Any, info: Any, angles: Any) -> Any:
+def _qc(ctx: Context, load: Any, mapping: Any, landmarks: Any, frames: Any, sync: Any) -> Any:
+    """The plausibility checks on what the trial has, with the decision ``[qc] on_fail``
+    takes for a failing trial."""
+    from pipeline.stages import qc
+
+    summary = sync.summary_table() if sync is not None else None
+    result = qc.run(load, mapping, landmarks, frames, ctx.params, sync=summary, why=ctx.why)
+    return result.deciding(ctx.params)
+
+
+def _phases(ctx: Context, sync: Any, info: Any, angles: Any, qc: Any) -> Any:
+    """The phases; those the qc rejects (most of their frames, or the whole failing trial)
+    are excluded with the reason ``qc: ...``. Without angles (a mapping that cannot give
+    them), the pushes still come from the SmartWheel, every phase excluded for its missing
+    angles."""
+    import numpy as np
+
     from pipeline.stages import phases
 
     baseline = phases.trial_baseline(info.extra, info.side, ctx.params, ctx.source)
-    ph = phases.run_from_angles(sync, info.side, angles, ctx.params, baseline=baseline)
+    if angles is None:
+        n = np.asarray(sync.marker_time_s).shape[0]
+        ph = phases.run(sync, info.side, None, np.ones(n), ctx.params, baseline=baseline)
+    else:
+        ph = phases.run_from_angles(sync, info.side, angles, ctx.params, baseline=baseline)
+    if ph.available:
+        ph = ph.excluding(qc.phase_exclusions(ph.start_s, ph.end_s, ctx.params.max_missing_fraction))
     if ph.unavailable_reason:
         ctx.note(f"phases unavailable: {ph.unavailable_reason}")
     saturated = sorted(
@@ -276,15 +320,42 @@ def _phases(ctx: Context, sync: Any, info: Any, angles: Any) -> Any:
     return ph
 
 
-def _labelled(ctx: Context, angles: Any, phases: Any) -> Any:
+def _qc_final(ctx: Context, qc: Any, phases: Any) -> Any:
+    return qc.with_phases(phases)
+
+
+def _labelled(ctx: Context, angles: Any, phases: Any, qc: Any) -> Any:
+    """The angles with phase, cycle, included and ``qc_ok`` (no per-frame check rejects
+    the frame) of each row."""
+    import numpy as np
+    import pyarrow as pa
+
+    from pipeline.errors import ShapeError
     from pipeline.stages import phases as ph
 
-    return ph.label_angles(angles, phases)
+    out = ph.label_angles(angles, phases)
+    frame = out.column("frame").to_numpy()
+    i = np.minimum(np.searchsorted(qc.frame, frame), max(qc.n_frames - 1, 0))
+    if frame.size and (qc.n_frames == 0 or not np.array_equal(qc.frame[i], frame)):
+        raise ShapeError(f"{ctx.source}: the qc result does not cover every frame of the angles")
+    return out.append_column("qc_ok", pa.array(qc.qc_ok[i] if frame.size else [], pa.bool_()))
 
 
 def _trial_stats(ctx: Context, labelled: Any, phases: Any) -> Any:
+    """Per-cycle statistics and profiles; the angles of frames the qc rejects are left out
+    (as an occluded frame's are)."""
+    import numpy as np
+    import pyarrow as pa
+
     from pipeline.stages import stats
 
+    ok = labelled.column("qc_ok").to_numpy(zero_copy_only=False)
+    if not ok.all():
+        for a in stats.ANGLES:
+            name = f"{a}_deg"
+            v = labelled.column(name).to_numpy(zero_copy_only=False)
+            labelled = labelled.set_column(labelled.schema.get_field_index(name), name,
+                                           pa.array(np.where(ok, v, np.nan), pa.float64()))
     return stats.trial_stats_table(labelled, phases, ctx.params)
 
 
@@ -399,6 +470,16 @@ def _phases_decode(table: pa.Table, ctx: Context) -> Any:
     return Phases.from_table(table)
 
 
+def _qc_encode(qc: Any) -> pa.Table:
+    return qc.to_table()
+
+
+def _qc_decode(table: pa.Table, ctx: Context) -> Any:
+    from pipeline.stages.qc import Qc
+
+    return Qc.from_table(table)
+
+
 # ------------------------------------------------------------------------------ outputs
 def _angles_table(labelled: pa.Table) -> pa.Table:
     return labelled
@@ -416,6 +497,10 @@ def _sync_table(sync: pa.Table) -> pa.Table:
 
 def _cycles_table(phases: Any) -> pa.Table:
     return phases.cycles_table()
+
+
+def _qc_table(qc_final: Any) -> pa.Table:
+    return qc_final.table()
 
 
 def _phase_stats_table(trial_stats: pa.Table) -> pa.Table:
@@ -439,29 +524,35 @@ STAGES: tuple[Stage, ...] = (
     Stage("info", ("load",), _info, ("pipeline.io.trial",),
           codec=Codec(_info_encode, _info_decode)),
     Stage("mapping", ("load",), _mapping, ("pipeline.mapping",), recorded=False),
+    Stage("mapping_check", ("load", "mapping"), _mapping_check, ("pipeline.mapping",), recorded=False),
     Stage("sync", ("load", "mapping"), _sync, (_S + "sync",), "sync", _S + "sync:SyncParams",
           Codec(_sync_encode, _sync_decode, needs=("load",))),
     Stage("landmarks", ("load", "mapping"), _landmarks, (_S + "landmarks",), "landmarks",
           _S + "landmarks:LandmarkParams", Codec(_landmarks_encode, _landmarks_decode, compress=False)),
-    Stage("frames", ("landmarks", "info"), _frames, (_S + "frames", "pipeline.mapping"), "frames",
+    Stage("frames", ("mapping_check", "landmarks", "info"), _frames, (_S + "frames", "pipeline.mapping"), "frames",
           _S + "frames:FrameParams", Codec(_frames_encode, _frames_decode, compress=False)),
     Stage("angles", ("frames", "landmarks"), _angles, (_S + "angles",), "angles",
           _S + "angles:AngleParams", _table_codec()),
-    Stage("phases", ("sync", "info", "angles"), _phases, (_S + "phases",), "phases",
-          _S + "phases:PhaseParams", Codec(_phases_encode, _phases_decode), files=_phases_files),
-    Stage("labelled", ("angles", "phases"), _labelled, (_S + "phases",), recorded=False),
+    Stage("qc", ("load", "mapping", "landmarks", "frames", "sync"), _qc, (_S + "qc",), "qc",
+          _S + "qc:QcParams", Codec(_qc_encode, _qc_decode), optional=("landmarks", "frames", "sync")),
+    Stage("phases", ("sync", "info", "angles", "qc"), _phases, (_S + "phases",), "phases",
+          _S + "phases:PhaseParams", Codec(_phases_encode, _phases_decode), files=_phases_files,
+          optional=("angles",)),
+    Stage("qc_final", ("qc", "phases"), _qc_final, (_S + "qc",), recorded=False),
+    Stage("labelled", ("angles", "phases", "qc"), _labelled, (_S + "phases",), recorded=False),
     Stage("trial_stats", ("labelled", "phases"), _trial_stats, (_S + "stats",), "stats",
           _S + "stats:StatsParams", _table_codec()),
 )
 
 #: The per-trial output tables, in the order they are written.
 OUTPUTS: tuple[Output, ...] = (
-    Output("angles", ("labelled",), _angles_table),
+    Output("angles", ("labelled",), _angles_table, angles=True),
     Output("landmarks", ("landmarks",), _landmarks_table, (_S + "landmarks",), default=False),
     Output("sync", ("sync",), _sync_table, (_S + "sync",), entries=("sync",)),
     Output("cycles", ("phases",), _cycles_table, (_S + "phases",)),
-    Output("phase_stats", ("trial_stats",), _phase_stats_table, (_S + "stats",)),
-    Output("profiles", ("trial_stats",), _profiles_table, (_S + "stats",)),
+    Output("qc", ("qc_final",), _qc_table, (_S + "qc",)),
+    Output("phase_stats", ("trial_stats",), _phase_stats_table, (_S + "stats",), angles=True),
+    Output("profiles", ("trial_stats",), _profiles_table, (_S + "stats",), angles=True),
 )
 
 #: Tables written per participant partition from the trials' tables, and for the cohort.

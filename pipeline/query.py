@@ -28,22 +28,14 @@ from pathlib import Path
 
 import pyarrow as pa
 
+from pipeline import graph
 from pipeline.errors import TtpipeError
 
 __all__ = ["TABLES", "QueryError", "connect", "discover_tables", "format_table", "query"]
 
-#: Datasets registered as views, when present in OUT.
-TABLES = (
-    "angles",
-    "cycles",
-    "phase_stats",
-    "participant_stats",
-    "cohort_stats",
-    "profiles",
-    "landmarks",
-    "sync",
-    "runs",
-)
+#: Datasets registered as views, when present in OUT: every output table of the stage graph
+#: and the run manifests.
+TABLES = (*(o.name for o in graph.OUTPUTS), *graph.PARTICIPANT_TABLES, *graph.COHORT_TABLES, "runs")
 
 
 class QueryError(TtpipeError):

@@ -76,8 +76,10 @@ class TrialOutcome:
     """Result of one trial (returned by workers; small and picklable).
 
     ``status`` is ``ok``, ``partial`` (tables from what could be salvaged), ``failed`` (no
-    row of the trial anywhere) or ``unchanged`` (nothing to do). ``keys`` are the cache keys
-    of its stages and outputs; ``notes`` what a reader of the manifest should know.
+    row of the trial anywhere, unless ``kept``) or ``unchanged`` (nothing to do). ``kept``: a
+    trial that failed its plausibility checks (``error`` = ``"qc: ..."``) keeps its rows,
+    flagged, for the user to see what is wrong. ``keys`` are the cache keys of its stages
+    and outputs; ``notes`` what a reader of the manifest should know.
     """
 
     source: str
@@ -88,6 +90,7 @@ class TrialOutcome:
     n_frames: int = 0
     error: str = ""
     notes: list[str] = field(default_factory=list)
+    kept: bool = False
 
     def note(self, text: str) -> None:
         """Add a note once."""

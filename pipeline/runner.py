@@ -260,11 +260,17 @@ def _failed(src: str, error: str, ids: dict[str, Any] | None = None) -> TrialOut
 
 
 def _unchanged(src: str, prev: dict[str, Any], keys: dict[str, str]) -> TrialOutcome:
+    """A trial whose rows are those of the last run; one that failed its plausibility
+    checks then stays failed (and the run's exit code says so) until its input changes."""
     cached = [s.name for s in graph.STAGES if s.codec is not None and s.recorded]
-    return TrialOutcome(
+    o = TrialOutcome(
         src, "unchanged", ids=dict(prev.get("ids", {})), keys=keys, n_frames=int(prev.get("n_frames", 0)),
         records=[StageRecord(s, "hit", 0.0, keys[s], "unchanged") for s in cached],
     )
+    if prev.get("status") == "failed" and prev.get("error"):
+        o.status, o.error, o.kept = "failed", str(prev["error"]), True
+        o.records.append(StageRecord("(qc)", "failed", 0.0, "", o.error))
+    return o
 
 
 def _ids(src: str, keys: dict[str, str], prev: dict[str, Any] | None, digest: str, cache: Cache,
@@ -495,10 +501,10 @@ def run(
                     src = o.source
                     outcomes[src] = o
                     prev = state.trials.get(src, {})
-                    if o.status == "failed":
+                    if o.status == "failed" and not o.kept:
                         state.trials.pop(src, None)
                         continue
-                    if prev.get("keys", {}).get("outputs") == o.keys.get("outputs") and not any(
+                    if o.status != "failed" and prev.get("keys", {}).get("outputs") == o.keys.get("outputs") and not any(
                         r.status == "miss" for r in o.records
                     ):
                         o.status, o.notes = "unchanged", []
@@ -506,6 +512,8 @@ def run(
                         "digest": trials[src]["digest"], "keys": o.keys, "ids": o.ids,
                         "n_frames": o.n_frames, "status": o.status,
                     }
+                    if o.kept:
+                        state.trials[src]["error"] = o.error
                 if res.files:
                     state.partitions[task.participant] = {"key": res.key, "files": res.files}
                     if res.rewritten:

@@ -21,7 +21,7 @@ import pyarrow as pa
 
 from pipeline import graph
 from pipeline.cache import Cache
-from pipeline.errors import CacheError, TtpipeError
+from pipeline.errors import CacheError, InputError, MappingError, TtpipeError
 from pipeline.io.tables import ID_COLUMNS, conform, dictionary_column, safe_component
 from pipeline.records import StageRecord, TrialOutcome, TrialTask
 
@@ -87,6 +87,7 @@ class TrialPipeline:
         outcome.keys = dict(self.keys)
         self._values: dict[str, Any] = {}
         self._entries: dict[str, pa.Table] = {}
+        self._failures: dict[str, Exception] = {}  # a node fails once per trial evaluation
         self._accounted = 0.0  # seconds of the nodes timed so far (for exclusive timings)
 
     # -- evaluation --------------------------------------------------------------------
@@ -94,6 +95,8 @@ class TrialPipeline:
         """The result of node ``name``: from the cache, or computed (with its inputs)."""
         if name in self._values:
             return self._values[name]
+        if name in self._failures:
+            raise self._failures[name]
         s = graph.stage(name)
         if s.codec is not None:
             entry = self._lookup(s)
@@ -164,13 +167,15 @@ class TrialPipeline:
         t0 = time.perf_counter()
         ctx = self._context(s)
         try:
-            inputs = {n: self.value(n) for n in s.inputs}
+            inputs = {n: self._input(n, s, ctx) for n in s.inputs}
             value = s.function(ctx, **inputs)
         except Exception as exc:
             # the failure belongs to the innermost node that failed (an upstream node
             # computed on demand records its own); the callers above it only propagate
-            if not any(r.status == "failed" for r in self.outcome.records):
+            if not any(r.stage == s.name or (r.status == "failed" and r.reason == str(exc))
+                       for r in self.outcome.records):
                 self.outcome.records.append(StageRecord(s.name, "failed", time.perf_counter() - t0, key, str(exc)))
+            self._failures[s.name] = exc
             raise
         own = (time.perf_counter() - t0) - (self._accounted - before)
         if s.codec is not None:
@@ -185,6 +190,17 @@ class TrialPipeline:
         if s.recorded:
             self._record(StageRecord(s.name, "miss", own, key, "computed" if s.codec else "read"))
         return value
+
+    def _input(self, name: str, s: graph.Stage, ctx: graph.Context) -> Any:
+        """Input ``name`` of node ``s``: None, with the reason in ``ctx.why``, if it is one
+        of the node's optional inputs and fails with an :class:`InputError`."""
+        if name not in s.optional:
+            return self.value(name)
+        try:
+            return self.value(name)
+        except InputError as exc:
+            ctx.why[name] = str(exc)
+            return None
 
     def _context(self, s: graph.Stage) -> graph.Context:
         params = None
@@ -217,16 +233,57 @@ class TrialPipeline:
 
     def output_tables(self, tables: tuple[str, ...]) -> dict[str, pa.Table]:
         """The trial's rows of each of ``tables`` (ids prepended, conformed to its schema,
-        ``participant`` dropped: it is the partition); sets the outcome's ids and frames."""
+        ``participant`` dropped: it is the partition); sets the outcome's ids and frames.
+
+        A trial whose mapping cannot give the shoulder angles (:class:`MappingError`) has no
+        rows in the tables that need them, nor in a table whose stage then fails for want of
+        what the mapping lacks (a left trial's landmarks without a median plane): it is
+        ``partial``, with a note listing what the angles would need. Every other failure
+        fails the trial (the caller gives it no row anywhere).
+        """
         ids = self.ids()
         self.outcome.ids = ids
         built: dict[str, pa.Table] = {}
+        no_angles: MappingError | None = None
         for name in tables:
-            built[name] = conform(with_ids(self._build(graph.output(name)), ids), name).drop(["participant"])
+            out = graph.output(name)
+            try:
+                table = self._build(out)
+            except MappingError as exc:
+                if not out.angles:
+                    raise
+                no_angles = exc
+                continue
+            except InputError as exc:
+                if no_angles is None:
+                    raise
+                self.outcome.note(f"no {name} rows: {exc}")
+                continue
+            built[name] = conform(with_ids(table, ids), name).drop(["participant"])
+        if no_angles is not None:
+            self.outcome.note(f"no shoulder angles: {no_angles}")
+            if self.outcome.status != "failed":
+                self.outcome.status = "partial"
+            for r in self.outcome.records:  # not failures of the trial: what it lacks
+                if r.status == "failed":
+                    r.status = "skipped"
+        self.outcome.n_frames = self._frames_of(built)
+        return built
+
+    def _frames_of(self, built: dict[str, pa.Table]) -> int:
         from pipeline.stages.angles import METHODS
 
-        self.outcome.n_frames = int(self.value("angles").num_rows // len(METHODS))
-        return built
+        if "angles" in built:
+            return int(built["angles"].num_rows // len(METHODS))
+        if "angles" in self._values:
+            return int(self._values["angles"].num_rows // len(METHODS))
+        return int(self.value("qc").n_frames)
+
+    def qc_status(self) -> Any:
+        """The trial's qc verdict (:class:`~pipeline.stages.qc.QcStatus`) and whether a
+        failing trial is left out of the statistics (``[qc] on_fail``)."""
+        qc = self.value("qc")
+        return qc.status(), bool(qc.exclude_reason)
 
     def _build(self, out: graph.Output) -> pa.Table:
         for attempt in (0, 1):

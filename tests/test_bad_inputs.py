@@ -231,7 +231,7 @@ CASES = (
     Case("millimetres", _millimetres, "failed", ("exceeds 100 m", "millimetres declared as metres?")),
     Case("no_participant", _no_participant_key, "failed", ("channel participant", "lacks key(s) participant")),
     Case("empty_participant", _empty_participant, "failed", ("channel participant", "is empty")),
-    Case("mapping_no_acromion", _mapping_lacks_acromion, "failed", ("channel mapping", "acromion")),
+    Case("mapping_no_acromion", _mapping_lacks_acromion, "partial", ("channel mapping", "acromion")),
     Case("wheel_saturated", _saturated, "ok"),
     Case("wheel_24hz", _wheel_24hz, "partial", ("channel /smartwheel/right", "implausible sample rate", "24 Hz")),
     Case("wheel_backwards", _wheel_backwards, "failed", ("channel /smartwheel/right",)),
@@ -305,7 +305,8 @@ def test_truncated_file_is_partial_with_tables(catalogue):
     _, out, summary, manifest, paths = catalogue
     rows = _rows(manifest, paths["truncated"])
     assert set(rows.trial_status) == {"partial"}
-    assert summary.partial == 2  # this one and the dropped 24 Hz SmartWheel
+    # this one, the dropped 24 Hz SmartWheel and the mapping without an acromion
+    assert summary.partial == sum(c.status == "partial" for c in CASES) == 3
     o = _outcome(summary, paths["truncated"])
     assert any("truncated" in n for n in o.notes)
     angles = rows_of(out, "angles", "truncated")
@@ -317,6 +318,20 @@ def test_manifest_says_why_a_trial_is_partial(catalogue):
     _, _, _, manifest, paths = catalogue
     rows = _rows(manifest, paths["truncated"])
     assert rows.reason.str.contains("truncated").any()
+
+
+def test_a_mapping_that_cannot_give_angles_makes_a_partial_trial_with_its_other_tables(catalogue):
+    """The mapping lacks the acromion: no angle row of the trial, its SmartWheel's sync and
+    cycles and its qc are written; the manifest lists what the angles would need."""
+    _, out, summary, manifest, paths = catalogue
+    path = paths["mapping_no_acromion"]
+    rows = _rows(manifest, path)
+    assert set(rows.trial_status) == {"partial"} and "failed" not in set(rows.status)
+    notes = rows[rows.stage == "(notes)"].reason.iloc[0]
+    assert "no shoulder angles" in notes and "channel mapping" in notes and "acromion" in notes
+    assert len(rows_of(out, "angles", "mapping_no_acromion")) == 0
+    for table in ("sync", "cycles", "qc"):
+        assert len(rows_of(out, table, "mapping_no_acromion")) > 0, table
 
 
 def test_truncated_file_fails_with_strict(catalogue, tmp_path):

@@ -27,7 +27,7 @@ from pipeline.cli import main
 from pipeline.config import Config
 
 #: Stages whose results the runner stores in the cache (``load`` is read, never cached).
-CACHED_STAGES = {"info", "sync", "landmarks", "frames", "angles", "phases", "trial_stats"}
+CACHED_STAGES = {"info", "sync", "landmarks", "frames", "angles", "qc", "phases", "trial_stats"}
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -161,7 +161,8 @@ def test_one_partition_on_two_workers_computes_its_trials_in_parallel(cohort, tm
     assert _manifest_keys(summary) == _manifest_keys(ref)
     ran = {o.source: {r.stage for r in o.records if r.status == "miss"} for o in summary.outcomes}
     assert all("landmarks" in stages and "trial_stats" in stages for stages in ran.values())
-    assert assert_same_outputs(tmp_path / "inline", tmp_path / "pool") == 7
+    n_tables = len(graph.default_tables()) + len(graph.PARTICIPANT_TABLES) + len(graph.COHORT_TABLES)
+    assert assert_same_outputs(tmp_path / "inline", tmp_path / "pool") == n_tables
 
 
 @pytest.mark.slow

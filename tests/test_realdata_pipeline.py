@@ -27,6 +27,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 
 pytestmark = pytest.mark.realdata
@@ -465,17 +466,33 @@ def test_ttpipe_ingest_and_run_racing(shared_data, tmp_path):
     assert set(angles.column("reference_frame").to_pylist()) == {"wheelchair"}
 
 
-def test_ttpipe_run_basketball_fails_with_one_mapping_error(shared_data, tmp_path, capsys):
-    if importlib.util.find_spec("pipeline.cohort") is None:
-        pytest.skip("the runner's cohort step (pipeline.cohort) is not on main yet")
+def test_ttpipe_run_basketball_is_partial_with_its_pushes_and_what_angles_need(shared_data, tmp_path, capsys):
+    """The basketball sprint with a SmartWheel export and its example mapping (no T12,
+    medial epicondyle, ulnar styloid nor wheel centres): not failed but partial. The pushes
+    need only the SmartWheel: sync, cycles (with their kinds) and qc are written, no angle;
+    the run summary and the manifest list the landmarks the angles would need."""
     from pipeline.cli import main
 
     mcap = tmp_path / "in" / "basket.mcap"
     assert main(["ingest", "--c3d", str(shared_data / BASKET), "--mapping",
-                 str(EXAMPLES / "basketball_sprint.toml"), "--out", str(mcap)]) == 0
+                 str(EXAMPLES / "basketball_sprint.toml"), "--smartwheel-left",
+                 str(shared_data / "pushrimkinetics_propulsion.csv"), "--out", str(mcap)]) == 0
     capsys.readouterr()
-    assert main(["run", str(mcap.parent), "--out", str(tmp_path / "out"), "-j", "1", "-q"]) == 1
-    failed = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("FAILED")]
-    assert len(failed) == 1
-    assert f"{mcap}: channel mapping: trunk 'paper' and the ISB humerus frame need(s) t12, " \
-           "wheel_centre_left, wheel_centre_right, medial_epicondyle, ulnar_styloid" in failed[0]
+    out = tmp_path / "out"
+    assert main(["run", str(mcap.parent), "--out", str(out), "-j", "1"]) == 0
+    printed = capsys.readouterr().err.splitlines()  # the run summary
+    partial = [ln for ln in printed if ln.startswith("PARTIAL")]
+    assert len(partial) == 1 and not any(ln.startswith("FAILED") for ln in printed)
+    needs = ("channel mapping: trunk 'paper' and the ISB humerus frame need(s) t12, "
+             "wheel_centre_left, wheel_centre_right, medial_epicondyle, ulnar_styloid")
+    assert f"no shoulder angles: {mcap}: {needs}" in partial[0]
+    runs = pq.read_table(out / "runs").to_pandas()
+    assert set(runs.trial_status) == {"partial"}
+    assert runs[runs.stage == "(notes)"].reason.str.contains(needs, regex=False).all()
+    cycles = pq.read_table(out / "cycles").to_pandas()
+    # the propulsion file's contacts (test_stage_phases: 12 pushes, 2 braking), none included
+    assert (cycles.kind == "push").sum() == 12 and (cycles.kind == "braking").sum() == 2
+    assert not cycles.included.any()
+    assert pq.read_table(out / "sync").num_rows == 1
+    assert "fail" not in set(pq.read_table(out / "qc").column("status").to_pylist())
+    assert pq.read_table(out / "angles").num_rows == 0

@@ -11,7 +11,7 @@ import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline import runner
+from pipeline import graph, runner
 from pipeline.cli import main
 from pipeline.config import Config
 from pipeline.errors import LockError
@@ -19,7 +19,7 @@ from pipeline.errors import LockError
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 
 #: The tables a default run writes (landmarks is opt-in), one file per participant each.
-TABLES = ("angles", "sync", "cycles", "phase_stats", "profiles", "participant_stats")
+TABLES = (*graph.default_tables(), *graph.PARTICIPANT_TABLES)
 
 
 def _copy_cohort(dst: Path) -> Path:

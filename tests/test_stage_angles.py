@@ -145,7 +145,8 @@ def test_conforms_to_the_angles_schema_with_id_and_statistics_columns():
     extra = {"participant": pa.array(["P01"] * n), "session": pa.array(["1"] * n),
              "trial": pa.array(["1"] * n), "sprint": pa.array([1] * n, pa.int32()),
              "side": pa.array(["right"] * n), "phase": pa.array([None] * n, pa.string()),
-             "cycle": pa.array([None] * n, pa.int32()), "included": pa.array([False] * n)}
+             "cycle": pa.array([None] * n, pa.int32()), "included": pa.array([False] * n),
+             "qc_ok": pa.array([True] * n)}
     full = pa.table({**extra, **{c: table.column(c) for c in table.column_names}})
     out = tables.conform(full, "angles")
     spec_names = [f["name"] for f in tables.table_spec("angles")["fields"]]

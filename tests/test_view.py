@@ -386,6 +386,12 @@ _FIELDS = ("frame", "plane_of_elevation_deg", "elevation_deg", "internal_rotatio
            "cycle", "included")
 
 
+def _table_column(run_out: Path, trial: str, method: str, column: str) -> list:
+    sql = f"""SELECT {column} FROM read_parquet('{run_out}/angles/*/*.parquet', hive_partitioning = true)
+              WHERE trial = '{trial}' AND method = '{method}' ORDER BY frame"""
+    return [r[0] for r in duckdb.sql(sql).fetchall()]
+
+
 def _table_rows(run_out: Path, trial: str, method: str) -> list[dict]:
     sql = f"""SELECT {', '.join(_FIELDS)} FROM read_parquet('{run_out}/angles/*/*.parquet',
               hive_partitioning = true) WHERE trial = '{trial}' AND method = '{method}'
@@ -427,7 +433,8 @@ def test_angle_messages_equal_the_angles_table(views, side, origin, method):
         assert g["phase"] is not None or g["cycle"] is None
     times = [t for t, _ in msgs]
     assert times == trial.markers.device_time_ns.tolist()
-    assert not any(m.HasField("qc_ok") for _, m in msgs)  # this run has no qc flags
+    qc_ok = _table_column(views["run_out"], trial.info.trial, method, "qc_ok")
+    assert [m.qc_ok for _, m in msgs] == qc_ok  # the run's qc flags, frame by frame
 
 
 # ------------------------------------------------------------------------------ wheel, phases
@@ -530,7 +537,8 @@ def test_results_read_by_ids_from_another_layout_with_qc_flags_and_no_landmarks(
     for table in ("angles", "cycles", "sync"):
         part = out / table / "participant=P01"
         part.mkdir(parents=True)
-        extra = ", (frame % 3 <> 0) AS qc_ok" if table == "angles" else ""
+        # qc flags of our own (the run's are all true on the fixtures)
+        extra = " REPLACE ((frame % 3 <> 0) AS qc_ok)" if table == "angles" else ""
         con.execute(f"""COPY (SELECT * EXCLUDE (participant){extra} FROM read_parquet(
                         '{src}/{table}/*/*.parquet', hive_partitioning = true)
                         WHERE participant = 'P01') TO '{part}/{table}.parquet' (FORMAT parquet)""")
@@ -542,6 +550,7 @@ def test_results_read_by_ids_from_another_layout_with_qc_flags_and_no_landmarks(
         assert [m.qc_ok for _, m in got] == [m.frame % 3 != 0 for _, m in got]
         for (t1, m1), (t2, m2) in zip(got, exp, strict=True):
             m1.ClearField("qc_ok")  # then the same bytes (NaN != NaN for ==)
+            m2.ClearField("qc_ok")
             assert t1 == t2 and m1.SerializeToString() == m2.SerializeToString()
     assert [m for _, m in msgs["/scene/markers"]] == [m for _, m in ref["/scene/markers"]]
     assert [m for _, m in msgs["/tf"]] == [m for _, m in ref["/tf"]]

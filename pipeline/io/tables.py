@@ -71,6 +71,7 @@ _TYPES: dict[str, pa.DataType] = {
     "int64": pa.int64(),
     "float64": pa.float64(),
     "list<float64>": pa.list_(pa.float64()),
+    "list<string>": pa.list_(pa.string()),
 }
 
 
@@ -403,6 +404,11 @@ class ParquetStream:
             table = tables[0] if len(tables) == 1 else pa.concat_tables(tables).unify_dictionaries()
             self._writer.write_table(table.combine_chunks(), row_group_size=max(table.num_rows, 1))
         self._pending, self._pending_rows = [], 0
+
+    @property
+    def started(self) -> bool:
+        """Whether a table was given (the file's schema is set)."""
+        return self._schema is not None
 
     def close(self) -> int:
         """Write the file into place; returns its size in bytes."""

@@ -75,7 +75,7 @@ import hashlib
 import json
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal
 
@@ -792,6 +792,17 @@ class Phases:
     def included(self) -> np.ndarray:
         """(R,) bool: included phase rows."""
         return np.array([x is None for x in self.excluded_reason], dtype=bool)
+
+    def excluding(self, reasons: Sequence[str | None]) -> Phases:
+        """These phases with more reasons to exclude rows (one entry per row, None: none
+        more), appended to a row's reasons after ``"; "``; the rows stay as they are."""
+        if len(reasons) != len(self.excluded_reason):
+            raise ShapeError("Phases.excluding needs one reason (or None) per row")
+        merged = tuple(
+            old if new is None else (new if old is None else f"{old}; {new}")
+            for old, new in zip(self.excluded_reason, reasons, strict=True)
+        )
+        return replace(self, excluded_reason=merged)
 
     def cycles_table(self) -> pa.Table:
         """The ``cycles`` table, one row per phase or contact (cycle null for the contacts

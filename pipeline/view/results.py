@@ -190,7 +190,7 @@ def trial_results(
     mm = _mapping(trial, None)  # the trial's (load already applied an override)
     lm: Landmarks | None = None
     try:
-        pipe.value("mapping")  # one MappingError listing every landmark the frames would need
+        pipe.value("mapping_check")  # one MappingError listing every landmark the frames would need
     except MappingError as exc:
         # the stages refuse such a trial; the landmarks the mapping has can still be shown
         notes.append(f"incomplete mapping: {exc}")
