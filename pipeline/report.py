@@ -10,8 +10,10 @@ Reads the hive-partitioned Parquet datasets of an output directory ``OUT`` and w
 - ``fig4a.png`` ... ``fig4d.png``: plane of elevation (YXY solid, TT dashed), elevation (idem),
   YXY internal rotation, TT internal rotation; one representative cycle per participant,
   push 0-100 % then recovery 0-100 % on one axis (0-200);
-- ``report.html``: both, the PNGs embedded as base64, the cohort size, the pipeline version
-  and parameters (the ``ttpipe`` JSON key-value metadata of the Parquet files, if present).
+- ``qc.md``: the plausibility checks (``qc`` table) that failed or warned, per trial, with
+  their messages and suggestions, and which trials the statistics leave out and why;
+- ``report.html``: all of it, the PNGs embedded as base64, the cohort size, the pipeline
+  version and parameters (the ``ttpipe`` JSON key-value metadata of the Parquet files).
 
 Every file is written atomically (temporary file + ``os.replace``).
 """
@@ -35,9 +37,12 @@ import pyarrow as pa
 from pipeline.errors import TtpipeError
 
 __all__ = [
+    "QcOverview",
     "ReportError",
     "fig4_pngs",
     "format_mean_sd",
+    "qc_markdown",
+    "qc_overview",
     "read_dataset",
     "read_provenance",
     "representative_profiles",
@@ -241,6 +246,107 @@ def _table2_html(t2: pd.DataFrame) -> str:
 
 
 # --------------------------------------------------------------------------------------------
+# Plausibility checks
+# --------------------------------------------------------------------------------------------
+
+_TRIAL = ["participant", "session", "trial"]
+
+
+class QcOverview:
+    """What the ``qc`` table says about a run's trials.
+
+    Attributes
+    ----------
+    findings
+        One row per failing or warning check: participant, session, trial, status, check,
+        message, suggestion (fails first).
+    n_trials
+        Trials with rows in the output (each has its qc rows).
+    left_out
+        Trials left out of the statistics, and why: ``(participant, session, trial) ->
+        reason`` (a failing check with ``[qc] on_fail = "exclude"``, or no shoulder angles).
+    """
+
+    def __init__(self, findings: pd.DataFrame, n_trials: int, left_out: dict[tuple[str, str, str], str]):
+        self.findings = findings
+        self.n_trials = n_trials
+        self.left_out = left_out
+
+    def cohort_line(self) -> str:
+        """One sentence: how many trials the statistics use, and why the others are out."""
+        if not self.n_trials:
+            return "no trial has a qc table"
+        n_out = len(self.left_out)
+        line = f"{self.n_trials - n_out} of {self.n_trials} trials in the statistics"
+        if n_out:
+            why: dict[str, int] = {}
+            for reason in self.left_out.values():
+                why[reason] = why.get(reason, 0) + 1
+            line += "; left out: " + "; ".join(f"{n} ({r})" for r, n in sorted(why.items()))
+        return line
+
+
+def qc_overview(qc: pd.DataFrame | None, cycles: pd.DataFrame | None,
+                phase_stats: pd.DataFrame | None) -> QcOverview:
+    """The failing and warning checks of each trial, and which trials the statistics leave
+    out: those whose phases the qc excluded (``"qc: trial failed (...)"`` in ``cycles``),
+    and those without shoulder angles (rows in ``qc`` but none in ``phase_stats``)."""
+    cols = [*_TRIAL, "status", "check", "message", "suggestion"]
+    if qc is None or qc.empty:
+        return QcOverview(pd.DataFrame(columns=cols), 0, {})
+    qc = qc.astype({c: str for c in _TRIAL})
+    trials = sorted(set(map(tuple, qc[_TRIAL].to_numpy().tolist())))
+    findings = qc[qc["status"].isin(["fail", "warn"])][cols]
+    findings = findings.assign(_o=findings["status"].map({"fail": 0, "warn": 1}))
+    findings = findings.sort_values(["_o", *_TRIAL, "check"]).drop(columns="_o").reset_index(drop=True)
+    left: dict[tuple[str, str, str], str] = {}
+    if cycles is not None and not cycles.empty and "excluded_reason" in cycles:
+        c = cycles.astype({k: str for k in _TRIAL})
+        reasons = c["excluded_reason"].fillna("")
+        out = c[reasons.str.contains("qc: trial failed", regex=False)]
+        failing = findings[findings["status"] == "fail"]
+        for key in sorted(set(map(tuple, out[_TRIAL].to_numpy().tolist()))):
+            checks = failing[(failing[_TRIAL] == list(key)).all(axis=1)]["check"].tolist()
+            left[key] = "qc: " + ", ".join(checks) if checks else "qc"
+    with_angles = set()
+    if phase_stats is not None and not phase_stats.empty:
+        with_angles = set(map(tuple, phase_stats.astype({k: str for k in _TRIAL})[_TRIAL].to_numpy().tolist()))
+    for key in trials:
+        if key not in with_angles and key not in left:
+            left[key] = "no shoulder angles"
+    return QcOverview(findings, len(trials), left)
+
+
+def qc_markdown(ov: QcOverview) -> str:
+    """The QC section as Markdown: the cohort line, then a table of the failing and warning
+    checks with what to do."""
+    lines = ["Plausibility checks (qc)", "", ov.cohort_line() + ".", ""]
+    if ov.findings.empty:
+        lines.append("Every check passed." if ov.n_trials else "")
+        return "\n".join(lines) + "\n"
+    lines += ["| participant | session | trial | status | check | message | suggestion |",
+              "|---|---|---|---|---|---|---|"]
+    for r in ov.findings.itertuples(index=False):
+        cells = [r.participant, r.session, r.trial, r.status, r.check, r.message, r.suggestion or ""]
+        lines.append("| " + " | ".join(str(x).replace("|", "\\|") for x in cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _qc_html(ov: QcOverview) -> str:
+    if ov.findings.empty:
+        return f"<p>{html.escape(ov.cohort_line())}. Every check passed.</p>"
+    rows = "\n".join(
+        "<tr>" + "".join(f"<td>{html.escape(str(x))}</td>" for x in (
+            r.participant, r.session, r.trial, r.status, r.check, r.message, r.suggestion or "")) + "</tr>"
+        for r in ov.findings.itertuples(index=False)
+    )
+    head = "".join(f"<th>{h}</th>" for h in ("participant", "session", "trial", "status", "check",
+                                            "message", "suggestion"))
+    return (f"<p>{html.escape(ov.cohort_line())}.</p>\n<table class=\"qc\"><thead><tr>{head}</tr></thead>"
+            f"<tbody>\n{rows}\n</tbody></table>")
+
+
+# --------------------------------------------------------------------------------------------
 # Fig. 4
 # --------------------------------------------------------------------------------------------
 
@@ -326,7 +432,7 @@ def fig4_pngs(prof: pd.DataFrame, dpi: int = 110) -> dict[str, bytes]:
 
 
 def _html_page(t2: pd.DataFrame, pngs: dict[str, bytes], n_participants: int,
-               n_cycles: int | None, prov: dict[str, Any] | None, out: Path) -> str:
+               n_cycles: int | None, prov: dict[str, Any] | None, out: Path, ov: QcOverview) -> str:
     from pipeline import __version__
 
     version = (prov or {}).get("version", "unknown (no ttpipe metadata in the Parquet files)")
@@ -352,16 +458,20 @@ table {{ border-collapse: collapse; }} td, th {{ padding: 0.2em 0.8em; text-alig
 tr.phase th {{ border-top: 1px solid #888; padding-top: 0.6em; }}
 td:nth-child(3), td:nth-child(4) {{ text-align: right; }}
 figure {{ display: inline-block; margin: 0.5em; }} img {{ max-width: 28em; }}
+table.qc td {{ text-align: left; vertical-align: top; font-size: 0.9em; }}
 pre {{ background: #f4f4f4; padding: 0.8em; overflow-x: auto; font-size: 0.8em; }}
 </style></head><body>
 <h1>Shoulder angles during wheelchair propulsion</h1>
 <p>Output directory: <code>{html.escape(str(out))}</code><br>
-Cohort: {n_participants} participant{'s' if n_participants != 1 else ''}{cycles_txt}<br>
+Cohort: {n_participants} participant{'s' if n_participants != 1 else ''}{cycles_txt}
+({html.escape(ov.cohort_line())})<br>
 Pipeline version: {html.escape(str(version))} (report written by ttpipe {html.escape(__version__)})</p>
 <h2>Table 2. Shoulder angles, in degrees: mean (SD) across participants</h2>
 {_table2_html(t2)}
 <h2>Fig. 4. One representative cycle per participant</h2>
 {figs}
+<h2>Plausibility checks</h2>
+{_qc_html(ov)}
 <h2>Parameters</h2>
 {params_html}
 </body></html>
@@ -405,13 +515,16 @@ def write_report(
         written[name] = path
         say(f"wrote {path}")
 
+    ov = qc_overview(read_dataset(out, "qc"), cycles, read_dataset(out, "phase_stats"))
     t2 = table2(cohort)
     put("table2.md", table2_markdown(t2, n_participants).encode("utf-8"))
+    put("qc.md", qc_markdown(ov).encode("utf-8"))
+    say(ov.cohort_line())
     put("table2.csv", t2.to_csv(index=False, float_format="%.6g").encode("utf-8"))
     say("drawing Fig. 4")
     pngs = fig4_pngs(prof if prof is not None else pd.DataFrame(
         columns=["participant", "phase", "method", "angle", "values_deg", "representative"]))
     for k, png in pngs.items():
         put(f"fig4{k}.png", png)
-    put("report.html", _html_page(t2, pngs, n_participants, n_cycles, prov, out).encode("utf-8"))
+    put("report.html", _html_page(t2, pngs, n_participants, n_cycles, prov, out, ov).encode("utf-8"))
     return written

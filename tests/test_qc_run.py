@@ -235,3 +235,43 @@ def test_a_mapping_without_the_humerus_gives_a_partial_trial(tmp_path):
     # nothing was a failure: a re-run is unchanged and still partial-free of errors
     again = pipeline.run([src], out, jobs=1)
     assert again.exit_code == 0 and again.failed == 0
+
+
+def test_the_report_lists_the_failing_checks_and_the_trials_left_out(swapped_pair, tmp_path):
+    from pipeline.report import write_report
+
+    good, bad = swapped_pair
+    out = tmp_path / "out"
+    assert pipeline.run([good, bad], out, jobs=1).exit_code == 1
+    written = write_report(out, log=None)
+    text = written["qc.md"].read_text(encoding="utf-8")
+    qc_tab = table(out, "qc").to_pandas()
+    bad_trial = read_trial(bad).info.trial
+    failing = qc_tab[(qc_tab.trial == bad_trial) & (qc_tab.status == "fail")]
+    assert len(failing)
+    # the cohort line: the good trial in, the failing one out with its checks named
+    assert f"1 of 2 trials in the statistics; left out: 1 (qc: {', '.join(sorted(failing.check))})" in text
+    for r in failing.itertuples():
+        assert f"| {r.check} | {r.message} | {r.suggestion} |" in text
+    assert "Plausibility checks" in written["report.html"].read_text(encoding="utf-8")
+
+
+@pytest.mark.realdata
+def test_ingest_prints_the_checks_of_the_trial_it_wrote(shared_data, tmp_path, capsys):
+    from pipeline.cli import main
+
+    text = (EXAMPLES / "racing_full.toml").read_text(encoding="utf-8")
+    as_read = (text.replace('wheelchair_rear_right = "WheelchairRearL"', "RIGHT")
+               .replace('wheelchair_rear_left = "WheelchairRearR"', "LEFT")
+               .replace("RIGHT", 'wheelchair_rear_right = "WheelchairRearR"')
+               .replace("LEFT", 'wheelchair_rear_left = "WheelchairRearL"'))
+    assert as_read != text
+    mapping = tmp_path / "as_read.toml"
+    mapping.write_text(as_read, encoding="utf-8")
+    for toml, verdict in ((EXAMPLES / "racing_full.toml", "PASS"), (mapping, "FAIL")):
+        capsys.readouterr()
+        assert main(["ingest", "--c3d", str(shared_data / "kinematics_racing_full.c3d"), "--mapping",
+                     str(toml), "--out", str(tmp_path / f"{verdict}.mcap")]) == 0
+        printed = capsys.readouterr().out
+        assert f"checks: {tmp_path / f'{verdict}.mcap'}: {verdict} (" in printed
+    assert "suggestion: swap WheelchairRearR and WheelchairRearL in the mapping" in printed

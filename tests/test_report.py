@@ -112,7 +112,7 @@ def test_report_files_from_a_hand_built_dataset(tmp_path, capsys):
     assert main(["report", str(out)]) == 0
     printed = capsys.readouterr().out
     rep = out / "report"
-    names = ["table2.md", "table2.csv", "fig4a.png", "fig4b.png", "fig4c.png", "fig4d.png",
+    names = ["table2.md", "table2.csv", "qc.md", "fig4a.png", "fig4b.png", "fig4c.png", "fig4d.png",
              "report.html"]
     for name in names:
         assert (rep / name).is_file() and (rep / name).stat().st_size > 0

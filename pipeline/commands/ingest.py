@@ -58,6 +58,24 @@ def _print_result(res) -> None:
           f"markers at {info.marker_rate_hz:g} Hz")
     for note in res.notes:
         print(f"  note: {note}")
+    _print_checks(res.path)
+
+
+def _print_checks(path) -> None:
+    """The plausibility checks of the trial just written, as ``ttpipe check --brief``
+    prints them: a wrong mapping shows now, not after a run."""
+    from pipeline.commands.check import check_trial, format_qc
+    from pipeline.errors import TtpipeError
+    from pipeline.io import read_trial
+
+    try:
+        trial = read_trial(path)
+        result, _why = check_trial(trial)
+    except TtpipeError as exc:
+        print(f"  checks: not run ({exc})")
+        return
+    for line in format_qc(result, None, brief=True):
+        print(f"  checks: {line}" if not line.startswith("  ") else f"  {line}")
 
 
 def run(args: argparse.Namespace) -> int:
