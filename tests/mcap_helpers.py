@@ -56,21 +56,30 @@ def make_trial(n: int = 300, m: int = 4, wheels: Sequence[str] = ("left", "right
     return Trial(info, markers, ws)
 
 
-def assert_same_trial(a: Trial, b: Trial) -> None:
-    """Bit-exact equality of two trials (NaN payloads included)."""
+def assert_same_trial(a: Trial, b: Trial, *, atol: float | None = None) -> None:
+    """Equal trials: bit-exact (NaN payloads included), or with ``atol`` floats within
+    ``atol`` (metadata, labels, integer streams and NaN patterns still exact)."""
+
+    def same_floats(x: np.ndarray, y: np.ndarray, what: object) -> None:
+        if atol is None:
+            assert x.dtype == y.dtype and np.array_equal(x.view(np.int64), y.view(np.int64)), what
+        else:
+            np.testing.assert_allclose(x, y, rtol=0, atol=atol, err_msg=str(what))  # NaN where NaN
+
     assert a.info == b.info
     am, bm = a.markers, b.markers
     assert am.labels == bm.labels and am.rate_hz == bm.rate_hz
-    assert np.array_equal(am.positions.view(np.int64), bm.positions.view(np.int64))
+    same_floats(am.positions, bm.positions, "positions")
     for f in ("frame", "device_time_ns", "log_time_ns"):
         assert np.array_equal(getattr(am, f), getattr(bm, f)), f
     assert set(a.wheels) == set(b.wheels)
     for side in a.wheels:
         aw, bw = a.wheels[side], b.wheels[side]
         assert aw.rate_hz == bw.rate_hz
-        for f in ("sample", "device_time_ns", "log_time_ns", "forces", "moments", "angle_rad", "channels"):
-            x, y = getattr(aw, f), getattr(bw, f)
-            assert x.dtype == y.dtype and np.array_equal(x.view(np.int64), y.view(np.int64)), (side, f)
+        for f in ("sample", "device_time_ns", "log_time_ns"):
+            assert np.array_equal(getattr(aw, f), getattr(bw, f)), (side, f)
+        for f in ("forces", "moments", "angle_rad", "channels"):
+            same_floats(getattr(aw, f), getattr(bw, f), (side, f))
 
 
 def marker_payload(dev: int, frame: int, pos: np.ndarray, *, omit_zero: bool = False) -> bytes:
@@ -190,24 +199,6 @@ def mcap_layout(path: Path) -> list[tuple]:
                 else:
                     out.append(_record_row(rec, skip))
     return out
-
-
-def assert_close_trial(a: Trial, b: Trial, *, atol: float = 1e-9) -> None:
-    """Equal trials up to float rounding: metadata, labels, times and NaN patterns exact."""
-    assert a.info == b.info
-    am, bm = a.markers, b.markers
-    assert am.labels == bm.labels and am.rate_hz == bm.rate_hz
-    np.testing.assert_allclose(am.positions, bm.positions, rtol=0, atol=atol)  # NaN where NaN
-    for f in ("frame", "device_time_ns", "log_time_ns"):
-        assert np.array_equal(getattr(am, f), getattr(bm, f)), f
-    assert set(a.wheels) == set(b.wheels)
-    for side in a.wheels:
-        aw, bw = a.wheels[side], b.wheels[side]
-        assert aw.rate_hz == bw.rate_hz
-        for f in ("sample", "device_time_ns", "log_time_ns", "channels"):
-            assert np.array_equal(getattr(aw, f), getattr(bw, f)), (side, f)
-        for f in ("forces", "moments", "angle_rad"):
-            np.testing.assert_allclose(getattr(aw, f), getattr(bw, f), rtol=0, atol=atol, err_msg=f"{side} {f}")
 
 
 def assert_same_bytes(a: bytes, b: bytes, what: object = "") -> None:

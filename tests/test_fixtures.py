@@ -20,7 +20,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from pipeline.io import read_trial, write_trial
-from tests.mcap_helpers import assert_close_trial, mcap_layout
+from tests.mcap_helpers import assert_same_trial, mcap_layout
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "fixtures" / "make_fixtures.py"
@@ -68,7 +68,7 @@ def test_regeneration_has_identical_content(regenerated, fixtures_dir):
                     assert np.array_equal(x, y), (rel, name)
         else:
             assert mcap_layout(f) == mcap_layout(committed), rel
-            assert_close_trial(read_trial(f), read_trial(committed))
+            assert_same_trial(read_trial(f), read_trial(committed), atol=1e-9)
 
 
 def test_content_comparison_is_not_vacuous(regenerated, tmp_path):
@@ -81,7 +81,7 @@ def test_content_comparison_is_not_vacuous(regenerated, tmp_path):
     assert mcap_layout(tmp_path / "small_chunks.mcap") != mcap_layout(src)
     trial.markers.positions[5, 0, 0] += 1e-6
     with pytest.raises(AssertionError):
-        assert_close_trial(trial, read_trial(src))
+        assert_same_trial(trial, read_trial(src), atol=1e-9)
     short = replace(trial, markers=replace(trial.markers, positions=trial.markers.positions[:-1],
                                            frame=trial.markers.frame[:-1],
                                            device_time_ns=trial.markers.device_time_ns[:-1],
