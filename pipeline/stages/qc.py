@@ -279,8 +279,13 @@ class QcRow:
         object.__setattr__(self, "labels", tuple(str(x) for x in self.labels))
 
     def to_dict(self) -> dict[str, Any]:
-        return {f.name: (list(self.labels) if f.name == "labels" else getattr(self, f.name))
-                for f in fields(self)}
+        d = {name: getattr(self, name) for name in _ROW_FIELDS}
+        d["labels"] = list(self.labels)
+        return d
+
+
+#: QcRow's field names, in order (looked up once: rows are encoded per trial).
+_ROW_FIELDS = tuple(f.name for f in fields(QcRow))
 
 
 @dataclass(frozen=True)
