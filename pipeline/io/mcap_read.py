@@ -31,6 +31,8 @@ import mmap
 import os
 import warnings
 import zlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -560,12 +562,36 @@ def _order(cols: dict[str, np.ndarray], file: str, topic: str, what: str, notes:
 # ------------------------------------------------------------------------------- entry ---
 
 
-def _open(path: Path, file: str):
+@contextmanager
+def _mapped(path: Path, file: str) -> Iterator[mmap.mmap]:
+    """The file mapped read-only for the body of the ``with``; what goes wrong opening,
+    mapping or reading it (the body included) leaves as a :class:`TtpipeError` naming
+    ``file``, and the map is closed whatever happens."""
     try:
         f = open(path, "rb")
     except OSError as exc:
         raise InputError(file, None, f"cannot open ({exc.strerror or exc})") from None
-    return f
+    with f:
+        try:
+            size = os.fstat(f.fileno()).st_size
+        except OSError as exc:
+            raise InputError(file, None, f"cannot stat ({exc})") from None
+        if size == 0:
+            raise NotMcapError(file, "empty file (0 bytes), not an MCAP file")
+        try:
+            mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        except (OSError, ValueError) as exc:
+            raise InputError(file, None, f"cannot map ({exc})") from None
+        try:
+            yield mm
+        except TtpipeError:
+            raise
+        except MemoryError:
+            raise CorruptFileError(file, None, "a length field asks for more memory than available") from None
+        except Exception as exc:  # last line of defence: nothing but TtpipeError escapes
+            raise CorruptFileError(file, None, f"unreadable ({type(exc).__name__}: {exc})") from None
+        finally:
+            _close_map(mm)
 
 
 def read_trial(path: str | os.PathLike[str], *, strict: bool = False) -> Trial:
@@ -593,29 +619,9 @@ def read_trial(path: str | os.PathLike[str], *, strict: bool = False) -> Trial:
         TruncatedFileError, MissingChannelError, SchemaError, StreamLayoutError,
         TimestampError, MetadataError. Nothing else escapes.
     """
-    path = Path(path)
     file = str(path)
-    with _open(path, file) as f:
-        try:
-            size = os.fstat(f.fileno()).st_size
-        except OSError as exc:
-            raise InputError(file, None, f"cannot stat ({exc})") from None
-        if size == 0:
-            raise NotMcapError(file, "empty file (0 bytes), not an MCAP file")
-        try:
-            mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
-        except (OSError, ValueError) as exc:
-            raise InputError(file, None, f"cannot map ({exc})") from None
-        try:
-            return _read(mm, file, strict)
-        except TtpipeError:
-            raise
-        except MemoryError:
-            raise CorruptFileError(file, None, "a length field asks for more memory than available") from None
-        except Exception as exc:  # last line of defence: nothing but TtpipeError escapes
-            raise CorruptFileError(file, None, f"unreadable ({type(exc).__name__}: {exc})") from None
-        finally:
-            _close_map(mm)
+    with _mapped(Path(path), file) as mm:
+        return _read(mm, file, strict)
 
 
 def read_info(path: str | os.PathLike[str]) -> TrialInfo:
@@ -627,31 +633,13 @@ def read_info(path: str | os.PathLike[str]) -> TrialInfo:
     that is not a readable MCAP or has no ``trial`` record; what is wrong with the messages
     (channels, chunks) only :func:`read_trial` finds.
     """
-    path = Path(path)
     file = str(path)
-    with _open(path, file) as f:
-        try:
-            size = os.fstat(f.fileno()).st_size
-        except OSError as exc:
-            raise InputError(file, None, f"cannot stat ({exc})") from None
-        if size == 0:
-            raise NotMcapError(file, "empty file (0 bytes), not an MCAP file")
-        try:
-            mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
-        except (OSError, ValueError) as exc:
-            raise InputError(file, None, f"cannot map ({exc})") from None
-        try:
-            lay = read_layout(mm, file)
-            if "trial" not in lay.metadata:
-                cls = TruncatedFileError if lay.truncated else MetadataError
-                raise cls(file, "trial", "no metadata record named 'trial'")
-            return TrialInfo.from_record(lay.metadata["trial"], file)
-        except TtpipeError:
-            raise
-        except Exception as exc:  # last line of defence: nothing but TtpipeError escapes
-            raise CorruptFileError(file, None, f"unreadable ({type(exc).__name__}: {exc})") from None
-        finally:
-            _close_map(mm)
+    with _mapped(Path(path), file) as mm:
+        lay = read_layout(mm, file)
+        if "trial" not in lay.metadata:
+            cls = TruncatedFileError if lay.truncated else MetadataError
+            raise cls(file, "trial", "no metadata record named 'trial'")
+        return TrialInfo.from_record(lay.metadata["trial"], file)
 
 
 def _close_map(mm: mmap.mmap) -> None:
