@@ -1,11 +1,15 @@
 """Small NaN-aware signal helpers: interpolation, moving mean, robust line, cross-correlation.
 
-Thin wrappers over NumPy and SciPy (:func:`numpy.searchsorted`, :func:`numpy.median`,
-:func:`numpy.cumsum`, :func:`numpy.fft.rfft`) that add the handling of
-missing samples: NaN marks a missing sample and never triggers a RuntimeWarning. Everything
-is vectorised over whole signals. (``python -m benchmarks.bench_kernels`` measured the
-hand-written kernels that were here against these routines: none was 3x faster at 4 s and
-60 s trial sizes.)
+Thin wrappers over NumPy (:func:`numpy.searchsorted`, :func:`numpy.median`,
+:func:`numpy.cumsum`, :func:`numpy.fft.rfft`) that add the handling of missing samples: NaN
+marks a missing sample and never triggers a RuntimeWarning. Everything is vectorised over
+whole signals. (``python -m benchmarks.bench_kernels`` measured the hand-written kernels
+that were here against these routines: none was 3x faster at 4 s and 60 s trial sizes.)
+
+One kernel stays: :func:`not_a_knot_fill`, SciPy's not-a-knot ``CubicSpline`` system solved
+by cyclic reduction for many splines at once. Importing ``scipy.interpolate`` (or even
+``scipy.linalg`` for ``solve_banded``) costs a run more than all its gap filling; the
+benchmark shows the ratio with that cost included.
 
 Examples
 --------
@@ -25,6 +29,7 @@ from pipeline.errors import ShapeError
 __all__ = [
     "interp_linear",
     "masked_xcorr",
+    "not_a_knot_fill",
     "moving_mean",
     "parabolic_peak",
     "robust_line",
@@ -216,6 +221,154 @@ def masked_xcorr(
     good = (lags > -m) & (lags < n) & (cnt >= min_overlap) & (vx > 0) & (vy > 0)
     r[good] = num[good] / np.sqrt(vx[good] * vy[good])
     return lags, np.clip(r, -1.0, 1.0)
+
+
+def not_a_knot_fill(
+    x: np.ndarray, y: np.ndarray, valid: np.ndarray, fill: np.ndarray
+) -> np.ndarray:
+    """Not-a-knot cubic splines, one per row, evaluated at the samples to fill.
+
+    Row ``g`` is the spline of SciPy's ``CubicSpline(x[valid[g]], y[g][:, valid[g]],
+    axis=1, bc_type="not-a-knot")``: the same tridiagonal system for the slopes at the knots
+    and the same piecewise cubic, evaluated in the same order. The systems of all rows are
+    solved as one block-diagonal system by cyclic reduction (:func:`_solve_tridiagonal`)
+    instead of one LAPACK call per spline, so the result equals SciPy's to rounding (~1e-16
+    relative), not bit for bit.
+
+    Parameters
+    ----------
+    x
+        (N,) strictly increasing abscissae shared by the rows (e.g. frame indices).
+    y
+        (G, C, N) samples; only the ``valid`` ones are read.
+    valid
+        (G, N) bool: the knots of each row (at least 4 in every row).
+    fill
+        (G, N) bool: where to evaluate; strictly inside the span of the row's knots, never
+        at a knot.
+
+    Returns
+    -------
+    (C, F) values at the ``F = fill.sum()`` samples, in the order of ``np.nonzero(fill)``.
+
+    Examples
+    --------
+    >>> x = np.arange(8.0)
+    >>> y = (x**3 - 2 * x)[None, None]                  # a cubic is reproduced exactly
+    >>> valid = np.array([[1, 1, 1, 0, 0, 1, 1, 1]], dtype=bool)
+    >>> bool(np.allclose(not_a_knot_fill(x, y, valid, ~valid), [[21.0, 56.0]]))
+    True
+    """
+    xs = np.asarray(x, dtype=np.float64)
+    ys = np.asarray(y, dtype=np.float64)
+    g_rows, n_c, n = ys.shape
+    ok = np.asarray(valid, dtype=bool)
+    at = np.asarray(fill, dtype=bool)
+    if xs.shape != (n,) or ok.shape != (g_rows, n) or at.shape != (g_rows, n):
+        raise ShapeError(f"x must be (N,), valid and fill (G, N) for y (G, C, N) = {ys.shape}")
+    if g_rows == 0 or not at.any():
+        return np.zeros((n_c, 0))
+    counts = np.cumsum(ok, axis=1)  # knots up to each sample
+    knots = counts[:, -1]
+    if knots.min() < 4:
+        raise ShapeError("every row needs at least 4 knots for a not-a-knot spline")
+    # every row's knots one after the other: (K,) abscissae, (C, K) values
+    kx = np.broadcast_to(xs, ok.shape)[ok]
+    ky = ys.transpose(1, 0, 2)[:, ok]
+    first = np.cumsum(knots) - knots  # index of each row's first knot
+    last = first + knots - 1
+    with np.errstate(invalid="ignore", divide="ignore"):  # garbage where rows join
+        dx = np.diff(kx)
+        slope = np.diff(ky, axis=1) / dx
+        # SciPy's interior equations of knots 1 .. K - 2, in its order of operations (slot
+        # p - 1 for knot p); those of a row's first and last knot are replaced below
+        dl, dr = dx[:-1], dx[1:]
+        sub, diag, sup = dr.copy(), 2 * (dl + dr), dl.copy()
+        rhs = dr * slope[:, :-1]
+        rhs += dl * slope[:, 1:]
+        rhs *= 3
+    # the not-a-knot end equations, subtracted from the first and last interior ones (their
+    # coefficients of s_0 and s_{n-1} are equal): a diagonally dominant system
+    d0 = kx[first + 2] - kx[first]
+    b0 = ((dx[first] + 2 * d0) * dx[first + 1]) * slope[:, first]
+    b0 += dx[first] ** 2 * slope[:, first + 1]
+    b0 /= d0
+    dn = kx[last] - kx[last - 2]
+    h1, h2 = dx[last - 1], dx[last - 2]
+    bn = h1**2 * slope[:, last - 2]
+    bn += (2 * dn + h1) * h2 * slope[:, last - 1]
+    bn /= dn
+    q0, q1 = first, last - 2  # slots of each row's first and last interior equation
+    diag[q0] -= d0
+    rhs[:, q0] -= b0
+    sub[q0] = 0.0
+    diag[q1] -= dn
+    rhs[:, q1] -= bn
+    sup[q1] = 0.0
+    # slots of the knots where rows join: identity equations (the rows are uncoupled)
+    join = np.concatenate([last[:-1] - 1, first[1:] - 1])
+    sub[join], diag[join], sup[join] = 0.0, 1.0, 0.0
+    rhs[:, join] = 0.0
+    s = np.empty_like(ky)
+    s[:, 1:-1] = _solve_tridiagonal(sub, diag, sup, rhs)
+    s[:, first] = (b0 - d0 * s[:, first + 1]) / dx[first + 1]
+    s[:, last] = (bn - dn * s[:, last - 1]) / h2
+    # the piece holding each sample to fill: the interval after the last knot before it
+    g, f = np.nonzero(at)
+    j = first[g] + counts[g, f] - 1
+    h, sl, s0, s1 = dx[j], slope[:, j], s[:, j], s[:, j + 1]
+    t = (s0 + s1 - 2 * sl) / h
+    c0 = t / h
+    c1 = (sl - s0) / h - t
+    u = xs[f] - kx[j]
+    u2 = u * u
+    return ky[:, j] + s0 * u + c1 * u2 + c0 * (u2 * u)
+
+
+def _solve_tridiagonal(
+    sub: np.ndarray, diag: np.ndarray, sup: np.ndarray, rhs: np.ndarray
+) -> np.ndarray:
+    """Solve a diagonally dominant tridiagonal system by cyclic reduction.
+
+    ``sub``, ``diag``, ``sup`` (M,): the coefficients of x[i-1], x[i], x[i+1] in equation i
+    (``sub[0]`` and ``sup[-1]`` are not read); ``rhs`` (C, M), C right-hand sides. Returns x
+    (C, M). Each level eliminates the neighbours of the odd equations (Hockney 1965; stable
+    without pivoting for diagonally dominant systems, Heller 1976): log2(M) levels of
+    whole-array operations, no loop over equations.
+    """
+    m = diag.shape[0]
+    size = (1 << int(m).bit_length()) - 1  # 2**k - 1 >= m: identity equations pad the end
+    a, b, c = np.zeros(size), np.ones(size), np.zeros(size)
+    d = np.zeros((rhs.shape[0], size))
+    a[1:m], b[:m], c[: m - 1], d[:, :m] = sub[1:], diag, sup[:-1], rhs
+    levels = []
+    while b.shape[0] > 1:
+        ae, be, ce = a[0::2], b[0::2], c[0::2]
+        alpha = a[1::2] / be[:-1]
+        gamma = c[1::2] / be[1:]
+        levels.append((ae, be, ce, d))
+        b = b[1::2] - alpha * ce[:-1]
+        b -= gamma * ae[1:]
+        de = d[:, 0::2]
+        d = np.multiply(alpha, de[:, :-1])
+        np.subtract(levels[-1][3][:, 1::2], d, out=d)
+        d -= gamma * de[:, 1:]
+        a = alpha * ae[:-1]
+        np.negative(a, out=a)
+        c = gamma * ce[1:]
+        np.negative(c, out=c)
+    x = d
+    x /= b
+    for ae, be, ce, d in reversed(levels):
+        # in place in the level's right-hand sides: x at the odd equations from the level
+        # below, then x at the even ones from their odd neighbours
+        d[:, 1::2] = x
+        even = d[:, 0::2]
+        even[:, 1:] -= ae[1:] * x
+        even[:, :-1] -= ce[:-1] * x
+        even /= be
+        x = d
+    return x[:, :m]
 
 
 def parabolic_peak(values: np.ndarray, i: int) -> float:

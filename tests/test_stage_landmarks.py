@@ -342,7 +342,7 @@ def test_gap_spline_equals_scipy_cubic_spline():
         xyz[:, gap] = np.nan
         status = np.zeros(n, dtype=np.int8)
         filled = xyz.copy()
-        stage._interpolate(filled, status, 10)
+        stage._interpolate(filled[None], status[None], 10)  # one landmark (L = 1)
         valid = np.flatnonzero(~gap)
         at = np.array([5, 6, n - 4])
         expected = CubicSpline(valid.astype(float), xyz[:, valid], axis=1, bc_type="not-a-knot")(at)

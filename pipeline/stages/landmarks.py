@@ -77,7 +77,7 @@ from pipeline.kinematics.frames import median_plane, mirror
 from pipeline.kinematics.rigid import fit_rigid_cm, reference_from_frames_cm
 from pipeline.lazy import lazy_module
 from pipeline.mapping import LANDMARKS, Cluster, MarkerMapping
-from pipeline.signal import run_bounds
+from pipeline.signal import not_a_knot_fill
 
 pc = lazy_module("pyarrow.compute")  # on first use: reading the parameters needs none
 
@@ -674,32 +674,57 @@ def _reconstruct(
     return None
 
 
-def _interpolate(xyz: np.ndarray, status: np.ndarray, max_gap: int) -> None:
-    """Fill interior gaps of at most ``max_gap`` frames of ``xyz`` (3, N) in place (cubic
-    spline)."""
-    if max_gap <= 0:
+def _interpolate(by_landmark: np.ndarray, status: np.ndarray, max_gap: int) -> None:
+    """Fill the interior gaps of at most ``max_gap`` frames of every landmark in place.
+
+    ``by_landmark`` (L, 3, N) positions (m; a frame is all finite or all NaN), ``status``
+    (L, N). A gap is interior when valid frames bound it on both sides; it is filled by the
+    not-a-knot cubic spline through all valid frames of its landmark (frame index as
+    abscissa; :func:`pipeline.signal.not_a_knot_fill`, every landmark at once), or linearly
+    when the landmark has only 2 or 3 valid frames.
+    """
+    if max_gap <= 0 or by_landmark.shape[0] == 0:
         return
-    valid = ~np.isnan(xyz).any(axis=0)  # frames are all finite or all NaN here
-    n = len(valid)
-    gaps = run_bounds(~valid)
-    if len(gaps) == 0 or n - int(gaps[:, 1].sum() - gaps[:, 0].sum()) < 2:
+    n_lm, _, n = by_landmark.shape
+    valid = ~np.isnan(by_landmark[:, 0])  # (L, N)
+    # runs of missing frames, every landmark at once: a False column on each side of each
+    # row keeps runs from crossing rows; a run is a gap to fill if it touches neither end
+    padded = np.zeros((n_lm, n + 2), dtype=bool)
+    padded[:, 1:-1] = ~valid
+    edges = np.flatnonzero(np.diff(padded.reshape(-1).view(np.int8))).reshape(-1, 2)
+    if edges.shape[0] == 0:
         return
-    length = gaps[:, 1] - gaps[:, 0]
-    keep = (gaps[:, 0] > 0) & (gaps[:, 1] < n) & (length <= max_gap)
+    lo, hi = edges[:, 0] + 1, edges[:, 1] + 1  # each run's bounds in the padded rows
+    row = lo // (n + 2)
+    f0 = lo - row * (n + 2) - 1  # first missing frame of the run, and one past its last
+    f1 = hi - row * (n + 2) - 1
+    length = f1 - f0
+    keep = (f0 > 0) & (f1 < n) & (length <= max_gap)
     if not keep.any():
         return
-    gaps, length = gaps[keep], length[keep]
-    # frame indices of the gaps to fill, without a Python loop over gaps
-    at_i = np.repeat(gaps[:, 0] - np.cumsum(length) + length, length) + np.arange(length.sum())
-    idx = np.flatnonzero(valid).astype(np.float64)
-    at = at_i.astype(np.float64)
-    if idx.size >= 4:
-        from scipy.interpolate import CubicSpline
-
-        xyz[:, at_i] = CubicSpline(idx, xyz[:, valid], axis=1, bc_type="not-a-knot")(at)
-    else:
-        xyz[:, at_i] = np.stack([np.interp(at, idx, xyz[c, valid]) for c in range(3)])
-    status[at_i] = INTERPOLATED
+    first = row[keep] * n + f0[keep]
+    length = length[keep]
+    # flat (row-major) indices of the frames to fill, without a Python loop over gaps
+    flat = np.repeat(first - np.cumsum(length) + length, length) + np.arange(length.sum())
+    fill = np.zeros(n_lm * n, dtype=bool)
+    fill[flat] = True
+    fill = fill.reshape(n_lm, n)
+    knots = valid.sum(axis=1)
+    fill[knots < 2] = False
+    rows = np.flatnonzero(fill.any(axis=1))
+    if rows.size == 0:
+        return
+    frames = np.arange(n, dtype=np.float64)
+    spline = rows[knots[rows] >= 4]
+    if spline.size:
+        at = fill[spline]
+        g, f = np.nonzero(at)
+        by_landmark[spline[g], :, f] = not_a_knot_fill(frames, by_landmark[spline], valid[spline], at).T
+    for j in rows[knots[rows] < 4]:  # 2 or 3 valid frames: a straight line
+        at = np.flatnonzero(fill[j])
+        idx = np.flatnonzero(valid[j])
+        by_landmark[j][:, at] = np.stack([np.interp(at, idx, by_landmark[j, c, idx]) for c in range(3)])
+    status[fill] = INTERPOLATED
 
 
 def _median_plane(
@@ -823,7 +848,7 @@ def run(
             else:
                 xyz[:, rows[good]] = rec[:, good]
                 st[rows[good]] = RECONSTRUCTED
-        _interpolate(xyz, st, params.max_gap_frames)
+    _interpolate(by_landmark, status_lm, params.max_gap_frames)
     mirrored = trial.info.side == "left"
     if mirrored:
         by_landmark, status_lm, names = _mirror_cm(by_landmark, status_lm, names, trial.source)
