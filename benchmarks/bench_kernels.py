@@ -30,7 +30,6 @@ imported the landmarks stage (CPU time, best of 3).
 from __future__ import annotations
 
 import argparse
-import statistics
 import subprocess
 import sys
 import time
@@ -39,17 +38,10 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from benchmarks.timing import median_s
+
 SIZES = {"4 s": 480, "60 s": 7200}
 
-
-def _median_s(fn: Callable[[], object], repeat: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def _max_diff(a: object, b: object) -> float:
@@ -234,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[str, list[tuple[str, float, float, float]]] = {}
     for size, n in SIZES.items():
         for name, ours, lib in _cases(n, rng):
-            t_ours, t_lib = _median_s(ours, args.repeat), _median_s(lib, args.repeat)
+            t_ours, t_lib = median_s(ours, args.repeat), median_s(lib, args.repeat)
             results.setdefault(name, []).append((size, t_ours, t_lib, _max_diff(ours(), lib())))
     print(f"{'kernel':46s} {'size':>5s} {'ours ms':>9s} {'library ms':>11s} {'ratio':>6s}  max |diff|")
     for name, rows in results.items():

@@ -19,12 +19,11 @@ and the largest difference between the two results (same rows, same order).
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
-from collections.abc import Callable
 
 import numpy as np
 import pyarrow as pa
+
+from benchmarks.timing import median_s
 
 PHASE_STATS_SQL = """
 WITH frames AS (
@@ -68,15 +67,6 @@ ORDER BY phase = 'recovery',
          method = 'tt', list_position(['min', 'mean', 'max', 'range'], statistic)
 """
 
-
-def _median_s(fn: Callable[[], object], repeat: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def _max_diff(a: pa.Table, b: pa.Table) -> float:
@@ -148,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
                  lambda: sql(COHORT_SQL, participant_stats=cohort)))
     print(f"{'query':46s} {'pyarrow ms':>10s} {'DuckDB ms':>10s} {'DuckDB/pyarrow':>15s}  max |diff|")
     for name, ours, theirs in rows:
-        t_ours, t_theirs = _median_s(ours, args.repeat), _median_s(theirs, args.repeat)
+        t_ours, t_theirs = median_s(ours, args.repeat), median_s(theirs, args.repeat)
         a, b = ours(), theirs()
         diff = _max_diff(a.select(b.column_names), b) if a.num_rows == b.num_rows else float("inf")
         print(f"{name:46s} {t_ours * 1e3:10.2f} {t_theirs * 1e3:10.2f} {t_theirs / t_ours:15.1f}  {diff:.2e}")

@@ -7,24 +7,11 @@ wheelchair cluster on every frame. Ratios, not absolute times, are comparable ac
 
 from __future__ import annotations
 
-import statistics
-import time
-from collections.abc import Callable
-
+from benchmarks.timing import median_s
 from pipeline.kinematics.rigid import fit_rigid, reference_from_frames
 from pipeline.mapping import MarkerMapping
 from pipeline.simulate import simulate_trial
 from pipeline.stages import sync
-
-
-def _median_s(fn: Callable[[], object], repeat: int = 15) -> float:
-    fn()
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def main() -> None:
@@ -39,9 +26,9 @@ def _one(duration: float) -> None:
     chair = next(c for c in mapping.clusters if "wheel_centre_right" in c.landmarks)
     obs = trial.markers.positions[:, [trial.markers.index(m) for m in chair.markers], :]
     ref = reference_from_frames(obs[:200])
-    t_fit = _median_s(lambda: fit_rigid(ref, obs))
-    t_wa = _median_s(lambda: sync.run(trial, mapping))
-    t_rec = _median_s(lambda: sync.run(trial, mapping, sync.SyncParams(method="recorder")))
+    t_fit = median_s(lambda: fit_rigid(ref, obs))
+    t_wa = median_s(lambda: sync.run(trial, mapping))
+    t_rec = median_s(lambda: sync.run(trial, mapping, sync.SyncParams(method="recorder")))
     n = trial.markers.n_frames
     print(
         f"trial: {n} marker frames ({n / trial.markers.rate_hz:.0f} s), "
