@@ -9,8 +9,8 @@ the phases) ``--repeat`` times, interleaved, and the smallest CPU time (``time.p
 of each stage per trial is kept. Printed: ms per trial of every stage, their sum, qc's own
 time and the time of its two tables (output rows and cache codec), and qc as a fraction of the
 sum of the other stages. Then (unless ``--no-run``) a cold ``pipeline.runner.run`` of the same
-trials (``jobs=1``, fresh output folder, as ``ttpipe run``; it does not run qc yet) beside qc
-with its tables, as a share of the run's CPU time per trial. CPU time, min of repeats, side by
+trials (``jobs=1``, fresh output folder, as ``ttpipe run``, qc included) beside qc with its
+tables, as a share of the run's CPU time per trial. CPU time, min of repeats, side by
 side in one process: robust to the other jobs of a shared machine, which inflate wall times.
 """
 
@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> None:
                   "(with its tables)")
             if not args.no_run:
                 run_ms = _run_cpu_per_trial(Path(tmp), paths, max(args.repeat // 2, 2))
-                print(f"  cold runner.run (jobs=1, without qc): {run_ms:8.2f} ms per trial; qc with its "
+                print(f"  cold runner.run (jobs=1, qc included): {run_ms:8.2f} ms per trial; qc with its "
                       f"tables {(q + qt) / run_ms:.1%} of it")
 
 
