@@ -6,7 +6,8 @@ For each output table present in either folder (``runs`` excepted: manifests dif
 design), both are read as one dataset each with DuckDB (``read_parquet`` over every file,
 hive partitions as columns), rows ordered by every non-float column and then every float
 column, and compared: the same columns and types, the same number of rows, non-float values
-equal, float values equal to ``--tol`` (absolute; NaN equal to NaN). It prints one line per
+equal, float values (and lists of floats) equal to ``--tol`` (absolute; NaN equal to NaN).
+It prints one line per
 table and exits 1 if any differs, naming the first differing column and row. Layouts (how
 many files, which partitions) are not compared: only what a reader of the tables sees.
 """
@@ -38,21 +39,58 @@ def _read(con, files: list[str]):  # -> pyarrow.Table
 
 def compare_table(a: Path, b: Path, table: str, tol: float) -> tuple[str | None, int]:
     """(None if ``table`` is the same in both folders, else what differs; its rows in ``a``)."""
+    problem, rows, _ = compare_table_diff(a, b, table, tol)
+    return problem, rows
+
+
+def compare_table_diff(a: Path, b: Path, table: str, tol: float) -> tuple[str | None, int, float]:
+    """:func:`compare_table` and the largest absolute difference of the table's float values
+    (0 if it has none; NaN pairs count as equal)."""
     import duckdb
 
     fa, fb = _files(a, table), _files(b, table)
     if not fa and not fb:
-        return None, 0
+        return None, 0, 0.0
     if not fa or not fb:
-        return f"present only in {a if fa else b}", 0
+        return f"present only in {a if fa else b}", 0, float("nan")
     con = duckdb.connect()
     ta, tb = _read(con, fa), _read(con, fb)
-    return _differ(ta, tb, tol), ta.num_rows
+    return _differ(ta, tb, tol), ta.num_rows, _max_float_diff(ta, tb)
+
+
+def _max_float_diff(ta, tb) -> float:  # (pyarrow.Table, pyarrow.Table)
+    import numpy as np
+    import pyarrow as pa
+
+    if ta.column_names != tb.column_names or ta.num_rows != tb.num_rows:
+        return float("nan")
+    worst = 0.0
+    for name in ta.column_names:
+        x, y = ta.column(name).combine_chunks(), tb.column(name).combine_chunks()
+        while _is_list(x.type):
+            if len(x.flatten()) != len(y.flatten()):
+                return float("nan")
+            x, y = x.flatten(), y.flatten()
+        if not pa.types.is_floating(x.type):
+            continue
+        u = x.to_numpy(zero_copy_only=False).astype(np.float64)
+        v = y.to_numpy(zero_copy_only=False).astype(np.float64)
+        both = np.isfinite(u) & np.isfinite(v)
+        if both.any():
+            worst = max(worst, float(np.abs(u[both] - v[both]).max()))
+    return worst
+
+
+def _is_list(t) -> bool:  # (pyarrow.DataType)
+    import pyarrow as pa
+
+    return pa.types.is_list(t) or pa.types.is_large_list(t) or pa.types.is_fixed_size_list(t)
 
 
 def _differ(ta, tb, tol: float) -> str | None:  # (pyarrow.Table, pyarrow.Table)
     import numpy as np
     import pyarrow as pa
+    import pyarrow.compute as pc
 
     if ta.column_names != tb.column_names:
         return f"columns differ: {ta.column_names} vs {tb.column_names}"
@@ -62,6 +100,13 @@ def _differ(ta, tb, tol: float) -> str | None:  # (pyarrow.Table, pyarrow.Table)
         x, y = ta.column(name), tb.column(name)
         if x.type != y.type:
             return f"column {name}: type {x.type} vs {y.type}"
+        if _is_list(x.type) and pa.types.is_floating(x.type.value_type):
+            # a list of floats (profiles' values_deg): the same lengths, values to tol
+            x, y = x.combine_chunks(), y.combine_chunks()
+            lx, ly = pc.list_value_length(x), pc.list_value_length(y)
+            if not lx.equals(ly) or not x.is_null().equals(y.is_null()):
+                return f"column {name}: list lengths or nulls differ"
+            x, y = x.flatten(), y.flatten()
         if pa.types.is_floating(x.type):
             u = x.to_numpy(zero_copy_only=False).astype(np.float64)
             v = y.to_numpy(zero_copy_only=False).astype(np.float64)
@@ -85,8 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     differ = 0
     for table in args.tables.split(","):
-        problem, n = compare_table(args.a, args.b, table, args.tol)
-        rows = f" ({n:,} rows)" if n else ""
+        problem, n, worst = compare_table_diff(args.a, args.b, table, args.tol)
+        rows = f" ({n:,} rows, max |diff| {worst:.2e})" if n else ""
         print(f"{table:<18} {'same' + rows if problem is None else 'DIFFERS: ' + problem}")
         differ += problem is not None
     return 1 if differ else 0
