@@ -18,8 +18,10 @@ import argparse
 import sys
 from pathlib import Path
 
-TABLES = ("angles", "landmarks", "sync", "cycles", "phase_stats", "profiles", "participant_stats",
-          "cohort_stats")
+from pipeline.query import TABLES as _QUERYABLE
+
+#: Every output table but the run manifests (whose rows are timings and ids of one run).
+TABLES = tuple(t for t in _QUERYABLE if t != "runs")
 
 
 def _files(root: Path, table: str) -> list[str]:
