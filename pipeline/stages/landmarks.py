@@ -10,9 +10,10 @@ the stage builds an (N, 3) trajectory in metres and a per-frame status:
     cluster markers seen and the fit residual at most ``max_cluster_rms_m``;
 ``interpolated`` (2)
     inside an interior gap (bounded by valid frames on both sides) of at most
-    ``max_gap_frames`` frames, filled by a cubic spline (SciPy ``CubicSpline``, not-a-knot,
-    fitted on all valid frames of that landmark; linear when fewer than 4 valid frames), so
-    straight lines and cubics are reproduced exactly;
+    ``max_gap_frames`` frames, filled by a cubic spline (the not-a-knot spline of SciPy's
+    ``CubicSpline``, fitted on all valid frames of that landmark, every landmark solved in
+    one pass by :func:`pipeline.signal.not_a_knot_fill`; linear when fewer than 4 valid
+    frames), so straight lines and cubics are reproduced exactly;
 ``missing`` (3)
     anything else: NaN.
 
