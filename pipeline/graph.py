@@ -80,7 +80,6 @@ __all__ = [
     "default_tables",
     "output",
     "output_version",
-    "outputs_key",
     "partition_key",
     "partition_version",
     "stage",
@@ -691,27 +690,27 @@ def _schema_file(name: str) -> Path:
 @cache
 def output_version(tables: tuple[str, ...]) -> str:
     """Code version of the per-trial output tables ``tables``: their builders and modules,
-    how the trial pipeline prepends the ids (:func:`pipeline.trial_pipeline.with_ids`,
-    ``output_tables``), the table writer and their schema files (not this declaration: a
-    stage added to the graph leaves the other tables' files alone)."""
+    how the trial pipeline assembles them (the whole of :mod:`pipeline.trial_pipeline`, which
+    prepends the ids), the table writer and their schema files (not this declaration: a stage
+    added to the graph leaves the other tables' files alone)."""
     from pipeline import trial_pipeline
 
     outs = [output(t) for t in tables]
-    fns = [o.build for o in outs] + [trial_pipeline.with_ids, trial_pipeline.TrialPipeline.output_tables]
+    fns = [o.build for o in outs]
     return _digest(["pipeline.io.tables", *(m for o in outs for m in o.modules)], fns,
-                   [_schema_file(t) for t in tables])
+                   [Path(trial_pipeline.__file__).resolve(), *(_schema_file(t) for t in tables)])
 
 
 @cache
 def partition_version() -> str:
     """Code version of a participant partition: the participant statistics and
-    representative cycles (:mod:`pipeline.stages.stats`), the partition writer's functions
-    and the participant and cohort schemas (the per-trial tables have their own version)."""
+    representative cycles (:mod:`pipeline.stages.stats`), the partition writer (the whole of
+    :mod:`pipeline.cohort`: its functions and the constants that choose the columns) and the
+    participant and cohort schemas (the per-trial tables have their own version)."""
     from pipeline import cohort
 
-    fns = [cohort.write_partition, cohort._participant_stats, cohort._marked_profiles, cohort.cohort_table]
-    return _digest(("pipeline.stages.stats", "pipeline.io.tables"), fns,
-                   [_schema_file(t) for t in (*PARTICIPANT_TABLES, *COHORT_TABLES)])
+    return _digest(("pipeline.stages.stats", "pipeline.io.tables"), (),
+                   [Path(cohort.__file__).resolve(), *(_schema_file(t) for t in (*PARTICIPANT_TABLES, *COHORT_TABLES))])
 
 
 # ------------------------------------------------------------------------------ keys
@@ -763,12 +762,6 @@ def trial_keys(digest: str, config: Config, mapping: Mapping[str, Any] | None = 
     (nothing is read), and ``outputs``: the key of its rows in ``tables`` (default: the
     default tables). Many trials: :class:`KeyPlan`."""
     return KeyPlan(config, mapping, tables).keys(digest)
-
-
-def outputs_key(keys: Mapping[str, str], tables: tuple[str, ...]) -> str:
-    """Key of one trial's rows in ``tables``: the keys of the nodes they are built from."""
-    nodes = sorted({i for t in tables for i in output(t).inputs})
-    return stage_key("outputs", output_version(tables), {"tables": list(tables)}, [keys[n] for n in nodes])
 
 
 def partition_key(trials: Iterable[tuple[str, str]], tables: tuple[str, ...], config: Config) -> str:

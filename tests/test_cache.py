@@ -127,3 +127,39 @@ def test_legacy_entries_are_misses_and_gc_removes_them(tmp_path):
     assert cache.stats().entries == {"frames": 2}
     assert cache.gc({ipc_key}, keep_days=0) == 2  # live keys do not keep an older format
     assert not folder.exists() and not other.exists()  # their emptied fan-out folders too
+
+
+def _versions(root) -> tuple[str, str]:
+    """(partition_version, output_version of the default tables) of the package under ``root``."""
+    import subprocess
+    import sys
+
+    code = ("from pipeline import graph; "
+            "print(graph.partition_version(), graph.output_version(graph.default_tables()))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, env={"PYTHONPATH": str(root), "PATH": ""},
+                         capture_output=True, text=True, check=True)
+    return tuple(out.stdout.split())  # type: ignore[return-value]
+
+
+def test_code_versions_follow_the_writers_constants(tmp_path):
+    """A column list of the partition writer or a line of the trial pipeline changed:
+    the partition and output versions change, so existing files are rewritten."""
+    import shutil
+    from pathlib import Path
+
+    import pipeline
+
+    src = Path(pipeline.__file__).resolve().parent
+    shutil.copytree(src, tmp_path / "pipeline", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(src.parent / "schemas", tmp_path / "schemas")
+    before = _versions(tmp_path)
+    cohort = tmp_path / "pipeline" / "cohort.py"
+    text = cohort.read_text(encoding="utf-8")
+    assert '"max_deg",' in text
+    cohort.write_text(text.replace('"max_deg",', "", 1), encoding="utf-8")
+    after_cohort = _versions(tmp_path)
+    assert after_cohort[0] != before[0] and after_cohort[1] == before[1]
+    tp = tmp_path / "pipeline" / "trial_pipeline.py"
+    tp.write_text(tp.read_text(encoding="utf-8") + "\n_UNUSED = 1\n", encoding="utf-8")
+    after_tp = _versions(tmp_path)
+    assert after_tp[1] != after_cohort[1]
