@@ -559,6 +559,24 @@ def test_parameter_errors_name_the_parameter(tmp_path):
         read_c3d(f)
 
 
+def test_a_parameter_of_2_to_the_70_bytes_is_not_taken_for_an_empty_one(tmp_path):
+    """Ten dimensions of 128 (2**70 elements, 0 in int64 arithmetic): the record runs past
+    the section, and the error names the parameter (not a bad_alloc inside ezc3d)."""
+    f = tmp_path / "small.c3d"
+    write_c3d(f, np.ones((5, len(LABELS), 3)), np.zeros((5, len(LABELS))), scale=-1.0, units="mm")
+    raw = bytearray(f.read_bytes())
+    i = raw.index(b"LABELS", 512)
+    body = i + 6 + 2  # after the name and the offset: type, ndim, dims...
+    (off,) = struct.unpack("<h", raw[i + 6 : i + 8])
+    new = bytes([0xFF, 10]) + bytes([128] * 10) + bytes([0])  # char, 10 dims, no description
+    assert len(new) <= off - 2
+    raw[body : body + len(new)] = new
+    f.write_bytes(bytes(raw))
+    with pytest.raises(CorruptFileError, match=r"small\.c3d: channel POINT:LABELS: record at byte \d+: "
+                       r"dimensions \[128, .*\] claim 1180591620717411303424 bytes, more than"):
+        read_c3d(f)
+
+
 def test_flipped_bytes_give_a_recording_or_an_input_error(tmp_path):
     """Never a traceback (nor a crash of ezc3d): random edits of the header, the parameter
     section and the data give a recording of the declared frames or an InputError."""

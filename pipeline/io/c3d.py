@@ -61,6 +61,7 @@ Examples
 
 from __future__ import annotations
 
+import math
 import os
 import struct
 import warnings
@@ -225,9 +226,9 @@ class _Layout:
         if p is None or p.type != -1:
             return None
         width = p.dims[0] if p.dims else 1
-        count = int(np.prod(p.dims[1:])) if len(p.dims) > 1 else 1
-        if width == 0:
-            return [""] * count
+        count = math.prod(p.dims[1:]) if len(p.dims) > 1 else 1
+        if width == 0:  # no characters: as many empty names as claimed, up to the 65535
+            return [""] * min(count, 65535)  # points a C3D can have
         return [_text(p.data[i * width : (i + 1) * width]) for i in range(count)]
 
     def string_list(self, group: str, name: str) -> list[str]:
@@ -380,7 +381,11 @@ def _walk(
                 if len(dims) < ndim:
                     raise IndexError
                 d0 = body + 2 + ndim
-                nbytes = _TYPE_SIZE[ptype] * (int(np.prod(dims)) if ndim else 1)
+                nbytes = _TYPE_SIZE[ptype] * (math.prod(dims) if ndim else 1)  # exact: no int64 wrap
+                if nbytes > 255 * 512:
+                    raise CorruptFileError(path, key, f"record at byte {at}: dimensions {list(dims)} "
+                                           f"claim {nbytes} bytes, more than a parameter section "
+                                           "can hold")
                 desc = sect[d0 + nbytes]
                 end = d0 + nbytes + 1 + desc
                 if ndim > 127:  # ezc3d reads the dimension count as a signed byte
