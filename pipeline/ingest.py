@@ -62,6 +62,7 @@ from pipeline.errors import (
     TtpipeError,
 )
 from pipeline.io.c3d import C3dRecording, RenamedLabel, read_c3d_recording
+from pipeline.io.mcap_write import write_trial
 from pipeline.io.smartwheel import SmartWheelCalibration, detect_format, read_smartwheel
 from pipeline.io.tables import safe_component
 from pipeline.io.trial import (
@@ -93,7 +94,6 @@ MANIFEST_COLUMNS = (
     "smartwheel_left_baseline", "smartwheel_right_baseline",
 )
 _MAPPING_KEYS = {"landmarks", "clusters", "wheels", "trunk"}
-_UNSAFE = re.compile(r"[\x00-\x1f\x7f/\\:]")
 
 
 @dataclass(frozen=True)
@@ -447,11 +447,10 @@ def ingest_trial(
     )
     TrialInfo.from_record(info.to_record(), str(out))  # validate what will be stored
     try:
-        from pipeline.io import write_trial  # type: ignore[attr-defined]
-    except ImportError:  # pragma: no cover - before pipeline.io re-exports it
-        from pipeline.io.mcap_write import write_trial
-    out.parent.mkdir(parents=True, exist_ok=True)
-    write_trial(out, Trial(info, markers, wheels, source=str(c3d), notes=tuple(notes)))
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(str(out), None, f"cannot create the output folder ({exc.strerror or exc})") from None
+    write_trial(out, Trial(info, markers, wheels, source=str(c3d), notes=tuple(notes)), durable=True)
     return IngestResult(out, info, tuple(notes), renamed=rec.renamed)
 
 

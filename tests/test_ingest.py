@@ -139,3 +139,21 @@ def test_command_prints_written_and_defaulted(tmp_path, capsys):
     assert main(["ingest", "--c3d", str(c3d)]) == 2
     assert main(["ingest", "--c3d", str(tmp_path / "nope.c3d"), "--out", str(out)]) == 2
     assert "nope.c3d" in capsys.readouterr().err
+
+
+def test_unreadable_smartwheel_and_output_folder_are_input_errors(tmp_path, capsys):
+    """A SmartWheel export that does not exist, an output under a regular file: exit 2 and a
+    message naming the file, not a traceback; nothing is written."""
+    c3d, _ = _trial_files(tmp_path)
+    out = tmp_path / "t.mcap"
+    missing = tmp_path / "nope_left.csv"
+    assert main(["ingest", "--c3d", str(c3d), "--smartwheel-left", str(missing), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert str(missing) in err and "cannot read" in err and "Traceback" not in err
+    assert not out.exists()
+    afile = tmp_path / "afile"
+    afile.write_text("not a folder")
+    under = afile / "g.mcap"
+    assert main(["ingest", "--c3d", str(c3d), "--out", str(under)]) == 2
+    err = capsys.readouterr().err
+    assert str(under) in err and "cannot create the output folder" in err

@@ -457,7 +457,8 @@ def _write_stock(f: BinaryIO, trial: Trial, chunk_size: int) -> None:
 
 
 def write_trial(
-    path: str | os.PathLike[str], trial: Trial, *, chunk_size: int = CHUNK_SIZE, level: int = ZSTD_LEVEL
+    path: str | os.PathLike[str], trial: Trial, *, chunk_size: int = CHUNK_SIZE, level: int = ZSTD_LEVEL,
+    durable: bool = False,
 ) -> None:
     """Write ``trial`` to ``path`` as MCAP, atomically and deterministically.
 
@@ -474,8 +475,12 @@ def write_trial(
         closes after the message that takes it past this size.
     level
         zstd compression level of the chunks (default :data:`ZSTD_LEVEL`).
+    durable
+        fsync the file before it replaces ``path`` (a power cut then leaves the old or the new
+        recording, never a torn one); off for files that can be made again (simulations,
+        tests), on for what ``ttpipe ingest`` writes.
     """
-    with atomic_file(path, durable=False) as f:
+    with atomic_file(path, durable=durable) as f:
         _write(f, trial, int(chunk_size), int(level))
 
 

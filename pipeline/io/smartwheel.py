@@ -60,6 +60,7 @@ import numpy as np
 from pipeline.errors import (
     ConfigError,
     CorruptFileError,
+    InputError,
     SchemaError,
     TimestampError,
 )
@@ -179,8 +180,11 @@ class SmartWheelCalibration:
 def detect_format(path: str | os.PathLike[str]) -> str:
     """``"binary"``, ``"csv-semicolon"`` or ``"csv-comma"`` from the file's first bytes."""
     path = Path(path)
-    with path.open("rb") as fh:
-        head = fh.read(4096)
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(4096)
+    except OSError as exc:
+        raise InputError(str(path), None, f"cannot read ({exc.strerror or exc})") from None
     if not head.strip():
         raise CorruptFileError(path, None, "empty file (no SmartWheel samples)")
     if any((b < 0x20 and b not in b"\r\n\t") or b >= 0x7F for b in head):
