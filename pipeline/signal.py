@@ -232,8 +232,8 @@ def not_a_knot_fill(
     axis=1, bc_type="not-a-knot")``: the same tridiagonal system for the slopes at the knots
     and the same piecewise cubic, evaluated in the same order. The systems of all rows are
     solved as one block-diagonal system by cyclic reduction (:func:`_solve_tridiagonal`)
-    instead of one LAPACK call per spline, so the result equals SciPy's to rounding (~1e-16
-    relative), not bit for bit.
+    instead of one LAPACK call per spline, so the result equals SciPy's to rounding (within
+    ~1e-14 of the row's largest value on random rows), not bit for bit.
 
     Parameters
     ----------
@@ -242,10 +242,12 @@ def not_a_knot_fill(
     y
         (G, C, N) samples; only the ``valid`` ones are read.
     valid
-        (G, N) bool: the knots of each row (at least 4 in every row).
+        (G, N) bool: the knots of each row (at least 4 in every row); their values finite.
     fill
         (G, N) bool: where to evaluate; strictly inside the span of the row's knots, never
-        at a knot.
+        at a knot. (The systems of the rows are coupled where they join: a non-finite knot
+        value or a sample outside its row's span would spoil other rows, so both are a
+        :class:`ShapeError`.)
 
     Returns
     -------
@@ -261,6 +263,8 @@ def not_a_knot_fill(
     """
     xs = np.asarray(x, dtype=np.float64)
     ys = np.asarray(y, dtype=np.float64)
+    if ys.ndim != 3:
+        raise ShapeError(f"y must be (G, C, N), got {ys.shape}")
     g_rows, n_c, n = ys.shape
     ok = np.asarray(valid, dtype=bool)
     at = np.asarray(fill, dtype=bool)
@@ -272,9 +276,14 @@ def not_a_knot_fill(
     knots = counts[:, -1]
     if knots.min() < 4:
         raise ShapeError("every row needs at least 4 knots for a not-a-knot spline")
+    if (at & (ok | (counts == 0) | (counts == knots[:, None]))).any():
+        raise ShapeError("samples to fill must lie strictly between a row's first and last knot, "
+                         "and not at a knot")
     # every row's knots one after the other: (K,) abscissae, (C, K) values
     kx = np.broadcast_to(xs, ok.shape)[ok]
     ky = ys.transpose(1, 0, 2)[:, ok]
+    if not np.isfinite(ky).all():
+        raise ShapeError("knot values must be finite")
     first = np.cumsum(knots) - knots  # index of each row's first knot
     last = first + knots - 1
     with np.errstate(invalid="ignore", divide="ignore"):  # garbage where rows join

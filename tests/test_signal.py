@@ -80,3 +80,27 @@ def test_nothing_to_fill_and_bad_shapes():
     few[0, [0, 2, 5]] = True
     with pytest.raises(ShapeError, match="4 knots"):
         not_a_knot_fill(x, y, few, ~few)
+
+
+def test_what_would_spoil_other_rows_is_refused():
+    """The rows' systems are coupled where they join: a NaN knot value, a sample outside its
+    row's knots, a y that is not (G, C, N) are ShapeErrors, not NaN or values leaking
+    from a neighbour row."""
+    x = np.arange(10.0)
+    y = np.tile(x**2, (2, 3, 1))
+    valid = np.ones((2, 10), dtype=bool)
+    valid[:, [0, 4, 9]] = False
+    inside = np.zeros_like(valid)
+    inside[:, 4] = True
+    np.testing.assert_allclose(not_a_knot_fill(x, y, valid, inside), np.full((3, 2), 16.0))
+    bad = y.copy()
+    bad[1, 0, 2] = np.nan
+    with pytest.raises(ShapeError, match="finite"):
+        not_a_knot_fill(x, bad, valid, inside)
+    for outside in (0, 9):
+        where = inside.copy()
+        where[0, outside] = True
+        with pytest.raises(ShapeError, match="strictly between"):
+            not_a_knot_fill(x, y, valid, where)
+    with pytest.raises(ShapeError, match=r"\(G, C, N\)"):
+        not_a_knot_fill(x, y[0], valid, inside)

@@ -584,7 +584,7 @@ def _mapped(path: Path, file: str) -> Iterator[mmap.mmap]:
             raise InputError(file, None, f"cannot map ({exc})") from None
         try:
             yield mm
-        except TtpipeError:
+        except (TtpipeError, Warning):  # a warning raised as an error (-W error) stays itself
             raise
         except MemoryError:
             raise CorruptFileError(file, None, "a length field asks for more memory than available") from None

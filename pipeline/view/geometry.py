@@ -28,9 +28,7 @@ from pipeline.kinematics.frames import mirror
 from pipeline.mapping import MarkerMapping
 from pipeline.stages.frames import Frames
 from pipeline.stages.landmarks import (
-    INTERPOLATED,
     MISSING,
-    RECONSTRUCTED,
     Landmarks,
     _median_plane,
     mirror_landmarks,
@@ -215,7 +213,3 @@ def geometry(results: TrialResults) -> Geometry:
         humerus_in_reference_translation=rel_t,
         mirrored=mirrored,
     )
-
-
-#: Landmark statuses drawn as their own spheres (an observed landmark is its marker's sphere).
-DRAWN_STATUSES = (RECONSTRUCTED, INTERPOLATED)
