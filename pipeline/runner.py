@@ -125,6 +125,13 @@ def _scan_input(path: str) -> tuple[str | None, str | None, str]:
 
 
 # ------------------------------------------------------------------------------ state
+def _entries(value: Any) -> dict[str, dict[str, Any]]:
+    """The ``name -> object`` entries of a state section; anything else in it is ignored."""
+    if not isinstance(value, dict):
+        return {}
+    return {str(k): v for k, v in value.items() if isinstance(v, dict)}
+
+
 class RunState:
     """``OUT/.ttpipe/state.json``: per input its digest, keys, ids and status; per participant
     partition its key and files; the cohort table's key; the tables of the run."""
@@ -141,13 +148,16 @@ class RunState:
                 self._saved = self.path.read_bytes()
                 data = json.loads(self._saved)
                 if data.get("version") == STATE_VERSION:
-                    self.trials = dict(data.get("trials", {}))
-                    self.partitions = dict(data.get("partitions", {}))
+                    self.trials = _entries(data.get("trials"))
+                    self.partitions = {p: e for p, e in _entries(data.get("partitions")).items()
+                                       if isinstance(e.get("files", {}), dict)}
                     self.cohort_key = str(data.get("cohort_key", ""))
                 else:  # an earlier layout: its files are swept, its trials reprocessed
                     self.trials = {s: {"digest": t.get("digest"), "ids": t.get("ids", {})}
-                                   for s, t in dict(data.get("trials", {})).items()}
-            except (OSError, ValueError, AttributeError):
+                                   for s, t in _entries(data.get("trials")).items()}
+            except (OSError, ValueError, AttributeError, TypeError):
+                # unreadable or damaged: as if there were no earlier run (every trial is
+                # recomputed from the cache and every file rewritten)
                 self.trials, self.partitions, self.cohort_key = {}, {}, ""
 
     def files(self) -> set[str]:
@@ -368,12 +378,7 @@ def run(
     """
     t0 = time.perf_counter()
     config = config or Config.load()
-    if mapping is None and config.params("run").mapping:
-        from pipeline.mapping import MarkerMapping
-
-        mapping = MarkerMapping.from_toml(config.params("run").mapping).to_dict()
-    extra = set(tables or ()) | {t for t in PER_TRIAL_TABLES if getattr(config.params("outputs"), t, False)}
-    table_set = graph.default_tables(extra)
+    mapping, table_set = _resolve(config, mapping, tables)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cache_root = Path(cache_dir) if cache_dir else out / ".cache"
@@ -541,11 +546,16 @@ def run(
         ordered = [outcomes[str(f)] for f in files]
         ckey = graph.cohort_key([state.partitions[p]["key"] for p in sorted(state.partitions)], config)
         cohort_path = out / "cohort_stats" / "cohort_stats.parquet"
+        stale_cohort = False
         if ckey != state.cohort_key or not cohort_path.is_file():
             t_c = time.perf_counter()
             try:
                 _write_cohort(out, state, results, config)
             except Exception as exc:
+                # the previous cohort table no longer matches the partitions: not left to be
+                # read as this run's (removed after the state save, retried by the next run)
+                state.cohort_key = ""
+                stale_cohort = True
                 summary.cohort_error = f"cohort statistics failed: {type(exc).__name__}: {exc}"
                 ordered.append(
                     TrialOutcome(
@@ -558,6 +568,8 @@ def run(
                 state.cohort_key = ckey
                 written.append("cohort_stats/cohort_stats.parquet")
         state.save(written)
+        if stale_cohort:
+            cohort_path.unlink(missing_ok=True)
         for part in gone.values():
             _remove_files(out, part.get("files", {}).values())
         _sweep_unreferenced(out, state)
@@ -589,6 +601,19 @@ def run(
     return summary
 
 
+def _resolve(config: Config, mapping: dict[str, Any] | None,
+             tables: Sequence[str] | None) -> tuple[dict[str, Any] | None, tuple[str, ...]]:
+    """The run-time mapping (given, else the configuration's ``[run] mapping`` file) and the
+    tables of the run (the defaults, the opt-in ``tables`` and those of ``[outputs]``): what
+    the cache keys depend on beyond the inputs, the same for :func:`run` and :func:`explain`."""
+    if mapping is None and config.params("run").mapping:
+        from pipeline.mapping import MarkerMapping
+
+        mapping = MarkerMapping.from_toml(config.params("run").mapping).to_dict()
+    extra = set(tables or ()) | {t for t in PER_TRIAL_TABLES if getattr(config.params("outputs"), t, False)}
+    return mapping, graph.default_tables(extra)
+
+
 def _write_cohort(out: Path, state: RunState, results: dict[str, PartitionResult], config: Config) -> None:
     """The cohort table from every partition's participant statistics (those of this run's
     tasks in memory, the others read from their files)."""
@@ -612,8 +637,7 @@ def explain(
 ) -> list[str]:
     """Per trial and stage: would it be a cache hit or a miss, and why. Computes nothing."""
     config = config or Config.load()
-    extra = set(tables or ()) | {t for t in PER_TRIAL_TABLES if getattr(config.params("outputs"), t, False)}
-    table_set = graph.default_tables(extra)
+    mapping, table_set = _resolve(config, mapping, tables)
     out = Path(out)
     cache = Cache(Path(cache_dir) if cache_dir else out / ".cache")
     memo = DigestMemo(cache.root / "digests.json")
@@ -624,7 +648,11 @@ def explain(
     plan = graph.KeyPlan(config, mapping, table_set)
     for f in files:
         src = str(f)
-        digest = memo.digest(f)
+        try:
+            digest = memo.digest(f)
+        except OSError as exc:
+            lines += [src, f"  cannot read ({exc.strerror or exc}): the run would report it failed"]
+            continue
         keys = plan.keys(digest)
         prev = state.trials.get(src)
         prev_keys = (prev or {}).get("keys", {})

@@ -261,3 +261,80 @@ def test_all_hit_run_into_a_new_output_never_opens_the_recordings(cold, tmp_path
         a = pd.read_parquet(out / table).sort_values(by).reset_index(drop=True)
         b = pd.read_parquet(tmp_path / "out2" / table).sort_values(by).reset_index(drop=True)
         pd.testing.assert_frame_equal(a, b)
+
+
+SIM_MAPPING = """trunk = "paper"
+[landmarks]
+acromion = "AcromionR"
+c7 = "C7"
+t12 = "T12"
+lateral_epicondyle = "LateralEpicondyleR"
+medial_epicondyle = "MedialEpicondyleR"
+ulnar_styloid = "UlnarStyloidR"
+wheel_centre_left = "WheelCentreL"
+wheel_centre_right = "WheelCentreR"
+[clusters.arm]
+markers = ["ArmR1", "ArmR2", "ArmR3", "ArmR4"]
+landmarks = ["lateral_epicondyle", "medial_epicondyle"]
+[clusters.forearm]
+markers = ["ForearmR1", "ForearmR2", "ForearmR3"]
+landmarks = ["ulnar_styloid"]
+[clusters.wheelchair]
+markers = ["Chair1", "Chair2", "Chair3", "Chair4"]
+landmarks = ["wheel_centre_left", "wheel_centre_right"]
+[wheels.right]
+markers = ["WheelR1", "WheelR2", "WheelR3"]
+"""
+
+
+def test_explain_uses_the_configured_mapping_as_the_run_does(cold, tmp_path):
+    """``[run] mapping`` in the configuration is part of the load key: explain after a run
+    with that configuration finds every stage cached, as a second run does."""
+    inputs, _, _ = cold
+    one = inputs / "P01" / "P01_sprint1.mcap"
+    (tmp_path / "sim.toml").write_text(SIM_MAPPING)
+    config = Config.from_mapping({"run": {"mapping": str(tmp_path / "sim.toml")}})
+    out = tmp_path / "out"
+    assert runner.run([one], out, config, jobs=1).exit_code == 0
+    text = "\n".join(runner.explain([one], out, config))
+    assert " hit" in text and "miss" not in text and "rewritten" not in text, text
+    again = runner.run([one], out, config, jobs=1)
+    assert again.misses == 0 and again.unchanged == 1
+
+
+def test_a_failed_cohort_table_is_not_left_from_the_previous_run(cold, tmp_path, monkeypatch):
+    """The cohort statistics fail after a participant left: the run exits non-zero and the
+    previous cohort table (which still counts the departed participant) is gone, not read
+    as this run's; the next run writes it again."""
+    inputs0, _, _ = cold
+    inputs = tmp_path / "in"
+    shutil.copytree(inputs0, inputs)
+    out = tmp_path / "out"
+    assert runner.run([inputs], out, jobs=1).exit_code == 0
+    cohort = out / "cohort_stats" / "cohort_stats.parquet"
+    assert max(pq.read_table(cohort).column("n_participants").to_pylist()) == 2
+    shutil.rmtree(inputs / "P02")
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("disk on fire")
+
+    monkeypatch.setattr(runner, "cohort_table", broken)
+    failed = runner.run([inputs], out, jobs=1)
+    assert failed.exit_code != 0 and "disk on fire" in failed.cohort_error
+    assert not cohort.exists()
+    monkeypatch.undo()
+    healed = runner.run([inputs], out, jobs=1)
+    assert healed.exit_code == 0
+    assert max(pq.read_table(cohort).column("n_participants").to_pylist()) == 1
+
+
+@pytest.mark.parametrize("damage", ['{"version": 2, "trials": 5}', '{"version": 2, "partitions": {"P": 3}}',
+                                    '{"version": 2, "partitions": {"P": {"files": 7}}}', "[1, 2]"])
+def test_a_damaged_state_file_means_starting_over(cold, tmp_path, damage):
+    inputs, _, _ = cold
+    one = inputs / "P01" / "P01_sprint1.mcap"
+    out = tmp_path / "out"
+    assert runner.run([one], out, jobs=1).exit_code == 0
+    (out / ".ttpipe" / "state.json").write_text(damage)
+    again = runner.run([one], out, jobs=1)
+    assert again.exit_code == 0 and again.ok == 1 and again.misses == 0  # recomputed nothing
