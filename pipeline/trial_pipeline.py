@@ -281,8 +281,9 @@ class TrialPipeline:
 
     def qc_status(self) -> Any:
         """The trial's qc verdict (:class:`~pipeline.stages.qc.QcStatus`) and whether a
-        failing trial is left out of the statistics (``[qc] on_fail``)."""
-        qc = self.value("qc")
+        failing trial is left out of the statistics (``[qc] on_fail``): the checks as the
+        ``qc`` table has them, the phases' saturation included."""
+        qc = self.value("qc_final")
         return qc.status(), bool(qc.exclude_reason)
 
     def _build(self, out: graph.Output) -> pa.Table:

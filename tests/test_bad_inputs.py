@@ -371,6 +371,9 @@ def test_saturated_wheel_is_flagged(catalogue):
     cycles = rows_of(out, "cycles", "wheel_saturated")
     assert any("saturat" in n for n in o.notes)
     assert cycles.excluded_reason.fillna("").str.contains("saturat").any()
+    qc = rows_of(out, "qc", "wheel_saturated")
+    assert (qc.loc[qc.check == "phases.saturation", "status"] == "warn").all()
+    assert any(n.startswith("qc warnings:") and "phases.saturation" in n for n in o.notes), o.notes
 
 
 def test_good_trials_are_unaffected_by_the_bad_ones(catalogue, tmp_path):
