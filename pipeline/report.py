@@ -264,7 +264,8 @@ class QcOverview:
         Trials with rows in the output (each has its qc rows).
     left_out
         Trials left out of the statistics, and why: ``(participant, session, trial) ->
-        reason`` (a failing check with ``[qc] on_fail = "exclude"``, or no shoulder angles).
+        reason`` (a failing check with ``[qc] on_fail = "exclude"``; no phases, no included cycle
+        or no shoulder angles).
     """
 
     def __init__(self, findings: pd.DataFrame, n_trials: int, left_out: dict[tuple[str, str, str], str]):
@@ -290,7 +291,8 @@ def qc_overview(qc: pd.DataFrame | None, cycles: pd.DataFrame | None,
                 phase_stats: pd.DataFrame | None) -> QcOverview:
     """The failing and warning checks of each trial, and which trials the statistics leave
     out: those whose phases the qc excluded (``"qc: trial failed (...)"`` in ``cycles``),
-    and those without shoulder angles (rows in ``qc`` but none in ``phase_stats``)."""
+    and those with rows in ``qc`` but none in ``phase_stats``, named for what they lack: no
+    phases (no cycles), no included cycle, or no shoulder angles."""
     cols = [*_TRIAL, "status", "check", "message", "suggestion"]
     if qc is None or qc.empty:
         return QcOverview(pd.DataFrame(columns=cols), 0, {})
@@ -311,9 +313,20 @@ def qc_overview(qc: pd.DataFrame | None, cycles: pd.DataFrame | None,
     with_angles = set()
     if phase_stats is not None and not phase_stats.empty:
         with_angles = set(map(tuple, phase_stats.astype({k: str for k in _TRIAL})[_TRIAL].to_numpy().tolist()))
+    cycles_of: dict[tuple[str, ...], bool] = {}  # trial -> has an included cycle
+    if cycles is not None and not cycles.empty:
+        c = cycles.astype({k: str for k in _TRIAL})
+        inc = c["included"].fillna(False).astype(bool) if "included" in c else pd.Series(True, index=c.index)
+        for key, any_inc in c.assign(_inc=inc).groupby(_TRIAL)["_inc"].any().items():
+            cycles_of[tuple(key)] = bool(any_inc)
     for key in trials:
         if key not in with_angles and key not in left:
-            left[key] = "no shoulder angles"
+            if key not in cycles_of:
+                left[key] = "no phases (no SmartWheel pushes)"
+            elif not cycles_of[key]:
+                left[key] = "no included cycle"
+            else:
+                left[key] = "no shoulder angles"
     return QcOverview(findings, len(trials), left)
 
 

@@ -180,3 +180,22 @@ def test_table2_from_real_stage_output():
     t2 = table2(cohort_stats(ps).to_pandas())
     # mean 21, SD = sqrt(((-11)^2 + (-1)^2 + 12^2) / 2) = sqrt(133) = 11.53
     assert set(t2["Euler YXY"]) == {"21 (12)"} and set(t2["Tilt-and-Torsion"]) == {"21 (12)"}
+
+
+def test_trials_left_out_are_named_for_what_they_lack():
+    """Three trials with qc rows and none in phase_stats: one without cycles (no SmartWheel),
+    one whose cycles are all excluded, one with included cycles but no angles."""
+    import pandas as pd
+
+    from pipeline.report import qc_overview
+
+    ids = [("P01", "1", "a"), ("P01", "1", "b"), ("P01", "1", "c")]
+    qc = pd.DataFrame([{"participant": p, "session": s, "trial": t, "status": "pass", "check": "x",
+                        "message": "", "suggestion": ""} for p, s, t in ids])
+    cycles = pd.DataFrame([
+        {"participant": "P01", "session": "1", "trial": "b", "included": False, "excluded_reason": "push 1"},
+        {"participant": "P01", "session": "1", "trial": "c", "included": True, "excluded_reason": None},
+    ])
+    ov = qc_overview(qc, cycles, pd.DataFrame())
+    assert ov.left_out == {ids[0]: "no phases (no SmartWheel pushes)", ids[1]: "no included cycle",
+                           ids[2]: "no shoulder angles"}
