@@ -444,6 +444,9 @@ def test_unusable_smartwheel_is_dropped_and_the_angles_kept(catalogue):
         assert fragment in note, (fragment, note)
     assert len(rows_of(out, "angles", "wheel_24hz")) == 2 * base_trial().markers.n_frames
     assert rows_of(out, "cycles", "wheel_24hz").empty
+    qc = rows_of(out, "qc", "wheel_24hz")
+    dropped = qc[qc.check == "sync.right"]
+    assert list(dropped.status) == ["warn"] and "could not be used" in dropped.message.iloc[0]
     rows = _rows(manifest, path)
     assert set(rows.trial_status) == {"partial"}
     assert rows.reason.str.contains("implausible sample rate").any()

@@ -1673,6 +1673,12 @@ def _signals(sync: pa.Table | None, phases: Any, params: QcParams, why: Mapping[
         for side in sorted(wheels):
             out.append(_skip(f"sync.{side}", why.get("sync", "the sync stage did not run")))
     else:
+        synced = set(sync.column("wheel").to_pylist()) if "wheel" in sync.column_names else set()
+        for side in sorted(set(wheels) - synced):
+            out.append(_Check(QcRow(f"sync.{side}", "warn", math.nan, params.min_sync_quality, "-",
+                                    message=f"the {side} SmartWheel of the recording could not be used "
+                                    "(dropped before the sync: the trial's notes say why); that side "
+                                    "has no pushes")))
         for r in sync.select([c for c in ("wheel", "method", "quality", "notes")
                               if c in sync.column_names]).to_pylist():
             check = f"sync.{r['wheel']}"
