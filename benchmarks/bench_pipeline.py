@@ -97,9 +97,8 @@ def _child(spec: dict[str, Any]) -> None:
     """Run the pipeline once (in this fresh process) and print one JSON result line."""
     import resource
 
-    from pipeline import runner
+    from pipeline import graph, runner
     from pipeline.config import Config
-    from pipeline.stages import STAGE_VERSIONS
 
     config = Config.load(spec.get("config"))
     kwargs = dict(
@@ -147,7 +146,7 @@ def _child(spec: dict[str, Any]) -> None:
         "ok": summary.ok, "failed": summary.failed, "unchanged": summary.unchanged,
         "hits": summary.hits, "misses": summary.misses, "stages": stages,
         "reduce_seconds": reduce_seconds[0],
-        "versions": dict(STAGE_VERSIONS),
+        "versions": {st.name: graph.stage_version(st.name) for st in graph.STAGES},
         "failures": summary.failures[:3],
         "maxrss_self_kib": me.ru_maxrss, "maxrss_children_kib": kids.ru_maxrss,
     }

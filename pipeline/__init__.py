@@ -5,12 +5,14 @@ The package is layered; imports only point down:
 - ``pipeline.kinematics``: pure numpy math (frames, Euler YXY, Tilt-and-Torsion).
 - ``pipeline.io``: MCAP, Parquet, C3D and SmartWheel readers and writers.
 - ``pipeline.stages``: the pure per-trial stages (load, sync, landmarks, frames, angles,
-  phases, stats).
+  qc, phases, stats).
 - ``pipeline.graph``: the stage graph, declared once (inputs, parameters, cache forms, the
   output tables); ``pipeline.records``: what the parts of a run exchange.
 - ``pipeline.trial_pipeline`` (one trial through the graph, with the cache),
   ``pipeline.cohort`` (participant partitions, the cohort table), ``pipeline.runner`` and
-  ``pipeline.cli``: scheduling, state, the output folder and the ``ttpipe`` command.
+  ``pipeline.cli``: scheduling, state, the output folder and the ``ttpipe`` command;
+  ``pipeline.report`` and ``pipeline.view`` read what a run wrote (Table 2, Fig. 4, qc;
+  a Foxglove scene of one trial).
 """
 
 from typing import Any

@@ -119,8 +119,9 @@ def write_partition(task: PartitionTask) -> PartitionResult:
     """Executor task: one participant's files of every table, from its trials' stage results.
 
     Trials are evaluated one at a time in ``task.trials`` order (memory holds one trial's
-    rows, the participant's statistics and profiles); a trial that fails has no row anywhere
-    and the others are written. If the trials that succeeded make the partition the run
+    rows, the participant's statistics and profiles); a trial that fails has no row anywhere,
+    except one that fails its plausibility checks (its rows are kept, flagged, and left out
+    of the statistics unless ``[qc] on_fail = "keep"``), and the others are written. If the trials that succeeded make the partition the run
     state already records (``previous_key``) and its files exist, nothing is rewritten.
     """
     out = Path(task.out_dir)

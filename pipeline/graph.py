@@ -32,13 +32,13 @@ imports, :func:`stage_version`), the evaluation of one trial
 built from node results). Adding a stage means adding its module, one :class:`Stage` (and
 an :class:`Output` if it has a table) here, its table schema and its tests, e.g.::
 
-    def _qc(ctx, landmarks, angles):
-        from pipeline.stages import qc
-        return qc.run(landmarks, angles, ctx.params)
+    def _smoothness(ctx, angles):             # a hypothetical stage "smoothness"
+        from pipeline.stages import smoothness
+        return smoothness.run(angles, ctx.params)
 
-    Stage("qc", ("landmarks", "angles"), _qc, ("pipeline.stages.qc",), "qc",
-          "pipeline.stages.qc:QcParams", _table_codec())
-    Output("qc", ("qc",), lambda qc: qc)
+    Stage("smoothness", ("angles",), _smoothness, ("pipeline.stages.smoothness",),
+          "smoothness", "pipeline.stages.smoothness:SmoothnessParams", _table_codec())
+    Output("smoothness", ("smoothness",), lambda smoothness: smoothness)
 
 This module imports no stage: functions and codecs import their stage module when called,
 so that reading the graph (e.g. to check that a run has nothing to do) stays cheap.
@@ -693,12 +693,10 @@ def output_version(tables: tuple[str, ...]) -> str:
     how the trial pipeline assembles them (the whole of :mod:`pipeline.trial_pipeline`, which
     prepends the ids), the table writer and their schema files (not this declaration: a stage
     added to the graph leaves the other tables' files alone)."""
-    from pipeline import trial_pipeline
-
     outs = [output(t) for t in tables]
     fns = [o.build for o in outs]
     return _digest(["pipeline.io.tables", *(m for o in outs for m in o.modules)], fns,
-                   [Path(trial_pipeline.__file__).resolve(), *(_schema_file(t) for t in tables)])
+                   [_PACKAGE / "trial_pipeline.py", *(_schema_file(t) for t in tables)])
 
 
 @cache
@@ -707,10 +705,8 @@ def partition_version() -> str:
     representative cycles (:mod:`pipeline.stages.stats`), the partition writer (the whole of
     :mod:`pipeline.cohort`: its functions and the constants that choose the columns) and the
     participant and cohort schemas (the per-trial tables have their own version)."""
-    from pipeline import cohort
-
     return _digest(("pipeline.stages.stats", "pipeline.io.tables"), (),
-                   [Path(cohort.__file__).resolve(), *(_schema_file(t) for t in (*PARTICIPANT_TABLES, *COHORT_TABLES))])
+                   [_PACKAGE / "cohort.py", *(_schema_file(t) for t in (*PARTICIPANT_TABLES, *COHORT_TABLES))])
 
 
 # ------------------------------------------------------------------------------ keys

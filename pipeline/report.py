@@ -494,7 +494,7 @@ Pipeline version: {html.escape(str(version))} (report written by ttpipe {html.es
 def write_report(
     out_dir: str | os.PathLike[str], log: Callable[[str], None] | None = print
 ) -> dict[str, Path]:
-    """Write ``OUT/report/`` (Table 2, Fig. 4, report.html); returns name -> path.
+    """Write ``OUT/report/`` (Table 2, Fig. 4, qc.md, report.html); returns name -> path.
 
     Raises :class:`ReportError` if ``OUT`` has no ``cohort_stats`` dataset.
     """

@@ -19,7 +19,7 @@ Stages (``pipeline.stages``) are pure functions; their graph is declared in
 
 Output layout (hive-partitioned Parquet, at most one file per table and participant)::
 
-    OUT/<table>/participant=<id>/<table>.parquet   angles, sync, cycles, phase_stats,
+    OUT/<table>/participant=<id>/<table>.parquet   angles, sync, cycles, qc, phase_stats,
                                                    profiles, participant_stats (landmarks
                                                    when asked for)
     OUT/cohort_stats/cohort_stats.parquet          the cohort (Table 2)

@@ -6,23 +6,11 @@ sync       SmartWheel samples on the marker clock (:mod:`pipeline.stages.sync`)
 landmarks  landmarks from markers and rigid clusters, gaps, mirroring (:mod:`.landmarks`)
 frames     trunk and humerus frames, humerus-in-trunk rotation (:mod:`.frames`)
 angles     Euler YXY and Tilt-and-Torsion angles (:mod:`.angles`)
+qc         plausibility checks of the inputs, per trial and per frame (:mod:`.qc`)
 phases     pushes and recoveries from the SmartWheel (:mod:`.phases`)
 stats      per-cycle, per-participant and cohort statistics, profiles (:mod:`.stats`)
 ========== ==================================================================================
 
 How they connect, what each is cached as and what parameters each takes is declared once, in
-:mod:`pipeline.graph`. ``STAGE_VERSIONS`` (node -> code version, from that declaration) is
-kept here for readers of earlier releases.
+:mod:`pipeline.graph` (which imports these modules; they import nothing above them).
 """
-
-from __future__ import annotations
-
-from typing import Any
-
-
-def __getattr__(name: str) -> Any:
-    if name == "STAGE_VERSIONS":
-        from pipeline import graph
-
-        return {s.name: graph.stage_version(s.name) for s in graph.STAGES}
-    raise AttributeError(f"module 'pipeline.stages' has no attribute {name!r}")
