@@ -37,7 +37,7 @@ from pipeline.io.tables import (
 from pipeline.records import PartitionResult, PartitionTask, StageRecord, TrialOutcome, provenance
 from pipeline.trial_pipeline import TrialPipeline
 
-__all__ = ["cohort_table", "partition_file", "read_participant_stats", "run_trial", "write_partition"]
+__all__ = ["cohort_file", "cohort_table", "partition_file", "read_participant_stats", "run_trial", "write_partition"]
 
 #: Label columns of participant_stats read dictionary-encoded (few distinct values).
 _PARTICIPANT_LABELS = ("phase", "method", "angle", "statistic")
@@ -52,6 +52,7 @@ def partition_file(table: str, participant: str) -> str:
 
 
 def cohort_file() -> str:
+    """Path of the cohort table (Table 2), relative to OUT."""
     return "cohort_stats/cohort_stats.parquet"
 
 

@@ -43,7 +43,13 @@ import pyarrow as pa
 
 from pipeline import graph
 from pipeline.cache import Cache, DigestMemo, file_digest
-from pipeline.cohort import cohort_table, read_participant_stats, run_trial, write_partition
+from pipeline.cohort import (
+    cohort_file,
+    cohort_table,
+    read_participant_stats,
+    run_trial,
+    write_partition,
+)
 from pipeline.config import Config
 from pipeline.errors import ConfigError, MetadataError, TtpipeError
 from pipeline.executors import make_executor
@@ -545,7 +551,7 @@ def run(
                 if p in state.partitions}
         ordered = [outcomes[str(f)] for f in files]
         ckey = graph.cohort_key([state.partitions[p]["key"] for p in sorted(state.partitions)], config)
-        cohort_path = out / "cohort_stats" / "cohort_stats.parquet"
+        cohort_path = out / cohort_file()
         stale_cohort = False
         if ckey != state.cohort_key or not cohort_path.is_file():
             t_c = time.perf_counter()
@@ -566,7 +572,7 @@ def run(
                 )
             else:
                 state.cohort_key = ckey
-                written.append("cohort_stats/cohort_stats.parquet")
+                written.append(cohort_file())
         state.save(written)
         if stale_cohort:
             cohort_path.unlink(missing_ok=True)
@@ -623,7 +629,7 @@ def _write_cohort(out: Path, state: RunState, results: dict[str, PartitionResult
         parts.append(res.participant_stats if res is not None and res.participant_stats is not None
                      else read_participant_stats(out, p))
     table, meta = cohort_table(parts, config, [state.partitions[p]["key"] for p in sorted(state.partitions)])
-    atomic_write_table(out / "cohort_stats" / "cohort_stats.parquet", table, meta, durable=False)
+    atomic_write_table(out / cohort_file(), table, meta, durable=False)
 
 
 def explain(

@@ -467,26 +467,6 @@ class Qc:
             return [f"qc: trial failed ({self.exclude_reason.removeprefix('qc: ')})"] * len(start_s)
         return self.phase_reasons(start_s, end_s, max_fraction)
 
-    def with_signals(
-        self,
-        sync: pa.Table | None = None,
-        phases: Any = None,
-        params: QcParams = QcParams(),
-        wheels: Iterable[str] = (),
-        why: Mapping[str, str] | None = None,
-    ) -> Qc:
-        """This result with its ``sync.<wheel>`` and ``phases.saturation`` rows recomputed
-        from the sync summary table and the phases (see :func:`run`). The phases use the
-        per-frame rejections to exclude phases, so a runner can run qc before the phases and
-        add these two checks after; the per-frame rejections are unchanged."""
-        wheels = set(wheels)
-        if sync is not None and "wheel" in sync.column_names:
-            wheels |= set(sync.column("wheel").to_pylist())
-        wheels |= {r.check.removeprefix("sync.") for r in self.rows if r.check.startswith("sync.")}
-        kept = [r for r in self.rows if not (r.check.startswith("sync.") or r.check == "phases.saturation")]
-        new = [c.row for c in _signals(sync, phases, params, dict(why or {}), wheels)]
-        return replace(self, rows=tuple(kept + new))
-
     def with_phases(self, phases: Any, why: Mapping[str, str] | None = None) -> Qc:
         """This result with its ``phases.saturation`` row from the phases (the sync rows,
         computed by :func:`run` from the sync summary, are kept): what a runner that runs
