@@ -157,3 +157,32 @@ def test_unreadable_smartwheel_and_output_folder_are_input_errors(tmp_path, caps
     assert main(["ingest", "--c3d", str(c3d), "--out", str(under)]) == 2
     err = capsys.readouterr().err
     assert str(under) in err and "cannot create the output folder" in err
+
+
+def test_the_manifest_help_lists_every_column():
+    import argparse
+
+    from pipeline.commands import ingest as command
+    from pipeline.ingest import MANIFEST_COLUMNS
+
+    parser = argparse.ArgumentParser()
+    command.add_arguments(parser)
+    help_text = next(a.help for a in parser._actions if "--manifest" in a.option_strings)
+    assert ",".join(MANIFEST_COLUMNS) in help_text
+
+
+def test_the_command_takes_a_baseline_recording_per_wheel(tmp_path, capsys):
+    """``--smartwheel-right-baseline``: the offsets fitted on it are stored in the trial
+    record, as a manifest's smartwheel_right_baseline column does."""
+    from pipeline.stages.phases import BASELINE_KEY
+
+    c3d, _ = _trial_files(tmp_path)
+    rng = np.random.default_rng(3)
+    wheel = _write_csv(tmp_path / "right.csv", _table(400, rng), ",")
+    base = _write_csv(tmp_path / "right_base.csv", _table(400, rng), ",")
+    out = tmp_path / "t.mcap"
+    assert main(["ingest", "--c3d", str(c3d), "--smartwheel-right", str(wheel),
+                 "--smartwheel-right-baseline", str(base), "--out", str(out)]) == 0
+    assert "baseline right_base.csv" in capsys.readouterr().out
+    extra = read_trial(out).info.extra
+    assert BASELINE_KEY.format(side="right") in extra and BASELINE_KEY.format(side="left") not in extra

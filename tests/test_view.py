@@ -190,6 +190,27 @@ def test_cli_a_bad_recording_fails_alone(tmp_path, capsys):
     assert not (tmp_path / "out" / "bad.view.mcap").exists()
 
 
+def test_cli_a_write_error_fails_that_view_alone(tmp_path, capsys, monkeypatch):
+    """An OSError while writing one view (a full disk) is that trial's failure, named; the
+    next trial is still viewed."""
+    import pipeline.view as view
+
+    real = view.write_view
+
+    def full_disk_once(results, target):
+        if target.name.startswith("P01_sprint1"):
+            raise OSError(28, "No space left on device")
+        return real(results, target)
+
+    monkeypatch.setattr(view, "write_view", full_disk_once)
+    code = main(["view", str(RIGHT), str(LEFT), "--out", str(tmp_path / "out"),
+                 "--cache-dir", str(tmp_path / "cache")])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert f"FAILED {RIGHT}: cannot write" in err and "No space left on device" in err
+    assert (tmp_path / "out" / "P01_sprint2.view.mcap").is_file()
+
+
 def test_a_failed_write_leaves_no_file(views, tmp_path, monkeypatch):
     import pipeline.view.writer as writer
 

@@ -3,7 +3,8 @@
 Single trial::
 
     ttpipe ingest --c3d FILE.c3d [--static STATIC.c3d] [--smartwheel-left FILE]
-                  [--smartwheel-right FILE] [--mapping MAPPING.toml] [--participant ID]
+                  [--smartwheel-right FILE] [--smartwheel-left-baseline FILE]
+                  [--smartwheel-right-baseline FILE] [--mapping MAPPING.toml] [--participant ID]
                   [--session ID] [--trial ID] [--sprint N] [--side left|right] --out TRIAL.mcap
 
 Batch::
@@ -32,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     one.add_argument("--static", metavar="STATIC.c3d", help="static trial: cluster calibration")
     one.add_argument("--smartwheel-left", metavar="FILE", help="left SmartWheel CSV or .txt")
     one.add_argument("--smartwheel-right", metavar="FILE", help="right SmartWheel CSV or .txt")
+    one.add_argument("--smartwheel-left-baseline", metavar="FILE", help="left SmartWheel recorded "
+                     "unloaded (hands off): its mean is removed from the forces and moments")
+    one.add_argument("--smartwheel-right-baseline", metavar="FILE", help="the same for the right")
     one.add_argument("--mapping", metavar="MAPPING.toml", help="marker mapping (examples/)")
     one.add_argument("--participant", help="participant id (default: from the file name)")
     one.add_argument("--session", help="session id (default: 1)")
@@ -42,8 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     one.add_argument("--out", metavar="TRIAL.mcap", help="output MCAP file")
     batch = parser.add_argument_group("batch")
     batch.add_argument("--manifest", metavar="trials.csv", help="one row per trial (header: "
-                       "c3d,static,smartwheel_left,smartwheel_right,mapping,participant,"
-                       "session,trial,sprint,side)")
+                       "c3d,static,smartwheel_left,smartwheel_right,mapping,participant,session,"
+                       "trial,sprint,side,smartwheel_left_baseline,smartwheel_right_baseline; "
+                       "only c3d is required)")
     batch.add_argument("--out-dir", metavar="DIR", help="output folder for --manifest")
     parser.add_argument("--wheel-rate", type=float, default=240.0, metavar="HZ",
                         help="SmartWheel sample rate (default: 240)")
@@ -103,6 +108,8 @@ def run(args: argparse.Namespace) -> int:
     res = ingest_trial(
         args.c3d, args.out, static=args.static, smartwheel_left=args.smartwheel_left,
         smartwheel_right=args.smartwheel_right, mapping=args.mapping,
+        smartwheel_left_baseline=args.smartwheel_left_baseline,
+        smartwheel_right_baseline=args.smartwheel_right_baseline,
         participant=args.participant, session=args.session, trial=args.trial,
         sprint=args.sprint, side=args.side, wheel_rate_hz=args.wheel_rate, strict=args.strict,
     )

@@ -62,6 +62,9 @@ def run(args: argparse.Namespace) -> int:
             failed += 1
             msg = str(exc)
             print(f"FAILED {msg}" if msg.startswith(str(src)) else f"FAILED {src}: {msg}", file=sys.stderr)
+        except OSError as exc:  # e.g. the disk is full: this view is not written, the others are tried
+            failed += 1
+            print(f"FAILED {src}: cannot write {target} ({exc.strerror or exc})", file=sys.stderr)
     if args.layout:
         print(f"wrote {write_layout(out)} (Foxglove: Layouts > Import from file...)")
     return 1 if failed else 0

@@ -355,7 +355,9 @@ def read_results(
     the recording's), else the landmarks stage is recomputed from the recording. The frames are
     always recomputed from the landmarks (they are not an output table). Recomputations use
     the run's parameters as recorded in the tables' provenance (``config`` where there is
-    none). Nothing is written to ``run_out``.
+    none). No table or state of ``run_out`` is written; reading its cache (``run_out/.cache``
+    unless ``cache_dir``) refreshes the entries' last-use times (for ``ttpipe cache gc``), as a run's reads do, and
+    removes an entry that fails its checksum.
 
     Raises
     ------
