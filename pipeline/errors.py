@@ -30,6 +30,7 @@ __all__ = [
     "MetadataError",
     "MissingChannelError",
     "NotMcapError",
+    "OutputError",
     "PartialDataWarning",
     "SchemaError",
     "ShapeError",
@@ -202,6 +203,20 @@ class UnsafeNameError(InputError):
 
 class CacheError(TtpipeError):
     """A cache entry that cannot be read or written (damaged entries are recomputed)."""
+
+
+class OutputError(TtpipeError):
+    """An output folder or file that cannot be made (a path under a regular file, no
+    permission, a full disk).
+
+    >>> str(OutputError("/data/out", "cannot create the folder (Not a directory)"))
+    '/data/out: cannot create the folder (Not a directory)'
+    """
+
+    def __init__(self, path: str | os.PathLike[str], problem: str) -> None:
+        self.path = str(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
 
 
 class LockError(TtpipeError):

@@ -17,7 +17,7 @@ from collections.abc import Iterator
 from datetime import UTC, datetime
 from pathlib import Path
 
-from pipeline.errors import LockError
+from pipeline.errors import LockError, OutputError
 
 __all__ = ["output_lock"]
 
@@ -40,7 +40,10 @@ def output_lock(out: str | os.PathLike[str], wait: bool = True) -> Iterator[None
 
     out = Path(out)
     d = out / ".ttpipe"
-    d.mkdir(parents=True, exist_ok=True)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(d, f"cannot create the folder ({exc.strerror or exc})") from None
     owner = d / "lock.owner"
     lock = FileLock(str(d / "lock"))
     try:

@@ -51,7 +51,7 @@ from pipeline.cohort import (
     write_partition,
 )
 from pipeline.config import Config
-from pipeline.errors import ConfigError, MetadataError, TtpipeError
+from pipeline.errors import ConfigError, MetadataError, OutputError, TtpipeError
 from pipeline.executors import make_executor
 from pipeline.io.tables import (
     atomic_write_bytes,
@@ -386,7 +386,10 @@ def run(
     config = config or Config.load()
     mapping, table_set = _resolve(config, mapping, tables)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(out, f"cannot create the output folder ({exc.strerror or exc})") from None
     cache_root = Path(cache_dir) if cache_dir else out / ".cache"
     cache = Cache(cache_root)
     files = discover(inputs)

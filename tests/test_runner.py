@@ -338,3 +338,12 @@ def test_a_damaged_state_file_means_starting_over(cold, tmp_path, damage):
     (out / ".ttpipe" / "state.json").write_text(damage)
     again = runner.run([one], out, jobs=1)
     assert again.exit_code == 0 and again.ok == 1 and again.misses == 0  # recomputed nothing
+
+
+def test_an_output_folder_that_cannot_be_made_is_named(cold, tmp_path, capsys):
+    inputs, _, _ = cold
+    afile = tmp_path / "afile"
+    afile.write_text("a file, not a folder")
+    assert main(["run", str(inputs), "--out", str(afile / "out")]) == 2
+    err = capsys.readouterr().err
+    assert f"{afile / 'out'}: cannot create the output folder" in err and "Traceback" not in err
