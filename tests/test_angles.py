@@ -339,3 +339,33 @@ def test_unwrap_across_a_gap_and_other_axis() -> None:
     )
     np.testing.assert_array_equal(unwrap_deg(x[None, :], axis=1)[0], unwrap_deg(x))
     assert np.isnan(unwrap_deg(np.full((4, 2), np.nan))).all()
+
+
+def test_angles_never_reach_minus_180():
+    """(-180°, 180°] holds where rounding reaches -180°: wrap_deg of values just past ±180°,
+    and a Tilt-and-Torsion rotation of 180° at every plane of elevation."""
+    from pipeline.kinematics.angles import tt_to_matrix, wrap_deg
+
+    x = np.array([180.0 + k * 2.8421709430404007e-14 for k in range(-3, 4)]
+                 + [-180.0 + k * 2.8421709430404007e-14 for k in range(-3, 4)] + [540.0, -540.0])
+    w = wrap_deg(x)
+    assert ((w > -180.0) & (w <= 180.0)).all(), w
+    np.testing.assert_allclose(np.mod(w - x + 180.0, 360.0) - 180.0, 0.0, atol=1e-12)
+    planes = np.arange(-170.0, 171.0)
+    tt = np.stack([planes, np.full_like(planes, 60.0), np.full_like(planes, 180.0)], axis=1)
+    got = tt_angles(tt_to_matrix(tt))
+    assert (got[:, 2] > -180.0).all() and (got[:, 2] <= 180.0).all()
+    np.testing.assert_allclose(np.mod(got[:, 2], 360.0), 180.0, atol=1e-9)  # 180° up to rounding
+
+
+def test_a_rotation_with_a_nan_or_infinite_entry_gives_nan_angles():
+    """The closed forms read only some entries: a NaN or inf anywhere must still give NaN."""
+    rng = np.random.default_rng(5)
+    r = Rotation.random(4, random_state=rng).as_matrix()
+    r[0, 0, 2] = np.nan
+    r[1, 0, 1] = np.inf
+    r[2, 1, 0] = -np.inf
+    for f in (yxy_angles, tt_angles):
+        out = f(r)
+        assert np.isnan(out[:3]).all(), (f.__name__, out)
+        assert np.isfinite(out[3]).all()

@@ -223,6 +223,26 @@ def test_wheel_angle_detects_sign_flip() -> None:
     assert sign_note in ([True, False], [False, True])
 
 
+def test_encoder_samples_without_an_angle_are_left_out_of_the_fit() -> None:
+    """NaN encoder angles (a lost packet decoded as NaN): those samples are left out, said in
+    a note, and the clock is recovered as without them (the lstsq once saw NaN and raised
+    numpy's LinAlgError)."""
+    from dataclasses import replace
+
+    trial, mapping, truth = make_trial(seed=1)
+    side = trial.info.side
+    angle = trial.wheels[side].angle_rad.copy()
+    angle[[100, 1000, 1001]] = np.nan
+    holed = replace(trial, wheels={side: replace(trial.wheels[side], angle_rad=angle)})
+    w = _assert_synced(holed, run(holed, mapping), truth)
+    assert any("3 encoder sample(s) without an angle" in n for n in w.notes)
+    few = np.full_like(angle, np.nan)
+    few[:10] = angle[:10]
+    none = replace(trial, wheels={side: replace(trial.wheels[side], angle_rad=few)})
+    w = run(none, mapping).wheels[side]
+    assert w.method != "wheel-angle" and any("encoder sample(s) with an angle" in n for n in w.notes), w.notes
+
+
 def test_wheel_angle_with_occlusion_gaps() -> None:
     trial, mapping, truth = make_trial(occlusion=0.4, seed=3)
     pos = trial.markers.positions  # plus the whole wheel cluster hidden for 3 s mid-sprint

@@ -79,6 +79,12 @@ def _rotations(R: np.ndarray) -> np.ndarray:
     return r
 
 
+def _not_finite(r: np.ndarray) -> np.ndarray:
+    """(N,) True where a rotation has a NaN or infinite entry (its angles are all NaN: the
+    closed forms read only some entries, which could still give numbers)."""
+    return ~np.isfinite(r.reshape(r.shape[0], 9)).all(axis=1)
+
+
 def _angles3(angles: np.ndarray, what: str) -> np.ndarray:
     a = np.asarray(angles, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != 3:
@@ -95,7 +101,17 @@ def wrap_deg(angles: np.ndarray) -> np.ndarray:
     a = np.asarray(angles, dtype=np.float64)
     with np.errstate(invalid="ignore"):
         inside = (a > -180.0) & (a <= 180.0)
-        return np.where(inside | np.isnan(a), a, 180.0 - np.mod(180.0 - a, 360.0))
+        out = np.where(inside | np.isnan(a), a, 180.0 - np.mod(180.0 - a, 360.0))
+    # np.mod(x, 360) rounds up to 360 for x just below 0: -180 is the excluded end
+    return _no_minus_180(out)
+
+
+def _no_minus_180(out: np.ndarray) -> np.ndarray:
+    """``out`` with -180° (the end of (-180°, 180°] that rounding can reach) made 180°, in place."""
+    low = out <= -180.0
+    if low.any():
+        out[low] += 360.0
+    return out
 
 
 def _elevation_deg(r: np.ndarray) -> np.ndarray:
@@ -111,10 +127,11 @@ def _locked(elevation: np.ndarray, below_deg: float) -> np.ndarray:
 
 
 def _atan2_deg(y: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """atan2 in degrees, in (-180°, 180°]: ``y + 0.0`` turns -0.0 into +0.0, so never -180°."""
+    """atan2 in degrees, in (-180°, 180°]: ``y + 0.0`` turns -0.0 into +0.0, and a tiny
+    negative ``y`` with a negative ``x``, which rounds to -180°, gives 180°."""
     out = np.arctan2(y + 0.0, x)
     out *= 180.0 / np.pi
-    return out
+    return _no_minus_180(out)
 
 
 def _theta1_deg(r: np.ndarray) -> np.ndarray:
@@ -139,7 +156,7 @@ def yxy_angles(R: np.ndarray, gimbal_lock_below_deg: float = UNDEFINED_BELOW_DEG
     Returns
     -------
     (N, 3) float64 degrees: θ1 (plane of elevation) and θ3 (Euler "internal rotation") in
-    (-180°, 180°], θ2 in [-180°, 0°]. NaN rows where R has NaN.
+    (-180°, 180°], θ2 in [-180°, 0°]. NaN rows where R has a NaN or infinite entry.
 
     Notes
     -----
@@ -162,6 +179,7 @@ def yxy_angles(R: np.ndarray, gimbal_lock_below_deg: float = UNDEFINED_BELOW_DEG
     out[:, 2] = _theta3_deg(r)
     out[locked, 0] = np.nan
     out[locked, 2] = np.nan
+    out[_not_finite(r)] = np.nan
     return out
 
 
@@ -220,6 +238,7 @@ def tt_angles(R: np.ndarray, plane_undefined_below_deg: float = UNDEFINED_BELOW_
     out[:, 2] = rotation
     out[low | high, 0] = np.nan
     out[high, 2] = np.nan
+    out[_not_finite(r)] = np.nan
     return out
 
 

@@ -986,6 +986,12 @@ def _by_wheel_angle(
     tm = mk.time_s()
     tw = _wheel_rel_s(wheel)
     aw = wheel.angle_rad
+    ok = np.isfinite(aw)
+    if not ok.all():  # times stay relative to the wheel's first sample
+        notes.append(f"{int((~ok).sum())} encoder sample(s) without an angle left out of the clock fit")
+        tw, aw = tw[ok], aw[ok]
+        if tw.size < 16:
+            raise _Impossible(f"only {tw.size} encoder sample(s) with an angle")
     # -- prior from the recorder ---------------------------------------------------------
     try:
         rec = _recorder_fit(trial, wheel, params)
