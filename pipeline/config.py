@@ -153,6 +153,10 @@ def _build(section: str, values: Mapping[str, Any], source: str | None) -> Any:
         kwargs[key] = _coerce(value, hints[key], f"{section}.{key}", source)
     try:
         return cls(**kwargs)
+    except ConfigError as exc:  # a range check of the parameters: say which file
+        if exc.source is None and source is not None:
+            raise ConfigError(exc.key, exc.problem, source) from None
+        raise
     except (ValueError, TypeError) as exc:
         raise ConfigError(section, str(exc), source) from None
 

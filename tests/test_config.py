@@ -25,6 +25,14 @@ def test_defaults_and_override(tmp_path):
         ("[nosuch]\nx = 1\n", "nosuch"),
         ("[run]\nbogus = 1\n", "run.bogus"),
         ("[run]\nstrict = 'yes'\n", "run.strict"),
+        # out of range: a NaN threshold would silently disable what it guards
+        ("[frames]\nfallback_below_deg = nan\n", "frames.fallback_below_deg"),
+        ("[frames]\nfallback_below_deg = 90.5\n", "frames.fallback_below_deg"),
+        ("[angles]\nplane_undefined_below_deg = -1.0\n", "angles.plane_undefined_below_deg"),
+        ("[landmarks]\nmax_cluster_rms_m = nan\n", "landmarks.max_cluster_rms_m"),
+        ("[landmarks]\nmin_cluster_markers = 2\n", "landmarks.min_cluster_markers"),
+        ("[landmarks]\ncalibration_max_frames = 5\n", "landmarks.calibration_max_frames"),
+        ("[landmarks]\nlowpass_hz = 0.0\n", "landmarks.lowpass_hz"),
     ],
 )
 def test_errors_name_the_key_and_file(tmp_path, text, key):

@@ -34,8 +34,10 @@ from dataclasses import dataclass, fields
 import numpy as np
 import pyarrow as pa
 
+from pipeline.errors import ConfigError
 from pipeline.kinematics.angles import tt_angles, unwrap_deg, yxy_angles
 from pipeline.mapping import TRUNK_DEFINITIONS
+from pipeline.params import check
 from pipeline.stages.frames import Frames
 from pipeline.stages.landmarks import STATUS, Landmarks
 
@@ -59,6 +61,11 @@ class AngleParams:
 
     plane_undefined_below_deg: float = 1e-6
     unwrap: bool = True
+
+    def __post_init__(self) -> None:
+        check("angles", "plane_undefined_below_deg", self.plane_undefined_below_deg, low=0.0, high=90.0)
+        if not isinstance(self.unwrap, bool):
+            raise ConfigError("angles.unwrap", f"must be true or false, got {self.unwrap!r}")
 
 
 #: One-line documentation of every :class:`AngleParams` field, with its unit.

@@ -57,6 +57,7 @@ from pipeline.kinematics.frames import (
     wheelchair_frame,
 )
 from pipeline.mapping import HUMERUS_LANDMARKS, TRUNK_DEFINITIONS
+from pipeline.params import check
 from pipeline.stages.landmarks import MISSING, Landmarks
 
 __all__ = ["PARAMETER_DOCS", "REFERENCE_FRAMES", "FrameParams", "Frames", "run"]
@@ -95,6 +96,13 @@ class FrameParams:
     gh_offset_ratio: float = RAB_GH_RATIO
     fallback_below_deg: float = DEFAULT_FALLBACK_BELOW_DEG
     inter_acromial_distance_m: float | None = None
+
+    def __post_init__(self) -> None:
+        check("frames", "gh_offset_ratio", self.gh_offset_ratio, low=0.0, high=1.0)
+        check("frames", "fallback_below_deg", self.fallback_below_deg, low=0.0, high=90.0,
+              high_closed=True)  # 90: the epicondyles on every frame
+        check("frames", "inter_acromial_distance_m", self.inter_acromial_distance_m, low=0.0,
+              low_open=True, optional=True)
 
 
 #: One-line documentation of every :class:`FrameParams` field, with its unit.

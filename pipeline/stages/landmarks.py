@@ -78,6 +78,7 @@ from pipeline.kinematics.frames import median_plane, mirror
 from pipeline.kinematics.rigid import fit_rigid_cm, reference_from_frames_cm
 from pipeline.lazy import lazy_module
 from pipeline.mapping import LANDMARKS, Cluster, MarkerMapping
+from pipeline.params import check
 from pipeline.signal import not_a_knot_fill
 
 pc = lazy_module("pyarrow.compute")  # on first use: reading the parameters needs none
@@ -156,6 +157,16 @@ class LandmarkParams:
     max_cluster_rms_m: float = 0.01
     calibration_min_frames: int = 10
     calibration_max_frames: int = 600
+
+    def __post_init__(self) -> None:
+        check("landmarks", "max_gap_frames", self.max_gap_frames, low=0, integer=True)
+        check("landmarks", "lowpass_hz", self.lowpass_hz, low=0.0, low_open=True, optional=True)
+        check("landmarks", "lowpass_order", self.lowpass_order, low=1, integer=True)
+        check("landmarks", "min_cluster_markers", self.min_cluster_markers, low=3, integer=True)
+        check("landmarks", "max_cluster_rms_m", self.max_cluster_rms_m, low=0.0, low_open=True)
+        check("landmarks", "calibration_min_frames", self.calibration_min_frames, low=1, integer=True)
+        check("landmarks", "calibration_max_frames", self.calibration_max_frames,
+              low=self.calibration_min_frames, integer=True)
 
 
 #: One-line documentation of every :class:`LandmarkParams` field, with its unit.
