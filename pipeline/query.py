@@ -1,6 +1,6 @@
 """Read-only SQL over a run's output tables, with DuckDB in-process.
 
-Every output dataset found in ``OUT`` (``angles``, ``cycles``, ``phase_stats``,
+Every output dataset found in ``OUT`` (``angles``, ``cycles``, ``qc``, ``phase_stats``,
 ``participant_stats``, ``cohort_stats``, ``profiles``, ``landmarks``, ``sync``, ``runs``) is a
 view of that name over ``read_parquet([...its files...], hive_partitioning=true)``, so the
 partition columns (``participant``) come back as columns (strings, never auto-cast).
@@ -8,7 +8,7 @@ partition columns (``participant``) come back as columns (strings, never auto-ca
 Safety, in three layers:
 
 1. only one statement, and only ``SELECT`` (including ``WITH``, ``DESCRIBE``...) or
-   ``EXPLAIN``: ``COPY``, ``ATTACH``, ``INSTALL``, ``LOAD``, ``CREATE``, ``SET``, ``PRAGMA``...
+   ``EXPLAIN`` of a ``SELECT`` (``EXPLAIN ANALYZE`` runs it): ``COPY``, ``ATTACH``, ``INSTALL``, ``LOAD``, ``CREATE``, ``SET``, ``PRAGMA``...
    are refused with :class:`QueryError` before anything runs;
 2. the in-memory connection may read exactly the dataset files (``allowed_paths``) with
    ``enable_external_access = false`` (no other file, no network, no extension loading);
@@ -24,6 +24,7 @@ Examples
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import pyarrow as pa
@@ -49,17 +50,20 @@ class QueryError(TtpipeError):
 
 def discover_tables(out_dir: str | os.PathLike[str]) -> dict[str, list[Path]]:
     """Parquet files of each known dataset under ``out_dir`` (hidden files and folders,
-    e.g. temporary files of an unfinished write or ``.ttpipe/``, are skipped)."""
+    e.g. temporary files of an unfinished write or ``.ttpipe/``, are skipped, and so is a
+    symbolic link to a file outside ``out_dir``)."""
     out = Path(out_dir)
+    inside = out.resolve()
     found: dict[str, list[Path]] = {}
     for name in TABLES:
         root = out / name
         if not root.is_dir():
             continue
         files = sorted(
-            p.resolve()
+            r
             for p in root.rglob("*.parquet")
             if p.is_file() and not any(part.startswith(".") for part in p.relative_to(root).parts)
+            and inside in (r := p.resolve()).parents  # a link out of OUT is not read
         )
         if files:
             found[name] = files
@@ -67,6 +71,9 @@ def discover_tables(out_dir: str | os.PathLike[str]) -> dict[str, list[Path]]:
 
 
 _ALLOWED_STATEMENTS = ("SELECT", "EXPLAIN")
+#: ``EXPLAIN`` with its options (``ANALYZE``, ``(FORMAT json)``), after any leading comments.
+_EXPLAIN = re.compile(r"\s*(?:(?:/\*.*?\*/|--[^\n]*(?:\n|$))\s*)*EXPLAIN\b\s*"
+                      r"(?:(?:ANALYZE|VERBOSE)\b\s*|\([^)]*\)\s*)*", re.IGNORECASE | re.DOTALL)
 
 
 def _sql_literal(s: str) -> str:
@@ -122,6 +129,14 @@ def _check_read_only(out: Path, sql: str) -> None:
             f"refused: {kind} statements are not allowed (read-only: only SELECT/WITH/EXPLAIN; "
             "use --csv or --parquet to save a result)",
         )
+    if kind == "EXPLAIN":  # EXPLAIN ANALYZE runs what it explains: that must be a SELECT too
+        head = _EXPLAIN.match(statements[0].query)
+        try:
+            inner = duckdb.extract_statements(statements[0].query[head.end():]) if head else []
+        except duckdb.Error:
+            inner = []
+        if len(inner) != 1 or inner[0].type.name != "SELECT":
+            raise QueryError(out, "refused: EXPLAIN is allowed of a SELECT only (read-only)")
 
 
 def _first_line(exc: BaseException) -> str:

@@ -5,12 +5,13 @@ from __future__ import annotations
 import os
 
 import pandas as pd
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
 from pipeline.cli import main
 from pipeline.errors import TtpipeError
-from pipeline.query import QueryError, query
+from pipeline.query import QueryError, discover_tables, query
 from tests.test_report import build_dataset
 
 #: The README's example queries.
@@ -72,6 +73,10 @@ def test_example_queries(out):
         "PRAGMA enable_profiling",
         "SELECT 1; COPY (SELECT 1) TO 'x.csv'",
         "EXPORT DATABASE 'dump'",
+        # EXPLAIN ANALYZE runs what it explains
+        "EXPLAIN ANALYZE COPY (SELECT 1) TO 'x.parquet' (FORMAT parquet)",
+        "/* hi */ explain analyze (format json) CREATE TABLE x AS SELECT 1",
+        "EXPLAIN COPY (SELECT 1) TO 'x.csv'",
     ],
 )
 def test_writes_and_escapes_are_refused(out, tmp_path, monkeypatch, sql):
@@ -96,9 +101,35 @@ def test_file_access_outside_the_dataset_is_refused(out, tmp_path, monkeypatch):
     # overwriting a dataset file in place (no temp file) is refused before it runs
     target = next((d / "cycles").rglob("*.parquet"))
     data = target.read_bytes()
-    with pytest.raises(QueryError, match="refused"):
-        query(d, f"COPY (SELECT 1 AS a) TO '{target}' (FORMAT parquet, USE_TMP_FILE false)")
+    for sql in (f"COPY (SELECT 1 AS a) TO '{target}' (FORMAT parquet, USE_TMP_FILE false)",
+                f"EXPLAIN ANALYZE COPY (SELECT 1 AS a) TO '{target}' (FORMAT parquet, USE_TMP_FILE false)"):
+        with pytest.raises(QueryError, match="refused"):
+            query(d, sql)
     assert target.read_bytes() == data
+    assert query(d, "EXPLAIN ANALYZE SELECT count(*) FROM cycles").num_rows >= 1  # still allowed
+
+
+def test_a_link_out_of_the_output_folder_is_not_read(out, tmp_path):
+    d, _ = out
+    outside = tmp_path / "outside.parquet"
+    pq.write_table(pa.table({"x": ["outside-OUT"]}), outside)
+    link = d / "cycles" / "zz-link.parquet"
+    link.symlink_to(outside)
+    try:
+        assert link.resolve() not in discover_tables(d)["cycles"]
+        assert "x" not in query(d, "SELECT * FROM cycles LIMIT 1").column_names
+    finally:
+        link.unlink()
+
+
+def test_a_result_is_never_written_into_the_output_folder(out, tmp_path, capsys):
+    d, _ = out
+    table_file = next((d / "angles").rglob("*.parquet"))
+    data = table_file.read_bytes()
+    for args in (["--csv", str(table_file)], ["--parquet", str(d / "mine.parquet")], ["--csv", str(tmp_path)]):
+        assert main(["query", str(d), "SELECT 1 AS x", *args]) == 2
+        assert "inside the output folder" in capsys.readouterr().err or args[1] == str(tmp_path)
+    assert table_file.read_bytes() == data and not (d / "mine.parquet").exists()
 
 
 def test_cli_prints_an_aligned_table_and_writes_files(out, tmp_path, capsys):

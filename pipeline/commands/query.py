@@ -11,7 +11,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "sql",
         metavar="SQL",
-        help="one SELECT statement; views: angles, cycles, phase_stats, participant_stats, "
+        help="one SELECT statement; views: angles, cycles, qc, phase_stats, participant_stats, "
         "cohort_stats, profiles, landmarks, sync, runs (those present)",
     )
     dest = parser.add_mutually_exclusive_group()
@@ -30,6 +30,9 @@ def run(args: argparse.Namespace) -> int:
     from pipeline.io.tables import atomic_write_bytes, atomic_write_table
     from pipeline.query import format_table, query
 
+    target = args.csv or args.parquet
+    if target:
+        _refuse_inside_out(args.out, target)
     table = query(args.out, args.sql)
     if args.csv:
         buf = io.BytesIO()
@@ -42,3 +45,18 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(format_table(table, args.max_rows))
     return 0
+
+
+def _refuse_inside_out(out: str, target: str) -> None:
+    """A result is written beside the run's output, never into it (over a table, the cache
+    or the run state, which a later run would trust as its own)."""
+    from pathlib import Path
+
+    from pipeline.errors import ConfigError
+
+    root, path = Path(out).resolve(), Path(target).resolve()
+    if path == root or root in path.parents:
+        raise ConfigError("--csv/--parquet", f"{target} is inside the output folder {out}: "
+                          "write the result elsewhere")
+    if path.is_dir():
+        raise ConfigError("--csv/--parquet", f"{target} is a folder, not a file")
