@@ -35,6 +35,8 @@ UNSAFE = (
     ("participant", ".hidden"),
     ("participant", ".."),
     ("participant", "x" * 200),
+    ("participant", "a=b"),  # hive partitioning: a second key=value in the folder name
+    ("participant", "x%41y"),  # read back as xAy: two participants would merge
     ("session", ".."),
     ("session", "../s"),
     ("trial", "t/../../x"),

@@ -170,7 +170,10 @@ def conform(table: pa.Table, name: str) -> pa.Table:
     return out
 
 
-_UNSAFE = re.compile(r"[\x00-\x1f\x7f/\\:*?\"<>|]")
+#: Path separators, control characters, what Windows forbids, and the two characters hive
+#: partitioning reads specially (``=`` splits a folder name into key and value; ``%XX`` is
+#: decoded, so ``x%41y`` would come back as ``xAy`` and merge with it).
+_UNSAFE = re.compile(r"[\x00-\x1f\x7f/\\:*?\"<>|=%]")
 _WINDOWS_DEVICES = re.compile(r"(CON|PRN|AUX|NUL|COM[0-9]|LPT[0-9])(\..*)?", re.IGNORECASE)
 
 
@@ -179,6 +182,7 @@ def safe_component(value: str, what: str = "id", file: str = "<metadata>") -> st
 
     Refuses (with :class:`UnsafeNameError`) empty names, ``.``/``..``, path separators, NUL and
     control characters, characters and device names (CON, NUL, COM1...) Windows forbids,
+    ``=`` and ``%`` (hive partitioning reads them),
     leading dots or dashes, and names over 128 characters; the value is NFC-normalised. Identifiers are never silently rewritten, so two
     different participants cannot collide on one folder.
 
@@ -192,7 +196,7 @@ def safe_component(value: str, what: str = "id", file: str = "<metadata>") -> st
     elif s in (".", "..") or s.startswith((".", "-")):
         problem = "must not start with '.' or '-'"
     elif _UNSAFE.search(s):
-        problem = "contains a path separator, control character or reserved character"
+        problem = "contains a path separator, control character or reserved character (/\\:*?\"<>|=%)"
     elif _WINDOWS_DEVICES.fullmatch(s):
         problem = "is a reserved device name on Windows"
     elif len(s) > 128:
