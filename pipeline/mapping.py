@@ -144,6 +144,12 @@ class MarkerMapping:
         def bad(key: str, problem: str) -> MetadataError:
             return MetadataError(file, f"mapping.{key}", problem)
 
+        def labels(key: str, value: Any) -> tuple[str, ...]:
+            """A list of non-empty strings (a bare string is not a list of its letters)."""
+            if not isinstance(value, list | tuple) or not all(isinstance(x, str) and x for x in value):
+                raise bad(key, f"must be a list of marker labels (strings), got {value!r}")
+            return tuple(value)
+
         if not isinstance(data, Mapping):
             raise bad("", "must be a table/object")
         unknown = set(data) - {"landmarks", "clusters", "wheels", "trunk", "side", "participant", "calibration"}
@@ -169,16 +175,18 @@ class MarkerMapping:
         for cname, cdef in cl_raw.items():
             if not isinstance(cdef, Mapping) or "markers" not in cdef:
                 raise bad(f"clusters.{cname}", "needs a 'markers' list")
-            markers = tuple(str(x) for x in cdef["markers"])
+            markers = labels(f"clusters.{cname}.markers", cdef["markers"])
             if len(markers) < 3 or len(set(markers)) != len(markers):
                 raise bad(f"clusters.{cname}.markers", "needs at least 3 distinct markers")
-            carried = tuple(str(x) for x in cdef.get("landmarks", ()))
+            carried = labels(f"clusters.{cname}.landmarks", cdef.get("landmarks", []))
             for lm in carried:
                 if lm not in LANDMARKS:
                     raise bad(f"clusters.{cname}.landmarks", f"unknown landmark {lm!r}")
 
             def coords(key: str, cname: str = cname, cdef: Mapping = cdef) -> dict:
                 raw = cdef.get(key, {})
+                if not isinstance(raw, Mapping):
+                    raise bad(f"clusters.{cname}.{key}", "must be a table of marker = [x, y, z]")
                 out = {}
                 for k, v in raw.items():
                     try:
@@ -197,12 +205,14 @@ class MarkerMapping:
                 raise bad(f"clusters.{cname}.calibration", "needs 'reference' beside it")
             clusters.append(Cluster(str(cname), markers, carried, reference, calibration))
         wh_raw = data.get("wheels", {})
+        if not isinstance(wh_raw, Mapping):
+            raise bad("wheels", "must be a table of side = {markers = [...]}")
         wheels: dict[str, tuple[str, ...]] = {}
-        for side, wdef in (wh_raw or {}).items():
+        for side, wdef in wh_raw.items():
             if side not in ("left", "right"):
                 raise bad(f"wheels.{side}", "side must be 'left' or 'right'")
-            labels = wdef.get("markers", ()) if isinstance(wdef, Mapping) else wdef
-            wheels[side] = tuple(str(x) for x in labels)
+            wheels[side] = labels(f"wheels.{side}.markers",
+                                  wdef.get("markers", []) if isinstance(wdef, Mapping) else wdef)
         return cls(landmarks, tuple(clusters), wheels, trunk)
 
     @classmethod

@@ -82,6 +82,20 @@ def test_mapping_rejects_unknown_landmarks_and_small_clusters():
         MarkerMapping.from_dict({"clusters": {"arm": {"markers": ["a", "b"]}}})
 
 
+@pytest.mark.parametrize(("data", "key"), [
+    ({"wheels": ["a", "b"]}, "mapping.wheels"),
+    ({"wheels": {"left": 3}}, "mapping.wheels.left.markers"),
+    ({"clusters": {"arm": {"markers": 5}}}, "mapping.clusters.arm.markers"),
+    ({"clusters": {"arm": {"markers": "abc"}}}, "mapping.clusters.arm.markers"),  # not a, b, c
+    ({"clusters": {"arm": {"markers": ["a", "b", "c"], "landmarks": 3}}}, "mapping.clusters.arm.landmarks"),
+    ({"clusters": {"arm": {"markers": ["a", "b", "c"], "reference": [1, 2]}}}, "mapping.clusters.arm.reference"),
+])
+def test_a_malformed_mapping_is_a_metadata_error_naming_the_key(data, key):
+    with pytest.raises(MetadataError) as err:
+        MarkerMapping.from_dict(data, "m.toml")
+    assert err.value.channel == key and str(err.value).startswith(f"m.toml: channel {key}: ")
+
+
 def test_marker_stream_validates_shapes():
     with pytest.raises(ValueError):
         MarkerStream(("a",), np.zeros((3, 2, 3)), [0, 1, 2], [0, 1, 2], [0, 1, 2], 120)
