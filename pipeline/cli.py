@@ -66,6 +66,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except OSError as exc:  # a path the command was given that cannot be used (a folder for a
+        # file, under a regular file, no permission): what went wrong with which file, exit 2
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"ttpipe {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -200,6 +200,8 @@ class Config:
             data = tomllib.loads(p.read_text(encoding="utf-8"))
         except OSError as exc:
             raise ConfigError("(file)", f"cannot read ({exc.strerror})", str(p)) from None
+        except UnicodeDecodeError as exc:
+            raise ConfigError("(file)", f"not UTF-8 text ({exc.reason} at byte {exc.start})", str(p)) from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError("(file)", f"invalid TOML ({exc})", str(p)) from None
         return cls.from_mapping(data, str(p))

@@ -166,7 +166,11 @@ class DaskExecutor:
             ) from None
         self._cluster = None
         if scheduler:
-            self._client = Client(scheduler)
+            try:
+                self._client = Client(scheduler, timeout="10s")
+            except (OSError, ValueError, TimeoutError) as exc:
+                raise ConfigError("scheduler", f"cannot connect to the Dask scheduler {scheduler!r} "
+                                  f"({type(exc).__name__}: {exc})") from None
         else:
             import dask
 

@@ -63,3 +63,44 @@ def test_a_run_with_nothing_to_do_imports_no_heavy_library(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "4 unchanged" in proc.stderr
     assert proc.stdout.split() == ["0"], f"imported on a run with nothing to do: {proc.stdout}"
+
+
+def test_unusable_paths_are_errors_naming_the_path(tmp_path, capsys):
+    """A folder where a file is expected, a path under a regular file, a configuration that
+    is not UTF-8: exit 2 and one line naming the path, never a traceback."""
+    from pathlib import Path
+
+    fixtures = Path(pipeline.__file__).resolve().parents[1] / "fixtures" / "sim"
+    afile = tmp_path / "afile"
+    afile.write_text("a file")
+    latin = tmp_path / "latin.toml"
+    latin.write_bytes("# caf\xe9\n".encode("latin-1"))
+    trial = next(fixtures.rglob("*.mcap"))
+    cases = [
+        (["simulate", str(afile / "cohort"), "--participants", "1", "--sprints", "1"], str(afile)),
+        (["run", str(trial), "--out", str(tmp_path / "o1"), "--cache-dir", str(afile / "c")], str(afile)),
+        (["config", "--config", str(latin)], str(latin)),
+        (["view", str(trial), "--out", str(afile)], str(afile)),
+    ]
+    for argv, named in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert named in err and "Traceback" not in err and err.count("\n") == 1, (argv, err)
+
+
+def test_atomic_file_gives_up_when_the_folder_cannot_hold_files(tmp_path, monkeypatch):
+    """The folder exists (mkdir succeeds) but creating a file in it still says ENOENT (as
+    under /proc): an error, not a loop."""
+    import os
+
+    import pytest
+
+    from pipeline.io import tables
+
+    def no_entry(*args, **kwargs):
+        raise FileNotFoundError(2, "No such file or directory", str(args[0]))
+
+    monkeypatch.setattr(tables.os, "open", no_entry)
+    with pytest.raises(FileNotFoundError), tables.atomic_file(tmp_path / "x.bin") as fh:
+        fh.write(b"never")
+    assert os.listdir(tmp_path) == []

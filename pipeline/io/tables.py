@@ -234,15 +234,17 @@ def atomic_file(
     """
     path = Path(path)
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | _O_BINARY
+    made = False
     while True:
         tmp = path.parent / f".{path.name}.{os.urandom(5).hex()}.tmp"
         try:
             fd = os.open(tmp, flags, 0o666)
             break
         except FileNotFoundError:  # the folder is made when first needed, not checked each time
-            if not make_parents:
+            if not make_parents or made:  # made, and still not there (e.g. under /proc)
                 raise
             path.parent.mkdir(parents=True, exist_ok=True)
+            made = True
         except FileExistsError:  # pragma: no cover - 40 random bits
             continue
     try:
