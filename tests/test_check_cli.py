@@ -47,6 +47,11 @@ def test_check_a_swapped_mapping_exits_1_with_the_suggestion(tmp_path, capsys):
     assert "  pass    " not in out  # --brief lists what does not pass only
     # the recording itself is untouched
     assert read_trial(mcap).info.mapping == sim.trial.info.mapping
+    # the same mapping given as the configuration's [run] mapping, as `ttpipe run` takes it
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f"[run]\nmapping = {str(mapping)!r}\n".replace("'", '"'))
+    assert main(["check", str(mcap), "--config", str(cfg), "--brief"]) == 1
+    assert 'suggestion: swap T12 and C7 in the mapping' in capsys.readouterr().out
 
 
 def test_check_unreadable_file_exits_1_and_missing_input_is_a_usage_error(tmp_path, capsys):

@@ -124,7 +124,8 @@ def run(args: argparse.Namespace) -> int:
     from pipeline.stages import load
 
     config = Config.load(args.config)
-    mapping = MarkerMapping.from_toml(args.mapping) if args.mapping else None
+    mapping_file = args.mapping or config.params("run").mapping  # as `ttpipe run` resolves it
+    mapping = MarkerMapping.from_toml(mapping_file) if mapping_file else None
     failed = 0
     paths = _inputs(args.inputs)
     for k, path in enumerate(paths):

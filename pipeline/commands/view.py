@@ -35,7 +35,8 @@ def run(args: argparse.Namespace) -> int:
     from pipeline.view import read_results, trial_results, write_layout, write_view
 
     config = Config.load(args.config)
-    mapping = MarkerMapping.from_toml(args.mapping).to_dict() if args.mapping else None
+    mapping_file = args.mapping or config.params("run").mapping  # as `ttpipe run` resolves it
+    mapping = MarkerMapping.from_toml(mapping_file).to_dict() if mapping_file else None
     out = Path(args.out)
     targets: dict[Path, Path] = {}
     for name in args.files:
