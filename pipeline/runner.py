@@ -386,13 +386,16 @@ def run(
     config = config or Config.load()
     mapping, table_set = _resolve(config, mapping, tables)
     out = Path(out)
+    files = discover(inputs)
+    if not files:  # e.g. a share not mounted tonight: never taken for "every trial was deleted"
+        raise ConfigError("INPUT", f"no MCAP recording (*.mcap) in {', '.join(map(str, inputs)) or 'no input'}: "
+                          f"nothing done, {out} is left as it is")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OutputError(out, f"cannot create the output folder ({exc.strerror or exc})") from None
     cache_root = Path(cache_dir) if cache_dir else out / ".cache"
     cache = Cache(cache_root)
-    files = discover(inputs)
     started = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
     run_id = f"run-{started}-{os.getpid()}"
     summary = RunSummary(trials=len(files))

@@ -347,3 +347,17 @@ def test_an_output_folder_that_cannot_be_made_is_named(cold, tmp_path, capsys):
     assert main(["run", str(inputs), "--out", str(afile / "out")]) == 2
     err = capsys.readouterr().err
     assert f"{afile / 'out'}: cannot create the output folder" in err and "Traceback" not in err
+
+
+def test_an_empty_input_folder_changes_nothing(cold, tmp_path, capsys):
+    """No recording found (a share not mounted tonight): exit 2 and OUT as it was, not every
+    trial removed."""
+    inputs0, out0, _ = cold
+    out = tmp_path / "out"
+    shutil.copytree(out0, out)
+    before = _snapshot(out)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["run", str(empty), "--out", str(out)]) == 2
+    assert "no MCAP recording" in capsys.readouterr().err
+    assert _snapshot(out) == before
