@@ -104,3 +104,10 @@ def test_atomic_file_gives_up_when_the_folder_cannot_hold_files(tmp_path, monkey
     with pytest.raises(FileNotFoundError), tables.atomic_file(tmp_path / "x.bin") as fh:
         fh.write(b"never")
     assert os.listdir(tmp_path) == []
+
+
+def test_cache_commands_need_an_existing_output_folder(tmp_path, capsys):
+    for sub in ("stats", "gc"):
+        assert main(["cache", sub, str(tmp_path / "nosuch")]) == 2
+        assert "no such output folder" in capsys.readouterr().err
+    assert not (tmp_path / "nosuch").exists()

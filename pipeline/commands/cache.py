@@ -21,9 +21,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from pipeline.cache import Cache
+    from pipeline.errors import ConfigError
     from pipeline.runner import RunState
 
     out = Path(args.out)
+    if not out.is_dir():  # a typo must not report an empty cache, nor create OUT/.ttpipe
+        raise ConfigError("OUT", f"{out}: no such output folder")
     cache = Cache(Path(args.cache_dir) if args.cache_dir else out / ".cache")
     if args.cache_command == "stats":
         stats = cache.stats()

@@ -111,7 +111,7 @@ PARAMETER_DOCS: dict[str, str] = {
     "fallback_below_deg": "elbow flexion below which the humerus uses the epicondyles, "
     "not the forearm (deg)",
     "inter_acromial_distance_m": "inter-acromial distance for the GH estimate "
-    "(m; null = the trial's metadata)",
+    "(m; 'none' = the trial's metadata)",
 }
 assert set(PARAMETER_DOCS) == {f.name for f in fields(FrameParams)}
 

@@ -172,7 +172,7 @@ class LandmarkParams:
 #: One-line documentation of every :class:`LandmarkParams` field, with its unit.
 PARAMETER_DOCS: dict[str, str] = {
     "max_gap_frames": "longest interior gap filled by cubic-spline interpolation (frames; 0 = off)",
-    "lowpass_hz": "cutoff of the optional zero-lag Butterworth low-pass (Hz; null = off)",
+    "lowpass_hz": "cutoff of the optional zero-lag Butterworth low-pass (Hz; 'none' = off)",
     "lowpass_order": "order of the Butterworth design, doubled by forward-backward filtering (-)",
     "min_cluster_markers": "minimum visible cluster markers for a rigid cluster fit (markers, >= 3)",
     "max_cluster_rms_m": "reject cluster fits whose RMS marker residual exceeds this (m)",

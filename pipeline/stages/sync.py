@@ -89,7 +89,7 @@ SYNC_METHODS = ("recorder", "wheel-angle", "fixed")
 PARAMETER_DOCS: dict[str, str] = {
     "method": "clock-sync method: 'wheel-angle' (default), 'recorder' or 'fixed'",
     "fallback": "method used when 'wheel-angle' is impossible or unreliable "
-    "('recorder' by default; None: raise an InputError instead)",
+    "('recorder' by default; 'none': raise an InputError instead)",
     "max_offset_s": "half-width (s) of the cross-correlation search around the recorder "
     "estimate of the offset (default 1.0)",
     "estimate_drift": "estimate the linear clock drift (ppm); if false drift is 0 (default true)",
