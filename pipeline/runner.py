@@ -148,6 +148,7 @@ class RunState:
         self.trials: dict[str, dict[str, Any]] = {}
         self.partitions: dict[str, dict[str, Any]] = {}
         self.cohort_key = ""
+        self.cohort_stamp: list[int] = []  # [size, mtime_ns] of the cohort table as written
         self._saved = b""  # the file's bytes as read or last written
         if self.path.is_file():
             try:
@@ -158,6 +159,8 @@ class RunState:
                     self.partitions = {p: e for p, e in _entries(data.get("partitions")).items()
                                        if isinstance(e.get("files", {}), dict)}
                     self.cohort_key = str(data.get("cohort_key", ""))
+                    stamp = data.get("cohort_stamp", [])
+                    self.cohort_stamp = stamp if isinstance(stamp, list) else []
                 else:  # an earlier layout: its files are swept, its trials reprocessed
                     self.trials = {s: {"digest": t.get("digest"), "ids": t.get("ids", {})}
                                    for s, t in _entries(data.get("trials")).items()}
@@ -182,6 +185,7 @@ class RunState:
                 "trials": self.trials,
                 "partitions": self.partitions,
                 "cohort_key": self.cohort_key,
+                "cohort_stamp": self.cohort_stamp,
             },
             sort_keys=True,
             indent=1,
@@ -196,6 +200,26 @@ class RunState:
 
 
 # ------------------------------------------------------------------------------ helpers
+def _stamp(path: Path) -> list[int]:
+    """[size, mtime_ns] of a file as written (empty if it is missing)."""
+    try:
+        st = path.stat()
+    except OSError:
+        return []
+    return [st.st_size, st.st_mtime_ns]
+
+
+def _intact(out: Path, part: dict[str, Any]) -> bool:
+    """The partition's files are there as this ttpipe wrote them: same size and mtime as the
+    state recorded (a file replaced or overwritten since, e.g. by hand, is rewritten). A
+    state from before the stamps were recorded checks that the files exist."""
+    stamps = part.get("stamps")
+    files = part.get("files", {}).values()
+    if not isinstance(stamps, dict):
+        return all((out / rel).is_file() for rel in files)
+    return all(stamps.get(rel) == _stamp(out / rel) for rel in files)
+
+
 def _remove_files(out: Path, rels: Iterable[str]) -> None:
     root = out.resolve()
     for rel in rels:
@@ -473,13 +497,15 @@ def run(
             srcs.sort(key=lambda s: (trials[s]["ids"]["session"], trials[s]["ids"]["trial"], s))
             key = graph.partition_key([(s, trials[s]["keys"]["outputs"]) for s in srcs], table_set, config)
             prev = state.partitions.get(p, {})
-            if prev.get("key") == key and all((out / rel).is_file() for rel in prev.get("files", {}).values()):
+            intact = _intact(out, prev)
+            if prev.get("key") == key and intact:
                 for s in srcs:
                     outcomes[s] = _unchanged(s, state.trials[s], trials[s]["keys"])
                 continue
             tt = tuple(TrialTask(s, trials[s]["digest"], config, str(cache_root), mapping, table_set,
                                  trials[s]["keys"]) for s in srcs)
-            tasks.append(PartitionTask(p, tt, str(out), table_set, key, prev.get("key", "")))
+            # files altered since they were written: rewritten even if the trials did not change
+            tasks.append(PartitionTask(p, tt, str(out), table_set, key, prev.get("key", "") if intact else ""))
 
         # 3. the changed partitions (a warm-up of their trials first when they are too few to
         # keep the workers busy)
@@ -532,7 +558,10 @@ def run(
                     if o.kept:
                         state.trials[src]["error"] = o.error
                 if res.files:
-                    state.partitions[task.participant] = {"key": res.key, "files": res.files}
+                    state.partitions[task.participant] = {
+                        "key": res.key, "files": res.files,
+                        "stamps": {rel: _stamp(out / rel) for rel in res.files.values()},
+                    }
                     if res.rewritten:
                         written.extend(res.files.values())
                         summary.partitions_written += 1
@@ -559,14 +588,15 @@ def run(
         ckey = graph.cohort_key([state.partitions[p]["key"] for p in sorted(state.partitions)], config)
         cohort_path = out / cohort_file()
         stale_cohort = False
-        if ckey != state.cohort_key or not cohort_path.is_file():
+        cohort_intact = _stamp(cohort_path) == state.cohort_stamp if state.cohort_stamp else cohort_path.is_file()
+        if ckey != state.cohort_key or not cohort_intact:
             t_c = time.perf_counter()
             try:
                 _write_cohort(out, state, results, config)
             except Exception as exc:
                 # the previous cohort table no longer matches the partitions: not left to be
                 # read as this run's (removed after the state save, retried by the next run)
-                state.cohort_key = ""
+                state.cohort_key, state.cohort_stamp = "", []
                 stale_cohort = True
                 summary.cohort_error = f"cohort statistics failed: {type(exc).__name__}: {exc}"
                 ordered.append(
@@ -578,6 +608,7 @@ def run(
                 )
             else:
                 state.cohort_key = ckey
+                state.cohort_stamp = _stamp(cohort_path)
                 written.append(cohort_file())
         state.save(written)
         if stale_cohort:

@@ -361,3 +361,25 @@ def test_an_empty_input_folder_changes_nothing(cold, tmp_path, capsys):
     assert main(["run", str(empty), "--out", str(out)]) == 2
     assert "no MCAP recording" in capsys.readouterr().err
     assert _snapshot(out) == before
+
+
+def test_a_table_file_altered_by_hand_is_rewritten(cold, tmp_path):
+    """A partition file overwritten since the run wrote it (same trials, same keys) and a
+    replaced cohort table: the next run notices (size and mtime in the state) and rewrites
+    them from the cache, instead of trusting them."""
+    inputs0, _, _ = cold
+    inputs = tmp_path / "in"
+    shutil.copytree(inputs0, inputs)
+    out = tmp_path / "out"
+    runner.run([inputs], out, jobs=1)
+    before = _snapshot(out)
+    angles = out / "angles" / "participant=P01" / "angles.parquet"
+    angles.write_bytes(b"not parquet any more")
+    cohort = out / "cohort_stats" / "cohort_stats.parquet"
+    pq.write_table(pq.read_table(cohort).slice(0, 1), cohort)
+    summary = runner.run([inputs], out, jobs=1)
+    assert summary.exit_code == 0 and summary.partitions_written == 1 and summary.misses == 0
+    after = _snapshot(out)
+    assert {rel: b for rel, (_, b) in after.items()} == {rel: b for rel, (_, b) in before.items()}
+    again = runner.run([inputs], out, jobs=1)
+    assert again.partitions_written == 0 and _snapshot(out) == after
