@@ -139,7 +139,36 @@ def test_errors_name_file_line_and_problem(tmp_path):
     back = t.copy()
     back[3, 1] = 1
     f = _write_csv(tmp_path / "back.csv", back, ";")
-    with pytest.raises(TimestampError, match="sample numbers must increase"):
+    with pytest.raises(TimestampError, match=r"sample numbers must increase \(line 4: 1 after 3\)"):
         read_smartwheel(f, "left")
     with pytest.raises(ConfigError, match="side"):
         read_smartwheel(f, "middle")
+
+
+def test_a_csv_with_a_byte_order_mark_reads_as_without(tmp_path):
+    """Excel's UTF-8 BOM (non-ASCII bytes) is a CSV, not a binary file: every value as
+    without it, whatever the file's size (a multiple of 26 bytes once decoded garbage)."""
+    t = _table(40, np.random.default_rng(4))
+    plain = _write_csv(tmp_path / "plain.csv", t, ",")
+    text = plain.read_bytes()
+    pad = (-(len(text) + 3)) % 26  # a size that is also a whole number of binary records
+    bom = tmp_path / "bom.csv"
+    bom.write_bytes(b"\xef\xbb\xbf" + text + b"\n" * pad)
+    assert (bom.stat().st_size % 26 == 0) and detect_format(bom) == "csv-comma"
+    a, b = read_smartwheel(plain, "left"), read_smartwheel(bom, "left")
+    for name in ("forces", "moments", "channels", "angle_rad", "sample"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
+@pytest.mark.parametrize(("column", "value", "what"), [(2, "nan", "encoder ticks"), (2, "inf", "encoder ticks"),
+                                                       (1, "5.5", "sample number"), (1, "1e30", "sample number")])
+def test_counters_that_are_not_whole_numbers_are_named(tmp_path, column, value, what):
+    t = _table(8, np.random.default_rng(5))
+    lines = _write_csv(tmp_path / "x.csv", t, ";").read_text().splitlines()
+    cells = lines[4].split(";")
+    cells[column] = value
+    lines[4] = ";".join(cells)
+    f = tmp_path / "bad.csv"
+    f.write_text("\n".join(lines) + "\n")
+    with pytest.raises(CorruptFileError, match=rf"bad.csv: channel line 5, column {column}: {what} must be a whole"):
+        read_smartwheel(f, "left")

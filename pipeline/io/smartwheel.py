@@ -177,6 +177,9 @@ class SmartWheelCalibration:
         return fm[:, :3].copy(), fm[:, 3:].copy()
 
 
+_BOM = b"\xef\xbb\xbf"
+
+
 def detect_format(path: str | os.PathLike[str]) -> str:
     """``"binary"``, ``"csv-semicolon"`` or ``"csv-comma"`` from the file's first bytes."""
     path = Path(path)
@@ -185,10 +188,11 @@ def detect_format(path: str | os.PathLike[str]) -> str:
             head = fh.read(4096)
     except OSError as exc:
         raise InputError(str(path), None, f"cannot read ({exc.strerror or exc})") from None
+    head = head.removeprefix(_BOM)  # Excel writes a UTF-8 byte-order mark
     if not head.strip():
         raise CorruptFileError(path, None, "empty file (no SmartWheel samples)")
-    if any((b < 0x20 and b not in b"\r\n\t") or b >= 0x7F for b in head):
-        return "binary"  # control or non-ASCII bytes: not a text export
+    if any((b < 0x20 and b not in b"\r\n\t") or b == 0x7F for b in head):
+        return "binary"  # control bytes: not a text export (a non-ASCII letter can be text)
     first = next(line for line in head.splitlines() if line.strip())
     if b";" in first:
         return "csv-semicolon"
@@ -197,12 +201,16 @@ def detect_format(path: str | os.PathLike[str]) -> str:
     raise SchemaError(path, "line 1", "neither ';' nor ',' separated: not a SmartWheel CSV")
 
 
-def _parse_csv(path: Path, sep: str) -> np.ndarray:
-    """(N, >=24) float64 table; errors name the line (1-based) and column (0-based)."""
+def _parse_csv(path: Path, sep: str) -> tuple[np.ndarray, np.ndarray]:
+    """(N, >=24) float64 table and the (N,) line number (1-based) of each row; errors name
+    the line and the column (0-based). The sample number and encoder ticks (columns 1 and 2)
+    must be whole numbers."""
     try:
-        text = path.read_text(encoding="ascii")
+        text = path.read_bytes().decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise CorruptFileError(path, None, f"not a text CSV (byte {exc.start})") from None
+        raise CorruptFileError(path, None, f"not a text CSV (byte {exc.start} is not UTF-8)") from None
+    except OSError as exc:
+        raise InputError(str(path), None, f"cannot read ({exc.strerror or exc})") from None
     lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines()) if ln.strip()]
     if not lines:
         raise CorruptFileError(path, None, "empty file (no SmartWheel samples)")
@@ -226,10 +234,20 @@ def _parse_csv(path: Path, sep: str) -> np.ndarray:
                 path, f"line {lineno}", f"{len(cells)} columns where line {lines[0][0]} has {width}"
             )
         rows.append(cells)
+    linenos = np.array([n for n, _ in lines], dtype=np.int64)
     try:
-        return np.array(rows, dtype=np.float64)
+        table = np.array(rows, dtype=np.float64)
     except ValueError:
-        pass
+        table = None
+    if table is not None:
+        counters = table[:, 1:3]
+        bad = ~(np.isfinite(counters) & (counters == np.round(counters)) & (np.abs(counters) < 2.0**53))
+        if bad.any():
+            i, j = np.argwhere(bad)[0]
+            raise CorruptFileError(path, f"line {linenos[i]}, column {j + 1}",
+                                   f"{'sample number' if j == 0 else 'encoder ticks'} must be a whole "
+                                   f"number, got {rows[i][j + 1].strip()!r}")
+        return table, linenos
     for (lineno, _), cells in zip(lines, rows, strict=True):  # error path only: locate it
         for j, cell in enumerate(cells):
             try:
@@ -307,18 +325,20 @@ def read_smartwheel(
         raise ConfigError("format", f"must be one of {', '.join(FORMATS)}, got {fmt!r}")
     if fmt == "binary":
         sample, channels, ticks = _read_binary(path)
+        linenos = None
         forces = np.full((sample.shape[0], 3), np.nan)
         moments = np.full((sample.shape[0], 3), np.nan)
     else:
-        table = _parse_csv(path, ";" if fmt == "csv-semicolon" else ",")
+        table, linenos = _parse_csv(path, ";" if fmt == "csv-semicolon" else ",")
         sample = table[:, 1].astype(np.int64)
         ticks = table[:, 2].astype(np.int64)
         channels = table[:, 6:12]
         forces, moments = table[:, 18:21], table[:, 21:24]
     if np.any(np.diff(sample) <= 0):
-        bad = int(np.argmax(np.diff(sample) <= 0)) + 1
+        k = int(np.argmax(np.diff(sample) <= 0)) + 1  # the first row not after the one before
+        where = f"line {linenos[k]}" if linenos is not None else f"record {k + 1}"
         raise TimestampError(
-            path, "sample index", f"sample numbers must increase (sample {bad} of the file)"
+            path, "sample index", f"sample numbers must increase ({where}: {sample[k]} after {sample[k - 1]})"
         )
     angle = ticks.astype(np.float64) * (2.0 * math.pi / TICKS_PER_REV)
     if calibration is not None:
