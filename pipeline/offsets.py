@@ -96,9 +96,11 @@ class OffsetModel:
         try:
             d = json.loads(text)
             coef = np.array(d["coefficients"], dtype=np.float64)
-            n = int(d["n_samples"])
+            n = d["n_samples"]
+            if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+                raise ValueError(f"n_samples must be a non-negative integer, got {n!r}")
             rms = np.array([np.nan if x is None else x for x in d["rms_residual"]], dtype=np.float64)
-        except (TypeError, KeyError, ValueError) as exc:
+        except (TypeError, KeyError, ValueError, OverflowError, RecursionError) as exc:
             raise ValueError(f"not an offset model record ({type(exc).__name__}: {exc})") from None
         k = coef.shape[1] if coef.ndim == 2 else -1
         if coef.ndim != 2 or coef.shape[0] != 3 or not np.isfinite(coef).all() or rms.shape != (k,):

@@ -35,6 +35,12 @@ def test_json_record_round_trip_is_exact_and_keeps_provenance():
     '{"coefficients": [[1], [2], [null]], "n_samples": 5, "rms_residual": [0]}',
     '{"coefficients": [[1], [2], [3]], "n_samples": 5, "rms_residual": [0, 1]}',
     '{"coefficients": [[1], [2], [3]], "rms_residual": [0]}',
+    # from a trial's metadata: anything a JSON parser accepts
+    '{"coefficients": [[1], [2], [3]], "n_samples": Infinity, "rms_residual": [0]}',
+    '{"coefficients": [[1], [2], [3]], "n_samples": 1e400, "rms_residual": [0]}',
+    '{"coefficients": [[1], [2], [3]], "n_samples": -4, "rms_residual": [0]}',
+    '{"coefficients": [[1], [2], [3]], "n_samples": 4.5, "rms_residual": [0]}',
+    "[" * 100000,
 ])
 def test_bad_records_are_refused(text):
     with pytest.raises(ValueError):
