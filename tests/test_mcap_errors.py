@@ -135,6 +135,28 @@ def test_repeated_device_time_with_new_frame_is_an_error(tmp_path):
         read_trial(p)
 
 
+@pytest.mark.parametrize(("frame_numbers", "match"), [
+    ([0, 1, 2, 2, 3, 4, 5, 6, 7, 8], "frame 2 appears with two device times"),
+    ([9, 8, 7, 6, 5, 4, 3, 2, 1, 0], "jumps back"),
+])
+def test_frame_numbers_out_of_step_with_an_increasing_device_clock(tmp_path, frame_numbers, match):
+    """Device times increasing but frame numbers repeating or going back: the checks of the
+    module docstring apply (the in-order fast path once skipped them)."""
+    frames, pos = frames_of(10)
+    frames = [(log, pub, marker_payload(pub, k, pos[i])) for i, ((log, pub, _), k) in
+              enumerate(zip(frames, frame_numbers, strict=True))]
+    p = build_file(tmp_path / "f.mcap", frames)
+    with pytest.raises(TimestampError, match=match):
+        read_trial(p)
+
+
+def test_a_label_named_twice_is_a_metadata_error(tmp_path):
+    frames, _ = frames_of(10)
+    p = build_file(tmp_path / "l2.mcap", frames, labels=("a", "a"))
+    with pytest.raises(MetadataError, match=r"l2.mcap: channel /markers: .*\['a'\] more than once"):
+        read_trial(p)
+
+
 def test_missing_trial_metadata(tmp_path):
     frames, _ = frames_of(5)
     p = build_file(tmp_path / "m.mcap", frames, metadata={})

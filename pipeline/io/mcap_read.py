@@ -371,6 +371,9 @@ def _decoder(lay: McapLayout, ch: ChannelRec, kind: str) -> _Decoder:
             raise MetadataError(file, topic, f"channel metadata 'labels' is not JSON ({exc.msg})") from None
         if not isinstance(labels, list) or not all(isinstance(x, str) for x in labels):
             raise MetadataError(file, topic, "channel metadata 'labels' must be a JSON list of strings")
+        if len(set(labels)) != len(labels):  # a label names one column: stages look them up
+            twice = sorted({x for x in labels if labels.count(x) > 1})
+            raise MetadataError(file, topic, f"channel metadata 'labels' names {twice[:5]} more than once")
         m = len(labels)
         return _Decoder(topic, ch.id, kind, marker_layout(m), same, cls, m)
     return _Decoder(topic, ch.id, kind, wheel_layout(), same, cls)
@@ -517,9 +520,9 @@ def _order(cols: dict[str, np.ndarray], file: str, topic: str, what: str, notes:
     """Check and fix the order of one stream (see module docstring)."""
     dev, cnt = cols["device_time_ns"], cols["counter"]
     n = len(dev)
-    if n < 2 or np.all(dev[1:] > dev[:-1]):
-        return cols
-    constant = bool(np.all(cnt == cnt[0]))
+    constant = bool(n < 2 or np.all(cnt == cnt[0]))
+    if n < 2 or (np.all(dev[1:] > dev[:-1]) and (constant or np.all(cnt[1:] > cnt[:-1]))):
+        return cols  # in order (the checks below would find nothing)
     key = dev if constant else cnt
     perm = np.argsort(key, kind="stable")
     d, c = dev[perm], cnt[perm]

@@ -90,6 +90,8 @@ class MarkerStream:
 
     def __post_init__(self) -> None:
         labels = tuple(str(x) for x in self.labels)
+        if len(set(labels)) != len(labels):
+            raise ShapeError(f"marker labels must be distinct, got {sorted({x for x in labels if labels.count(x) > 1})[:5]} twice")
         pos = np.ascontiguousarray(self.positions, dtype=np.float64)
         if pos.ndim != 3 or pos.shape[2] != 3 or pos.shape[1] != len(labels):
             raise ShapeError(f"positions must be (N, {len(labels)}, 3), got {pos.shape}")
