@@ -93,8 +93,6 @@ class InputError(TtpipeError):
         Human-readable description of the problem.
     """
 
-    kind = "input"
-
     def __init__(
         self, file: str | os.PathLike[str], channel: str | None, problem: str
     ) -> None:

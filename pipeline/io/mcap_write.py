@@ -465,7 +465,7 @@ def write_trial(
     Parameters
     ----------
     path
-        Destination ``.mcap`` file; its directory must exist. Replaced atomically.
+        Destination ``.mcap`` file (its folder is made if missing). Replaced atomically.
     trial
         The trial: ``/markers`` from ``trial.markers`` (positions in m), one
         ``/smartwheel/<side>`` channel per wheel, and the ``trial`` metadata record from

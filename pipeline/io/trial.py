@@ -143,7 +143,7 @@ class WheelStream:
     device_time_ns, log_time_ns
         (N,) int64 timestamps (ns) on the wheel's clock and the recorder's clock.
     forces
-        (N, 3) float64 Fx, Fy, Fz in N (wheel frame).
+        (N, 3) float64 Fx, Fy, Fz in N (SmartWheel hub frame: axes that do not turn with the wheel).
     moments
         (N, 3) float64 Mx, My, Mz in N m; Mz is the propulsive moment.
     angle_rad
@@ -293,11 +293,6 @@ class Trial:
     source: str = "<memory>"
     partial: bool = False
     notes: tuple[str, ...] = ()
-
-    @property
-    def metadata(self) -> TrialInfo:
-        """Alias of :attr:`info` (the trial metadata record)."""
-        return self.info
 
     def with_info(self, **changes: Any) -> Trial:
         """A copy with some :class:`TrialInfo` fields replaced."""

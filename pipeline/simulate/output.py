@@ -57,10 +57,8 @@ def read_truth(path: str | os.PathLike[str]) -> pa.Table:
 
 
 def _write_trial(path: Path, trial) -> None:
-    try:
-        from pipeline.io import write_trial
-    except ImportError:  # pragma: no cover - older pipeline.io without the re-export
-        from pipeline.io.mcap_write import write_trial
+    from pipeline.io import write_trial
+
     write_trial(path, trial)
 
 
