@@ -304,3 +304,43 @@ def test_a_view_alive_at_unmap_time_is_not_an_error(tmp_path, monkeypatch):
     monkeypatch.setattr(mcap_read.mmap, "mmap", StickyMap)
     trial = read_trial(path)
     assert StickyMap.failed and trial.markers.n_frames == make_trial().markers.n_frames
+
+
+def _foreign_schema(frame_type: int, positions_type: int) -> tuple[bytes, type]:
+    """ttpipe.MarkerFrame as another writer could declare it."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    F = descriptor_pb2.FieldDescriptorProto
+    fd = descriptor_pb2.FileDescriptorProto(name="other.proto", package="ttpipe", syntax="proto3")
+    m = fd.message_type.add(name="MarkerFrame")
+    m.field.add(name="device_time_ns", number=1, type=F.TYPE_INT64, label=F.LABEL_OPTIONAL)
+    m.field.add(name="frame", number=2, type=frame_type, label=F.LABEL_OPTIONAL)
+    m.field.add(name="positions", number=3, type=positions_type, label=F.LABEL_REPEATED)
+    fds = descriptor_pb2.FileDescriptorSet()
+    fds.file.append(fd)
+    pool = descriptor_pool.DescriptorPool()
+    pool.Add(fd)
+    return fds.SerializeToString(), message_factory.GetMessageClass(pool.FindMessageTypeByName("ttpipe.MarkerFrame"))
+
+
+def test_another_writers_schema_is_read_when_its_fields_hold_the_same_values(tmp_path):
+    """int64 and uint32 instead of ttpipe's sfixed64, float instead of double: the same
+    values; a frame number declared as a string or a double: a SchemaError naming the field."""
+    from google.protobuf.descriptor_pb2 import FieldDescriptorProto as F
+
+    _, pos = frames_of(6)
+    for frame_type, pos_type, ok in [(F.TYPE_INT64, F.TYPE_DOUBLE, True), (F.TYPE_UINT32, F.TYPE_FLOAT, True),
+                                     (F.TYPE_STRING, F.TYPE_DOUBLE, False), (F.TYPE_DOUBLE, F.TYPE_DOUBLE, False)]:
+        data, cls = _foreign_schema(frame_type, pos_type)
+        frames = [(i * DT_MARKER, i * DT_MARKER,
+                   cls(device_time_ns=i * DT_MARKER, frame=str(i) if frame_type == F.TYPE_STRING else i,
+                       positions=pos[i].ravel().tolist()).SerializeToString()) for i in range(6)]
+        p = build_file(tmp_path / f"o{frame_type}_{pos_type}.mcap", frames, schema_data=data)
+        if ok:
+            t = read_trial(p)
+            assert t.markers.frame.tolist() == list(range(6))
+            np.testing.assert_allclose(t.markers.positions, pos, rtol=1e-7 if pos_type == F.TYPE_FLOAT else 0)
+        else:
+            with pytest.raises(SchemaError, match=r"channel /markers: schema ttpipe.MarkerFrame: frame is "
+                               r"(string|real), not integer"):
+                read_trial(p)

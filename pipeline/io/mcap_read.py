@@ -340,6 +340,18 @@ _MARKER_FIELDS = ("device_time_ns", "frame", "positions")
 _WHEEL_FIELDS = ("device_time_ns", "sample", "forces", "moments", "angle_rad", "channels")
 
 
+def _field_shape(f: Any) -> tuple[str, bool]:
+    """A protobuf field's kind of value (``integer`` for any of the integer encodings,
+    ``real`` for double or float, else its C++ type) and whether it is repeated: what
+    decoding it as ttpipe's field needs (``is_repeated`` where the runtime has it)."""
+    repeated = f.is_repeated if hasattr(f, "is_repeated") else f.label == f.LABEL_REPEATED
+    kind = {f.CPPTYPE_INT32: "integer", f.CPPTYPE_INT64: "integer", f.CPPTYPE_UINT32: "integer",
+            f.CPPTYPE_UINT64: "integer", f.CPPTYPE_DOUBLE: "real", f.CPPTYPE_FLOAT: "real",
+            f.CPPTYPE_BOOL: "bool", f.CPPTYPE_ENUM: "enum", f.CPPTYPE_STRING: "string",
+            f.CPPTYPE_MESSAGE: "message"}
+    return kind.get(f.cpp_type, str(f.cpp_type)), bool(repeated)
+
+
 def _decoder(lay: McapLayout, ch: ChannelRec, kind: str) -> _Decoder:
     file, topic = lay.file, ch.topic
     if ch.message_encoding != "protobuf":
@@ -362,6 +374,18 @@ def _decoder(lay: McapLayout, ch: ChannelRec, kind: str) -> _Decoder:
     lacking = [f for f in needed if f not in fields]
     if lacking:
         raise SchemaError(file, topic, f"schema {schema.name} lacks field(s) {', '.join(lacking)}")
+    if not same:  # another writer's schema: each field we read must hold what ours holds
+        ours = message_class(want).DESCRIPTOR.fields_by_name
+        theirs = cls.DESCRIPTOR.fields_by_name
+        def said(f: Any) -> str:
+            kind, repeated = _field_shape(f)
+            return f"{'repeated ' if repeated else ''}{kind}"
+
+        wrong = [f"{f} is {said(theirs[f])}, not {said(ours[f])}" for f in needed
+                 if _field_shape(theirs[f]) != _field_shape(ours[f])]
+        if wrong:
+            raise SchemaError(file, topic, f"schema {schema.name}: {'; '.join(wrong)} "
+                              "(schemas/ttpipe.proto)")
     if kind == "markers":
         try:
             labels = json.loads(ch.metadata["labels"])
