@@ -20,16 +20,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-simulate = pytest.importorskip("pipeline.simulate", reason="pipeline.simulate not available yet")
-if not hasattr(simulate, "simulate_trial"):
-    pytest.skip("pipeline.simulate.simulate_trial not available yet", allow_module_level=True)
-
-from pipeline.kinematics.frames import median_plane, mirror  # noqa: E402
-from pipeline.mapping import MarkerMapping  # noqa: E402
-from pipeline.stages import angles as angles_stage  # noqa: E402
-from pipeline.stages import frames as frames_stage  # noqa: E402
-from pipeline.stages import landmarks as landmarks_stage  # noqa: E402
-from pipeline.stages.landmarks import RECONSTRUCTED, LandmarkParams  # noqa: E402
+from pipeline import simulate
+from pipeline.kinematics.frames import median_plane, mirror
+from pipeline.mapping import MarkerMapping
+from pipeline.stages import angles as angles_stage
+from pipeline.stages import frames as frames_stage
+from pipeline.stages import landmarks as landmarks_stage
+from pipeline.stages.landmarks import RECONSTRUCTED, LandmarkParams
 
 PARTICIPANT, SPRINT, SEED = "P03", 2, 11
 SETTINGS = {"default": LandmarkParams(), "lowpass10": LandmarkParams(lowpass_hz=10.0)}

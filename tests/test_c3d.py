@@ -12,13 +12,12 @@ import struct
 import warnings
 from pathlib import Path
 
+import c3d
 import numpy as np
 import pytest
 
 from pipeline.errors import CorruptFileError, DataQualityError, InputError, TruncatedFileError
 from pipeline.io.c3d import read_c3d, read_c3d_recording
-
-c3d = pytest.importorskip("c3d")
 
 LABELS = ["RASI", "LASI", "C7", "Wand:Tip"]
 
@@ -207,7 +206,7 @@ def test_not_a_c3d_file(tmp_path):
 
 
 # -- files written with ezc3d ---------------------------------------------------------------
-ezc3d = pytest.importorskip("ezc3d")
+import ezc3d  # noqa: E402  (a dependency: writes the test files)
 
 
 def ezc3d_write(

@@ -167,7 +167,7 @@ def test_one_partition_on_two_workers_computes_its_trials_in_parallel(cohort, tm
 
 @pytest.mark.slow
 def test_dask_local_cluster_of_two_workers_matches_inline(cohort, inline_run, tmp_path):
-    distributed = pytest.importorskip("distributed")
+    import distributed  # the dask extra, part of the dev install
     ref_out, ref = inline_run
     out = tmp_path / "out"
     with distributed.LocalCluster(

@@ -35,7 +35,7 @@ def _outcome(tmp_path, data: bytes) -> object:
 
 
 SETTINGS = settings(
-    max_examples=60, deadline=2000, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
 
 

@@ -188,9 +188,9 @@ def test_shipped_descriptor_matches_protoc_compile():
     import importlib.util
     from pathlib import Path
 
+    import grpc_tools  # noqa: F401  (dev: schemas/build.py compiles with it)
     from google.protobuf import descriptor_pb2
 
-    pytest.importorskip("grpc_tools")
     build = Path(__file__).resolve().parents[1] / "schemas" / "build.py"
     spec = importlib.util.spec_from_file_location("schemas_build", build)
     mod = importlib.util.module_from_spec(spec)

@@ -84,7 +84,10 @@ def test_pushes_match_what_the_signal_shows(propulsion):
     assert p.end_s[11] == pytest.approx(25.95, abs=0.01)
     durations = p.end_s[:12] - p.start_s[:12]
     assert durations[1:].min() > 0.45 and durations[1:].max() < 0.7  # after the first push
-    assert p.peak_force_n[0] == pytest.approx(171.5, abs=0.1)
+    # the first push's peak: the largest |F| of the recording's samples inside it
+    total = np.sqrt((forces**2).sum(axis=1))
+    inside = (t >= p.start_s[0]) & (t <= p.end_s[0])
+    assert p.peak_force_n[0] == pytest.approx(total[inside].max(), rel=1e-12)
 
 
 def test_force_peaks_and_pushes_coincide(propulsion):

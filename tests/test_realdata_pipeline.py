@@ -21,7 +21,6 @@ with markers hidden); ``python -m benchmarks.realdata_report`` prints the same f
 
 from __future__ import annotations
 
-import importlib.util
 import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -446,8 +445,6 @@ def test_smartwheel_csv_pushes_match_threshold_loop(shared_data, basket):
 # ttpipe ingest + ttpipe run
 # ---------------------------------------------------------------------------------------------
 def test_ttpipe_ingest_and_run_racing(shared_data, tmp_path):
-    if importlib.util.find_spec("pipeline.cohort") is None:
-        pytest.skip("the runner's cohort step (pipeline.cohort) is not on main yet")
     import pyarrow.parquet as pq
 
     from pipeline.cli import main

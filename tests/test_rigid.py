@@ -22,6 +22,25 @@ def _truth(n: int, seed: int = 0):
     return rot, trans, obs
 
 
+def _kabsch(h: np.ndarray) -> np.ndarray:
+    """Textbook SVD Kabsch, written here (not the module's fallback, which the fits under
+    test call on ill-conditioned frames): for covariances ``h = sum a_k b_k^T`` of centred
+    reference points a_k and observed b_k, the proper rotation R minimising
+    ``sum |R a_k - b_k|^2`` is ``V diag(1, 1, det(V U^T)) U^T`` with ``h = U S V^T``."""
+    u, _, vt = np.linalg.svd(h)
+    ut = np.swapaxes(u, -1, -2)
+    d = np.sign(np.linalg.det(np.swapaxes(vt, -1, -2) @ ut))
+    vt[..., 2, :] *= d[..., None]  # V diag(1, 1, d) is V with its last column times d
+    return np.swapaxes(vt, -1, -2) @ ut
+
+
+def test_the_local_kabsch_recovers_rotations():
+    rot = Rotation.random(50, random_state=3).as_matrix()
+    a = REF - REF.mean(axis=0)
+    b = np.einsum("nij,kj->nki", rot, a)
+    np.testing.assert_allclose(_kabsch(np.einsum("ki,nkj->nij", a, b)), rot, atol=1e-12)
+
+
 def test_exact_recovery_of_random_transforms():
     rot, trans, obs = _truth(500)
     r, t, rms = fit_rigid(REF, obs)
@@ -79,8 +98,6 @@ def test_shapes_are_checked():
 @pytest.mark.parametrize("ref", [REF, REF[:3], REF * [1, 1, 0]], ids=["4-markers", "3-markers", "planar"])
 def test_quaternion_solution_equals_svd_kabsch_on_noisy_occluded_data(ref):
     """The closed-form (Horn/QCP) rotation equals SVD Kabsch, the textbook solution."""
-    from pipeline.kinematics.rigid import _rotation_svd
-
     n = 2000
     rng = np.random.default_rng(7)
     rot = Rotation.random(n, random_state=7).as_matrix()
@@ -93,7 +110,7 @@ def test_quaternion_solution_equals_svd_kabsch_on_noisy_occluded_data(ref):
     for i in np.flatnonzero(ok)[:200]:
         a = ref[seen[i]] - ref[seen[i]].mean(axis=0)
         b = obs[i, seen[i]] - obs[i, seen[i]].mean(axis=0)
-        expected = _rotation_svd((a.T @ b)[None])[0]
+        expected = _kabsch((a.T @ b)[None])[0]
         np.testing.assert_allclose(r[i], expected, atol=1e-10)
     assert np.isnan(r[~ok]).all()
     np.testing.assert_allclose(np.linalg.det(r[ok]), 1.0, atol=1e-12)
@@ -110,10 +127,8 @@ def test_ill_conditioned_frames_fall_back_to_svd():
 
 
 def _kabsch_by_pattern(ref, obs):
-    """Independent reference: SVD Kabsch (``_rotation_svd``) per visibility pattern, with
+    """Independent reference: SVD Kabsch (:func:`_kabsch`) per visibility pattern, with
     explicit centroids and residuals; NaN where fewer than 3 markers are seen."""
-    from pipeline.kinematics.rigid import _rotation_svd
-
     n = obs.shape[0]
     rot, trans, rms = np.full((n, 3, 3), np.nan), np.full((n, 3), np.nan), np.full(n, np.nan)
     seen = np.isfinite(obs).all(axis=2)
@@ -125,7 +140,7 @@ def _kabsch_by_pattern(ref, obs):
         b = obs[at][:, pat]
         c_obs = b.mean(axis=1)
         h = np.einsum("ki,fkj->fij", ref[pat] - c_ref, b - c_obs[:, None])
-        r = _rotation_svd(h)
+        r = _kabsch(h)
         t = c_obs - r @ c_ref
         res = np.einsum("fij,kj->fki", r, ref[pat]) + t[:, None] - b
         rot[at], trans[at] = r, t
@@ -196,8 +211,6 @@ def test_degenerate_pattern_is_rejected_only_where_it_occurs():
 
 
 def test_reference_from_frames_equals_mean_of_svd_fits_to_the_first_frame():
-    from pipeline.kinematics.rigid import _rotation_svd
-
     obs = _occluded_cloud(REF, 900, seed=4, p_hidden=0.02, noise=0.0005)
     full = np.flatnonzero(np.isfinite(obs).all(axis=(1, 2)))
     for max_frames in (None, 100):
@@ -207,7 +220,7 @@ def test_reference_from_frames_equals_mean_of_svd_fits_to_the_first_frame():
         frames = obs[idx]
         first = frames[0] - frames[0].mean(axis=0)
         b = frames - frames.mean(axis=1, keepdims=True)
-        r = _rotation_svd(np.einsum("ki,fkj->fij", first, b))
+        r = _kabsch(np.einsum("ki,fkj->fij", first, b))
         t = frames.mean(axis=1) - np.einsum("fij,j->fi", r, first.mean(axis=0))
         expected = np.einsum("fji,fkj->fki", r, frames - t[:, None]).mean(axis=0)
         got = reference_from_frames(obs, min_frames=10, max_frames=max_frames)
@@ -232,4 +245,5 @@ def test_transform_points_and_covariance_solver_match_direct_formulas():
     ok = rng.random(300) < 0.9
     r = _rotation_from_covariance(h, e0, ok)
     assert np.isnan(r[~ok]).all()
-    np.testing.assert_allclose(r[ok], _rotation_svd(h[ok]), atol=1e-9)
+    np.testing.assert_allclose(r[ok], _kabsch(h[ok]), atol=1e-9)
+    np.testing.assert_allclose(_rotation_svd(h[ok]), _kabsch(h[ok]), atol=1e-12)  # the fallback too

@@ -264,5 +264,5 @@ def test_query_cannot_read_outside_the_dataset(run_out, tmp_path, sql):
 def test_query_still_answers_on_the_dataset_and_the_manifest(run_out):
     t = query(run_out, "SELECT count(DISTINCT participant) AS n FROM angles")
     assert t.column("n")[0].as_py() == 2
-    t = query(run_out, "SELECT count(*) AS n FROM runs WHERE trial_status = 'ok'")
-    assert t.column("n")[0].as_py() > 0
+    t = query(run_out, "SELECT count(DISTINCT source) AS n FROM runs WHERE trial_status = 'ok'")
+    assert t.column("n")[0].as_py() == 4  # the four fixture trials

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pyarrow as pa
-import pytest
 from scipy.spatial.transform import Rotation
 from test_stage_frames import IAD, NAMES, synth_landmarks
 
@@ -138,7 +137,7 @@ def test_left_trial_mirrored_gives_the_right_trial_angles():
 
 
 def test_conforms_to_the_angles_schema_with_id_and_statistics_columns():
-    tables = pytest.importorskip("pipeline.io.tables")
+    from pipeline.io import tables
     lm, _, _ = synth_landmarks(np.tile([20.0, -50.0, 10.0], (10, 1)))
     table = _angles(lm)
     n = table.num_rows

@@ -258,7 +258,7 @@ def test_table_round_trip_is_exact_and_matches_schema():
     again = Landmarks.from_table(shuffled)  # e.g. a dataset read back in another row order
     assert again.positions.tobytes() == lm.positions.tobytes()
     np.testing.assert_array_equal(again.status, lm.status)
-    tables = pytest.importorskip("pipeline.io.tables")
+    from pipeline.io import tables
     n = table.num_rows
     ids = {"participant": pa.array(["P01"] * n), "session": pa.array(["1"] * n),
            "trial": pa.array(["1"] * n), "sprint": pa.array([1] * n, pa.int32()),

@@ -409,7 +409,7 @@ def true_clock_sync(sim):
 
 @pytest.mark.parametrize("offsets", ["none", "recovery"])
 def test_simulated_push_boundaries_within_one_frame_of_truth(offsets):
-    simulate = pytest.importorskip("pipeline.simulate")
+    from pipeline import simulate
     n_total = n_ok = 0
     for participant, sprint, side, seed in SIM_TRIALS[:4]:
         sim = simulate.simulate_trial(participant, sprint, side, seed)
@@ -430,9 +430,9 @@ def test_simulated_push_boundaries_within_one_frame_of_truth(offsets):
 
 
 def test_simulated_trial_through_the_sync_stage():
-    simulate = pytest.importorskip("pipeline.simulate")
-    sync = pytest.importorskip("pipeline.stages.sync")
+    from pipeline import simulate
     from pipeline.simulate.markers import mapping_for
+    from pipeline.stages import sync
 
     sim = simulate.simulate_trial("P02", 1, "left", 11)
     result = sync.run(sim.trial, mapping_for("left"))

@@ -282,7 +282,7 @@ def test_trial_stats_table_splits_back_into_phase_stats_and_profiles():
 def test_cohort_stats_from_detected_phases_match_ground_truth():
     """TRUE angles + detected phases through the stages vs TRUE angles + TRUE phases reduced
     here with plain pandas: the paper's Table 2 numbers agree within 1 degree."""
-    simulate = pytest.importorskip("pipeline.simulate")
+    from pipeline import simulate
     from pipeline.stages.phases import run
     from tests.test_stage_phases import true_clock_sync
 
@@ -338,8 +338,12 @@ def test_most_repeatable_with_cycles_that_share_no_value():
     x[1, 2:4] = [1.0, 2.0]
     x[2, 4:] = [0.0, 0.0]
     x[3, 4:] = [0.1, 0.0]
-    assert most_repeatable(x) in (2, 3)
-    assert most_repeatable(np.full((3, 4), np.nan)) in (0, 1, 2)
+    # by hand from the rule: rows 0 and 1 (infinite distances) tie, and both are 0 from the
+    # mean of all four, so the later one (1) goes, then 0; rows 2 and 3 then tie at
+    # 0.05/sqrt(2) each from the mean of {0, 2, 3}: the later one (3) goes
+    assert most_repeatable(x) == 2
+    # all NaN: every step is a tie, and the later row goes each time
+    assert most_repeatable(np.full((3, 4), np.nan)) == 0
 
 
 def test_most_repeatable_fast_path_equals_the_step_by_step_rule():
@@ -529,6 +533,6 @@ def test_profiles_table_reads_directly_in_pandas_duckdb_and_polars(fixture_out):
     # one representative cycle per participant: its 2 phases x 2 methods x 3 angles
     rep = prof[prof.representative]
     assert rep.groupby("participant").size().eq(12).all()
-    polars = pytest.importorskip("polars", reason="polars is not installed")
+    import polars  # a dev dependency: the profiles layout must read in Polars
     pl = polars.read_parquet(str(fixture_out / "profiles" / "*" / "*.parquet"))
     assert pl.height == len(prof) and pl["values_deg"].list.len().min() == 101

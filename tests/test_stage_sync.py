@@ -778,9 +778,8 @@ def test_two_wheels_share_the_chair_and_match_single_wheel_runs() -> None:
 
 
 def _simulated(side: str, seed: int, duration_s: float | None):
-    sim = pytest.importorskip("pipeline.simulate")
-    if not hasattr(sim, "simulate_trial"):
-        pytest.skip("pipeline.simulate.simulate_trial not available yet")
+    from pipeline import simulate as sim
+
     out = sim.simulate_trial("P01", 1, side, seed=seed, duration_s=duration_s)
     meta = out.truth.schema.metadata
     truth = (float(meta[b"wheel_clock_offset_s"]), float(meta[b"wheel_clock_drift_ppm"]))

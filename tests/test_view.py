@@ -18,6 +18,9 @@ import duckdb
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.reader import make_reader
 from scipy.spatial.transform import Rotation
@@ -34,11 +37,6 @@ from pipeline.stages import landmarks as landmarks_stage
 from pipeline.stages import sync as sync_stage
 from pipeline.view import read_results, trial_results, write_layout, write_view
 from pipeline.view.layout import LAYOUT_NAME
-
-fg = pytest.importorskip("foxglove_schemas_protobuf")
-from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms  # noqa: E402
-from foxglove_schemas_protobuf.Log_pb2 import Log  # noqa: E402
-from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RIGHT = ROOT / "fixtures" / "sim" / "P01" / "P01_sprint1.mcap"
@@ -303,9 +301,10 @@ def test_scene_encoding_decodes_as_the_sdk_built_messages(views, side):
 def test_shipped_view_descriptor_matches_protoc_compile():
     import importlib.util
 
+    import grpc_tools  # noqa: F401  (dev: schemas/build.py compiles with it)
+
     from pipeline.view.messages import view_descriptor_set
 
-    pytest.importorskip("grpc_tools")
     spec = importlib.util.spec_from_file_location("schemas_build", ROOT / "schemas" / "build.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
