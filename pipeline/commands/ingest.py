@@ -14,7 +14,9 @@ Batch::
 Prints each file written and, as notes, what was defaulted and which C3D points were renamed
 (empty labels -> ``point_NNN``, repeated ones -> ``<label>_2``...). Exit code 0 if every trial
 was written, 1 if a manifest row failed (the others are still written), 2 on a usage or input
-error (e.g. a truncated C3D: the message names the file and the frame or parameter).
+error (e.g. a truncated C3D: the message names the file and the frame or parameter). The
+plausibility checks printed after each trial written are advice: they do not change the exit
+code (``ttpipe check`` exits 1 when a check fails).
 """
 
 from __future__ import annotations
@@ -34,7 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     one.add_argument("--smartwheel-left", metavar="FILE", help="left SmartWheel CSV or .txt")
     one.add_argument("--smartwheel-right", metavar="FILE", help="right SmartWheel CSV or .txt")
     one.add_argument("--smartwheel-left-baseline", metavar="FILE", help="left SmartWheel recorded "
-                     "unloaded (hands off): its mean is removed from the forces and moments")
+                     "with nobody touching the rim: its offset model is stored in the trial, used "
+                     "by [phases] offset_removal = \"baseline\"")
     one.add_argument("--smartwheel-right-baseline", metavar="FILE", help="the same for the right")
     one.add_argument("--mapping", metavar="MAPPING.toml", help="marker mapping (examples/)")
     one.add_argument("--participant", help="participant id (default: from the file name)")

@@ -101,10 +101,10 @@ PARAMETER_DOCS: dict[str, str] = {
     "fit the drift with 'wheel-angle' (then combined with the recorder's estimate by inverse "
     "variance); shorter: the recorder's drift (default 5.0)",
     "min_quality": "minimum velocity correlation for a 'wheel-angle' result to be kept "
-    "(default 0.5)",
-    "outlier_mad": "residuals beyond this many scaled MADs are rejected in robust fits (default 5.0)",
+    "(-, default 0.5)",
+    "outlier_mad": "residuals beyond this many scaled MADs are rejected in robust fits (MADs, default 5.0)",
     "max_rate_error": "largest relative error between the median wheel sample interval and "
-    "1/rate_hz before the wheel stream is rejected (default 0.05)",
+    "1/rate_hz before the wheel stream is rejected (-, default 0.05)",
     "min_rate_hz": "lowest acceptable wheel sample rate (Hz, default 50)",
 }
 
