@@ -585,18 +585,15 @@ def _ref_interp_linear(x_new: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.nd
 
 
 def _ref_moving_mean(y: np.ndarray, window: int) -> np.ndarray:
-    """The straightforward implementation (the previous pipeline.signal one): the reference."""
-    a = np.asarray(y, dtype=np.float64)
+    """The definition, one sample at a time: the mean of the finite samples within
+    ``window // 2`` of sample i (at least 1 wide), NaN where there is none."""
+    a = [float(v) for v in y]
     half = max(int(window), 1) // 2
-    ok = np.isfinite(a)
-    c_val = np.concatenate([[0.0], np.cumsum(np.where(ok, a, 0.0))])
-    c_cnt = np.concatenate([[0], np.cumsum(ok)])
-    idx = np.arange(a.shape[0])
-    lo = np.clip(idx - half, 0, a.shape[0])
-    hi = np.clip(idx + half + 1, 0, a.shape[0])
-    cnt = c_cnt[hi] - c_cnt[lo]
-    total = c_val[hi] - c_val[lo]
-    return np.where(cnt > 0, total / np.maximum(cnt, 1), np.nan)
+    out = []
+    for i in range(len(a)):
+        seen = [v for v in a[max(0, i - half) : i + half + 1] if math.isfinite(v)]
+        out.append(sum(seen) / len(seen) if seen else math.nan)
+    return np.array(out)
 
 
 def _ref_robust_line(
@@ -650,6 +647,15 @@ def test_interp_linear_is_bit_identical_to_the_reference() -> None:
         if case % 3 == 0:
             q = np.sort(q)
         assert interp_linear(q, x, y).tobytes() == _ref_interp_linear(q, x, y).tobytes(), case
+        # independently: numpy.interp per column wherever both neighbouring samples are finite
+        yc = y.reshape(s, -1)
+        got = interp_linear(q, x, y).reshape(n, yc.shape[1])
+        j = np.clip(np.searchsorted(x, q, side="right") - 1, 0, s - 2)
+        inside = (q >= x[0]) & (q <= x[-1])
+        for c in range(yc.shape[1]):
+            both = inside & np.isfinite(yc[j, c]) & np.isfinite(yc[j + 1, c])
+            np.testing.assert_allclose(got[both, c], np.interp(q[both], x, yc[:, c]), rtol=0, atol=1e-12)
+            assert np.isnan(got[~inside, c]).all()
     # closed form: exact on a linear signal, NaN outside
     x = np.cumsum(rng.uniform(0.1, 1.0, 40))
     q = np.sort(rng.uniform(x[0] - 1, x[-1] + 1, 200))
@@ -697,7 +703,8 @@ def test_moving_mean_and_robust_line_are_exact() -> None:
         y = rng.normal(size=n)
         y[rng.random(n) < 0.3] = np.nan
         w = int(rng.integers(0, 2 * n + 3))
-        assert moving_mean(y, w).tobytes() == _ref_moving_mean(y, w).tobytes(), case
+        np.testing.assert_allclose(moving_mean(y, w), _ref_moving_mean(y, w), rtol=0, atol=1e-12,
+                                   err_msg=str(case))
     np.testing.assert_allclose(
         moving_mean(np.array([1.0, np.nan, 3.0, 5.0, np.nan]), 3), [1.0, 2.0, 4.0, 4.0, 5.0]
     )
