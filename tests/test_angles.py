@@ -369,3 +369,14 @@ def test_a_rotation_with_a_nan_or_infinite_entry_gives_nan_angles():
         out = f(r)
         assert np.isnan(out[:3]).all(), (f.__name__, out)
         assert np.isfinite(out[3]).all()
+
+
+def test_unwrap_restarts_after_breaks():
+    x = np.array([170.0, -170.0, -150.0, 10.0, -175.0, 170.0, -170.0, np.nan, 175.0])
+    breaks = np.array([0, 0, 0, 1, 0, 0, 0, 0, 0], dtype=bool)
+    # before the break: unwrapped; at it: as given; from the next sample: a new chain
+    np.testing.assert_array_equal(unwrap_deg(x, breaks=breaks),
+                                  [170.0, 190.0, 210.0, 10.0, -175.0, -190.0, -170.0, np.nan, -185.0])
+    np.testing.assert_array_equal(unwrap_deg(x, breaks=np.zeros(9, dtype=bool)), unwrap_deg(x))
+    with pytest.raises(ShapeError):
+        unwrap_deg(x, breaks=breaks[:5])

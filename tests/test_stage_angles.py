@@ -153,3 +153,31 @@ def test_conforms_to_the_angles_schema_with_id_and_statistics_columns():
     assert spec_names[:5] == ["participant", "session", "trial", "sprint", "side"]
     for f in stage.schema():
         assert tables.load_schema("angles").field(f.name).type == f.type
+
+
+def test_the_unwrap_restarts_where_noise_sets_the_plane_near_the_side():
+    """The arm passing close to the side (elevation 0.05-0.5°, the plane set by noise and
+    flipping by ~180°) in every one of 6 cycles, elsewhere at 40° elevation: the plane and
+    YXY rotation stay the computed angles near the side, so no whole turns pile up over the
+    trial (each cycle's 40° stretch has the truth's plane and rotation, not a multiple of 360°
+    away); TT's internal rotation is defined there and is continuous."""
+    rng = np.random.default_rng(11)
+    parts = []
+    for _ in range(6):
+        far = np.stack([np.full(20, 30.0), np.full(20, -40.0), np.full(20, 20.0)], 1)
+        near = np.stack([rng.choice([-170.0, 10.0], 8) + rng.normal(0, 5, 8), -rng.uniform(0.05, 0.5, 8),
+                         np.zeros(8)], 1)
+        near[:, 2] = 50.0 - near[:, 0]  # TT rotation theta1 + theta3 = 50 throughout
+        parts += [far, near]
+    yxy = np.concatenate(parts)
+    lm, _, _ = synth_landmarks(yxy)
+    y, t = _method(_angles(lm), "yxy"), _method(_angles(lm), "tt")
+    far = np.abs(yxy[:, 1]) > 10
+    for m in (y, t):
+        np.testing.assert_allclose(m["plane_of_elevation_deg"][far], 30.0, atol=1e-6)
+    np.testing.assert_allclose(y["internal_rotation_deg"][far], 20.0, atol=1e-6)
+    assert (np.abs(y["plane_of_elevation_deg"]) <= 180.0).all()
+    np.testing.assert_allclose(t["internal_rotation_deg"][~far], 50.0, atol=1e-6)
+    # without the restart (0°), the flips were carried on: whole turns away from the truth
+    carried = _method(_angles(lm, params=AngleParams(unwrap_restart_below_deg=0.0)), "yxy")
+    assert np.abs(carried["plane_of_elevation_deg"][far] - 30.0).max() >= 359.0

@@ -370,12 +370,15 @@ def yxy_to_isb_branch(angles: np.ndarray) -> np.ndarray:
     return out
 
 
-def unwrap_deg(angles: np.ndarray, axis: int = 0) -> np.ndarray:
+def unwrap_deg(angles: np.ndarray, axis: int = 0, breaks: np.ndarray | None = None) -> np.ndarray:
     """Remove ±360° jumps along ``axis`` (a time series of angles in deg), NaN-aware.
 
     Each value is shifted by the multiple of 360° that brings it within 180° of the previous
     *finite* value of its series, so NaN gaps do not break the chain; NaN stay NaN. The first
-    finite value of each series is kept as is.
+    finite value of each series is kept as is, and so is every value at a ``breaks`` sample
+    and the first value after a run of them, where the chain starts again (``breaks``: frames
+    where the angle is not continuous, e.g. the plane of elevation with the arm almost at the
+    side, where marker noise flips it by ~180°).
 
     Parameters
     ----------
@@ -383,6 +386,8 @@ def unwrap_deg(angles: np.ndarray, axis: int = 0) -> np.ndarray:
         Array of angles (deg), any shape.
     axis
         Time axis.
+    breaks
+        Optional (N,) bool along ``axis``: samples kept as given; the chain restarts after them.
 
     Returns
     -------
@@ -405,5 +410,19 @@ def unwrap_deg(angles: np.ndarray, axis: int = 0) -> np.ndarray:
     first = np.where(np.isnan(first), 0.0, first)
     filled = np.where(np.isnan(filled), first, filled)
     out = np.unwrap(filled, period=360.0, axis=0)
+    if breaks is not None:
+        b = np.asarray(breaks, dtype=bool)
+        if b.shape != (n,):
+            raise ShapeError(f"breaks must be ({n},), got {b.shape}")
+        # the chain restarts at the first sample after each run of breaks: the turns it had
+        # added there are taken off that sample and the ones after it
+        restart = ~b & np.concatenate([[False], b[:-1]])
+        b = b.reshape((n,) + (1,) * (a.ndim - 1))
+        restart = restart.reshape(b.shape)
+        turns = out - filled
+        at = np.maximum.accumulate(np.where(restart, index, 0), axis=0)
+        out = np.where(np.broadcast_to(at, out.shape) > 0,
+                       out - np.take_along_axis(turns, np.broadcast_to(at, out.shape), axis=0), out)
+        out = np.where(np.broadcast_to(b, out.shape), filled, out)
     out = np.where(valid, out, np.nan)
     return np.moveaxis(out, 0, axis)

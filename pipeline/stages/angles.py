@@ -16,7 +16,8 @@ with (θ1, θ2, θ3) the intrinsic Euler YXY angles on the ISB branch θ2 <= 0
 undefined: NaN, and ``gimbal_lock`` is True; TT's internal rotation stays defined at 0°
 elevation. With ``unwrap`` the plane of elevation and internal rotation of each method are
 unwrapped over the trial (±360° jumps removed, NaN-aware), so a series crossing ±180° stays
-continuous; elevation is never wrapped.
+continuous, except within ``unwrap_restart_below_deg`` of the poles, where the chain restarts
+(noise flips the plane there); elevation is never wrapped.
 
 ``landmarks_status`` is the worst status among the landmarks the frame's angles used: the
 trunk definition's landmarks, the acromion, both epicondyles, and the ulnar styloid where the
@@ -57,13 +58,22 @@ class AngleParams:
         (gimbal lock): NaN and flagged. Default 1e-6°.
     unwrap
         Unwrap plane of elevation and internal rotation over the trial (default True).
+    unwrap_restart_below_deg
+        Within this elevation (deg) of 0° or 180° the unwrapping restarts from the angles as
+        computed, in (-180°, 180°]: there the plane of elevation (and YXY's internal
+        rotation; TT's near 180° only) is set by marker noise, which flips it by ~180° from
+        frame to frame, and carrying those flips on would add whole turns to every later
+        frame of the trial. Default 1°: with 1 mm of marker noise on a 0.3 m humerus the
+        plane is known to ~0.2°/sin(elevation).
     """
 
     plane_undefined_below_deg: float = 1e-6
     unwrap: bool = True
+    unwrap_restart_below_deg: float = 1.0
 
     def __post_init__(self) -> None:
         check("angles", "plane_undefined_below_deg", self.plane_undefined_below_deg, low=0.0, high=90.0)
+        check("angles", "unwrap_restart_below_deg", self.unwrap_restart_below_deg, low=0.0, high=90.0)
         if not isinstance(self.unwrap, bool):
             raise ConfigError("angles.unwrap", f"must be true or false, got {self.unwrap!r}")
 
@@ -73,6 +83,8 @@ PARAMETER_DOCS: dict[str, str] = {
     "plane_undefined_below_deg": "elevation closer than this to 0 or 180 deg leaves the plane "
     "of elevation undefined (deg)",
     "unwrap": "unwrap plane of elevation and internal rotation over the trial (bool)",
+    "unwrap_restart_below_deg": "within this of 0 or 180 deg elevation the unwrapping restarts "
+    "from the computed angles, where noise flips the plane by ~180 deg (deg)",
 }
 assert set(PARAMETER_DOCS) == {f.name for f in fields(AngleParams)}
 
@@ -146,7 +158,12 @@ def run(frames: Frames, landmarks: Landmarks, params: AngleParams = AngleParams(
         plane, elevation, rotation = series[m]
         gimbal = np.isnan(plane) & np.isfinite(elevation)
         if params.unwrap:
-            plane, rotation = unwrap_deg(plane), unwrap_deg(rotation)
+            near = float(params.unwrap_restart_below_deg)
+            with np.errstate(invalid="ignore"):
+                high = elevation > 180.0 - near
+                pole = (elevation < near) | high
+            plane = unwrap_deg(plane, breaks=pole)
+            rotation = unwrap_deg(rotation, breaks=high if m == "tt" else pole)
         blocks["plane_of_elevation_deg"].append(plane)
         blocks["elevation_deg"].append(elevation)
         blocks["internal_rotation_deg"].append(rotation)
