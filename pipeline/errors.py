@@ -203,9 +203,9 @@ class CacheError(TtpipeError):
     """A cache entry that cannot be read or written (damaged entries are recomputed)."""
 
 
-class OutputError(TtpipeError):
-    """An output folder or file that cannot be made (a path under a regular file, no
-    permission, a full disk).
+class OutputError(TtpipeError, OSError):
+    """An output folder or file that cannot be made or written (a path under a regular file,
+    no permission, a full disk); an :class:`OSError` too, for callers that handle those.
 
     >>> str(OutputError("/data/out", "cannot create the folder (Not a directory)"))
     '/data/out: cannot create the folder (Not a directory)'

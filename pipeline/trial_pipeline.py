@@ -182,7 +182,11 @@ class TrialPipeline:
             table = s.codec.encode(value)
             meta = dict(table.schema.metadata or {})
             meta[_META] = json.dumps({"notes": ctx.notes, "partial": ctx.partial}).encode()
-            self.cache.put(s.name, key, table.replace_schema_metadata(meta), compress=s.codec.compress)
+            try:
+                self.cache.put(s.name, key, table.replace_schema_metadata(meta), compress=s.codec.compress)
+            except OSError as exc:  # e.g. a full disk: the result is in memory, the trial goes on
+                self.outcome.note(f"cache: {s.name} not stored ({exc.strerror or exc}); "
+                                          "it is computed again next run")
             self._entries[s.name] = table
         self._accounted = before + (time.perf_counter() - t0)
         self._values[s.name] = value

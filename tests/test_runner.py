@@ -383,3 +383,30 @@ def test_a_table_file_altered_by_hand_is_rewritten(cold, tmp_path):
     assert {rel: b for rel, (_, b) in after.items()} == {rel: b for rel, (_, b) in before.items()}
     again = runner.run([inputs], out, jobs=1)
     assert again.partitions_written == 0 and _snapshot(out) == after
+
+
+def test_a_full_cache_disk_costs_the_cache_not_the_outputs(cold, tmp_path, monkeypatch):
+    """Every cache write fails (ENOSPC on the cache's disk): the trials are computed and
+    written as usual, each says its result was not stored, and the previous outputs are not
+    removed (a failing cache write used to fail the trial and delete its rows)."""
+    from pipeline.cache import Cache
+
+    inputs0, out0, _ = cold
+    out = tmp_path / "out"
+    shutil.copytree(out0, out)
+    runner.run([inputs0], out, jobs=1)  # the copy's state names these inputs
+    before = {rel: b for rel, (_, b) in _snapshot(out).items()}
+
+    def full(self, stage, key, table, compress=True):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(Cache, "put", full)
+    summary = runner.run([inputs0], out, config=Config.load(_cfg(out)), jobs=1, cache_dir=tmp_path / "cache")
+    assert summary.exit_code == 0 and summary.failed == 0, summary.format()
+    assert all(any(n.startswith("cache: ") and "not stored" in n for n in o.notes) for o in summary.outcomes)
+    after = _snapshot(out)
+    assert set(after) == set(before)  # every partition is there, rewritten with the new config
+    monkeypatch.undo()
+    again = runner.run([inputs0], out, jobs=1)
+    assert again.exit_code == 0
+    assert {rel: b for rel, (_, b) in _snapshot(out).items()} == before

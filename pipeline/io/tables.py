@@ -36,7 +36,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pipeline.errors import CacheError, TtpipeError, UnsafeNameError
+from pipeline.errors import CacheError, OutputError, TtpipeError, UnsafeNameError
 
 __all__ = [
     "ID_COLUMNS",
@@ -254,6 +254,11 @@ def atomic_file(
             if durable:
                 os.fsync(fh.fileno())
         os.replace(tmp, path)
+    except OSError as exc:  # a full disk, a quota: name the file that could not be written
+        tmp.unlink(missing_ok=True)
+        if isinstance(exc, OutputError):
+            raise
+        raise OutputError(path, f"cannot write ({exc.strerror or exc})") from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
