@@ -149,13 +149,18 @@ class DigestMemo:
         self._dirty = True
 
     def digest(self, file: str | os.PathLike[str]) -> str:
+        return self.digest_signed(file)[0]
+
+    def digest_signed(self, file: str | os.PathLike[str]) -> tuple[str, list[int]]:
+        """The file's SHA-256 and the signature ([size, mtime_ns, inode]) it is the digest of:
+        a reader can check that the file it opens later is still that one."""
         key, sig = self.signature(file)
         known = self._remembered(key, sig)
         if known is not None:
-            return known
+            return known, sig
         d = file_digest(key)
         self.remember(key, sig, d)
-        return d
+        return d, sig
 
     def save(self) -> None:
         if self._dirty:

@@ -69,6 +69,9 @@ class TrialTask:
     mapping: dict[str, Any] | None = None
     tables: tuple[str, ...] = ()
     keys: dict[str, str] | None = None
+    #: [size, mtime_ns, inode] of the file when ``digest`` was taken: the recording read must
+    #: still be that file (one replaced during the run is not cached under the old digest)
+    signature: tuple[int, ...] | None = None
 
 
 @dataclass

@@ -456,7 +456,7 @@ def run(
         for f in files:
             src = str(f)
             try:
-                digest = memo.digest(f)
+                digest, sig = memo.digest_signed(f)
             except OSError as exc:
                 outcomes[src] = _failed(src, f"{src}: cannot read ({exc.strerror})")
                 continue
@@ -466,7 +466,7 @@ def run(
             except (TtpipeError, _ScanError) as exc:
                 outcomes[src] = _failed(src, str(exc))
                 continue
-            trials[src] = {"digest": digest, "keys": keys, "ids": ids}
+            trials[src] = {"digest": digest, "keys": keys, "ids": ids, "sig": sig}
         memo.save()
 
         # 2. partitions; duplicates refused; removed and failing inputs leave the state
@@ -503,7 +503,7 @@ def run(
                     outcomes[s] = _unchanged(s, state.trials[s], trials[s]["keys"])
                 continue
             tt = tuple(TrialTask(s, trials[s]["digest"], config, str(cache_root), mapping, table_set,
-                                 trials[s]["keys"]) for s in srcs)
+                                 trials[s]["keys"], tuple(trials[s]["sig"])) for s in srcs)
             # files altered since they were written: rewritten even if the trials did not change
             tasks.append(PartitionTask(p, tt, str(out), table_set, key, prev.get("key", "") if intact else ""))
 

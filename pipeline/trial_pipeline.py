@@ -20,7 +20,7 @@ from typing import Any
 import pyarrow as pa
 
 from pipeline import graph
-from pipeline.cache import Cache
+from pipeline.cache import Cache, DigestMemo
 from pipeline.errors import CacheError, InputError, MappingError, TtpipeError
 from pipeline.io.tables import ID_COLUMNS, conform, dictionary_column, safe_component
 from pipeline.records import StageRecord, TrialOutcome, TrialTask
@@ -168,7 +168,11 @@ class TrialPipeline:
         ctx = self._context(s)
         try:
             inputs = {n: self._input(n, s, ctx) for n in s.inputs}
+            if s.name == "load":
+                self._same_file()
             value = s.function(ctx, **inputs)
+            if s.name == "load":
+                self._same_file()
         except Exception as exc:
             # the failure belongs to the innermost node that failed (an upstream node
             # computed on demand records its own); the callers above it only propagate
@@ -194,6 +198,21 @@ class TrialPipeline:
         if s.recorded:
             self._record(StageRecord(s.name, "miss", own, key, "computed" if s.codec else "read"))
         return value
+
+    def _same_file(self) -> None:
+        """The recording is still the file whose digest keys this trial's cache entries (one
+        replaced while the run goes on would store its results under the old file's keys)."""
+        sig = self.task.signature
+        if sig is None:
+            return
+        try:
+            _, now = DigestMemo.signature(self.task.source)
+        except OSError:
+            return  # the read itself reports a missing file
+        if tuple(now) != tuple(sig):
+            raise InputError(self.task.source, None, "changed while the run was going on (size, "
+                             "mtime or inode differ from when it was hashed): not processed; "
+                             "the next run reads it again")
 
     def _input(self, name: str, s: graph.Stage, ctx: graph.Context) -> Any:
         """Input ``name`` of node ``s``: None, with the reason in ``ctx.why``, if it is one

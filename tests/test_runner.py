@@ -410,3 +410,35 @@ def test_a_full_cache_disk_costs_the_cache_not_the_outputs(cold, tmp_path, monke
     again = runner.run([inputs0], out, jobs=1)
     assert again.exit_code == 0
     assert {rel: b for rel, (_, b) in _snapshot(out).items()} == before
+
+
+def test_a_recording_replaced_during_the_run_is_not_cached_under_the_old_digest(cold, tmp_path, monkeypatch):
+    """P02 sprint 1 is overwritten with P01 sprint 1 after the run hashed it and before its
+    stages read it: that trial fails ("changed while the run was going on"), nothing is cached
+    under the old file's digest, and the next run processes the file as it now is."""
+    from pipeline.stages import load
+
+    inputs0, _, _ = cold
+    inputs = tmp_path / "in"
+    shutil.copytree(inputs0, inputs)
+    victim, other = inputs / "P02" / "P02_sprint1.mcap", inputs / "P01" / "P01_sprint1.mcap"
+    real = load.run
+
+    def swap_first(path, *args, **kwargs):
+        if Path(path) == victim.resolve() and not swapped:
+            swapped.append(True)
+            shutil.copyfile(other, victim)  # replaced (new size or mtime) before it is read
+        return real(path, *args, **kwargs)
+
+    swapped: list[bool] = []
+    monkeypatch.setattr(load, "run", swap_first)
+    out = tmp_path / "out"
+    summary = runner.run([inputs], out, jobs=1, cache_dir=tmp_path / "cache")
+    bad = {Path(s).name: e for s, e in summary.failures}
+    assert set(bad) == {"P02_sprint1.mcap"} and "changed while the run was going on" in bad["P02_sprint1.mcap"]
+    monkeypatch.undo()
+    again = runner.run([inputs], out, jobs=1, cache_dir=tmp_path / "cache")
+    # now the file is a copy of P01 sprint 1: read as it is (its ids collide with P01's: a
+    # clear failure naming both), never confused with the cached results of the old file
+    err = {Path(s).name: e for s, e in again.failures}
+    assert "P02_sprint1.mcap" in err and "changed while" not in err["P02_sprint1.mcap"]
