@@ -111,3 +111,26 @@ def test_cache_commands_need_an_existing_output_folder(tmp_path, capsys):
         assert main(["cache", sub, str(tmp_path / "nosuch")]) == 2
         assert "no such output folder" in capsys.readouterr().err
     assert not (tmp_path / "nosuch").exists()
+
+
+def test_sigterm_ends_a_run_like_an_interrupt(tmp_path, monkeypatch, capsys):
+    """SIGTERM (a scheduler stopping the job) unwinds the run as Ctrl-C does: exit 143, a
+    message, and the previous SIGTERM handler back afterwards."""
+    import os
+    import signal
+    import time
+    from pathlib import Path
+
+    from pipeline import runner
+
+    def stopped(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)  # the handler raises before this ends
+        raise AssertionError("SIGTERM did not stop the run")
+
+    monkeypatch.setattr(runner, "run", stopped)
+    before = signal.getsignal(signal.SIGTERM)
+    fixtures = Path(pipeline.__file__).resolve().parents[1] / "fixtures"
+    assert main(["run", str(fixtures), "--out", str(tmp_path / "out")]) == 143
+    assert "terminated (SIGTERM)" in capsys.readouterr().err
+    assert signal.getsignal(signal.SIGTERM) is before
