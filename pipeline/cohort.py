@@ -29,7 +29,7 @@ from pipeline.cache import canonical
 from pipeline.errors import CacheError, InputError, TtpipeError
 from pipeline.io.tables import (
     ParquetStream,
-    atomic_write_table,
+    atomic_write_files,
     conform,
     dictionary_column,
     load_schema,
@@ -174,12 +174,19 @@ def write_partition(task: PartitionTask) -> PartitionResult:
         if "phase_stats" in task.tables:
             for part in ps_parts:
                 streams["phase_stats"].write(part)
+        blobs = {}
         for t, s in streams.items():
             if not s.started:  # no trial of the participant has rows in it: an empty table
                 s.write(load_schema(t).empty_table().drop(["participant"]))
             s.metadata.update(meta)
-            s.close()
-        atomic_write_table(out / files["participant_stats"], pstats.drop(["participant"]), meta, durable=False)
+            blobs[s.path] = s.finish()
+        table = pstats.drop(["participant"])
+        ps = ParquetStream(out / files["participant_stats"], meta, durable=False,
+                           row_group_rows=max(table.num_rows, 1))
+        ps.write(table)
+        blobs[ps.path] = ps.finish()
+        # the partition's tables replace the old ones together: a full disk leaves them all old
+        atomic_write_files(blobs)
         result.rewritten = True
         return result
     except BaseException:

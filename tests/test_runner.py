@@ -442,3 +442,31 @@ def test_a_recording_replaced_during_the_run_is_not_cached_under_the_old_digest(
     # clear failure naming both), never confused with the cached results of the old file
     err = {Path(s).name: e for s, e in again.failures}
     assert "P02_sprint1.mcap" in err and "changed while" not in err["P02_sprint1.mcap"]
+
+
+def test_a_partition_is_replaced_whole_or_not_at_all(cold, tmp_path, monkeypatch):
+    """A full disk while a participant's tables are written (its phase_stats file): none of
+    its tables is replaced (they were renamed one by one, leaving new angles beside old
+    phase_stats), no temporary file is left, and the error names the file."""
+    from pipeline.errors import OutputError
+    from pipeline.io import tables as io_tables
+
+    inputs0, out0, _ = cold
+    out = tmp_path / "out"
+    shutil.copytree(out0, out)
+    runner.run([inputs0], out, jobs=1)
+    before = {rel: b for rel, (_, b) in _snapshot(out).items()}
+    real = io_tables._Deferred.write
+
+    def full(self, data):
+        if self.path.name == "phase_stats.parquet":
+            raise OSError(28, "No space left on device")
+        return real(self, data)
+
+    monkeypatch.setattr(io_tables._Deferred, "write", full)
+    with pytest.raises(OutputError, match=r"phase_stats\.parquet: cannot write \(No space left on device\)"):
+        runner.run([inputs0], out, config=Config.load(_cfg(out)), jobs=1)
+    assert {rel: b for rel, (_, b) in _snapshot(out).items()} == before
+    assert not [p for p in out.rglob("*.tmp")]
+    monkeypatch.undo()
+    assert runner.run([inputs0], out, config=Config.load(_cfg(out)), jobs=1).exit_code == 0

@@ -332,6 +332,60 @@ def atomic_write_bytes(
         fh.write(data)
 
 
+def atomic_write_files(files: Mapping[Path, bytes | memoryview | pa.Buffer]) -> None:
+    """Write several files so that they replace the old ones together or not at all: every
+    file is first written in full beside its target (hidden temporary names), and only then
+    are they renamed into place, so a full disk or any write error leaves every target as it
+    was (and no temporary file). Not fsynced: the caller's durability barrier follows."""
+    with contextlib.ExitStack() as stack:
+        handles = []
+        for path, data in files.items():
+            fh = stack.enter_context(_deferred_file(path))
+            fh.write(data)
+            handles.append(fh)
+        for fh in handles:
+            fh.flush()
+        for fh in handles:
+            fh.commit()
+
+
+class _Deferred:
+    """A written temporary file renamed onto its target only by :meth:`commit`."""
+
+    def __init__(self, path: Path, tmp: Path, fh: BinaryIO) -> None:
+        self.path, self.tmp, self._fh = path, tmp, fh
+
+    def write(self, data: bytes | memoryview | pa.Buffer) -> None:
+        self._fh.write(data)
+
+    def flush(self) -> None:
+        self._fh.flush()
+
+    def commit(self) -> None:
+        self._fh.close()
+        os.replace(self.tmp, self.path)
+
+
+@contextlib.contextmanager
+def _deferred_file(path: Path) -> Iterator[_Deferred]:
+    path = Path(path)
+    tmp = path.parent / f".{path.name}.{os.urandom(5).hex()}.tmp"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | _O_BINARY, 0o666)
+    except OSError as exc:
+        raise OutputError(path, f"cannot write ({exc.strerror or exc})") from None
+    d = _Deferred(path, tmp, os.fdopen(fd, "wb"))
+    try:
+        yield d
+    except OSError as exc:
+        raise OutputError(path, f"cannot write ({exc.strerror or exc})") from None
+    finally:
+        if not d._fh.closed:
+            d._fh.close()
+        tmp.unlink(missing_ok=True)  # committed: already renamed away
+
+
 def parquet_options(table: pa.Table | pa.Schema, compression: str = "zstd") -> dict[str, Any]:
     """Writer options: dictionary-encode only non-float columns (noisy float64 never repeats,
     and trying costs more than the compression), zstd at level 1 (fast, ~the size of level 3
@@ -423,6 +477,12 @@ class ParquetStream:
 
     def close(self) -> int:
         """Write the file into place; returns its size in bytes."""
+        blob = self.finish()
+        atomic_write_bytes(self.path, blob, self.durable)
+        return blob.size
+
+    def finish(self) -> pa.Buffer:
+        """The file's bytes (to write with others at once: :func:`atomic_write_files`)."""
         if self._schema is None:
             raise TableSchemaError(self.path.parent.name, f"{self.path}: nothing to write (no table given)")
         self._flush()
@@ -435,9 +495,7 @@ class ParquetStream:
         kv["ARROW:schema"] = base64.b64encode(_declared(self._schema, merged).serialize().to_pybytes()).decode()
         self._writer.add_key_value_metadata(kv)
         self._writer.close()
-        blob = self._sink.getvalue()
-        atomic_write_bytes(self.path, blob, self.durable)
-        return blob.size
+        return self._sink.getvalue()
 
     def abort(self) -> None:
         """Drop what was written (nothing appears at the path)."""
