@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import os
 import re
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import pyarrow as pa
 
@@ -59,15 +61,26 @@ def discover_tables(out_dir: str | os.PathLike[str]) -> dict[str, list[Path]]:
         root = out / name
         if not root.is_dir():
             continue
-        files = sorted(
-            r
-            for p in root.rglob("*.parquet")
-            if p.is_file() and not any(part.startswith(".") for part in p.relative_to(root).parts)
-            and inside in (r := p.resolve()).parents  # a link out of OUT is not read
-        )
+        try:
+            files = sorted(
+                r
+                for p in root.rglob("*.parquet")
+                if p.is_file() and not any(part.startswith(".") for part in p.relative_to(root).parts)
+                and inside in (r := p.resolve()).parents  # a link out of OUT is not read
+            )
+        except FileNotFoundError:  # a run removed a partition folder while it was listed
+            files = sorted(r for p in root.glob("participant=*/*.parquet")
+                           if p.is_file() and inside in (r := p.resolve()).parents)
         if files:
             found[name] = files
     return found
+
+
+T = TypeVar("T")
+
+
+class _Moved(Exception):
+    """A dataset file listed for the views was gone when read (a run removed it)."""
 
 
 _ALLOWED_STATEMENTS = ("SELECT", "EXPLAIN")
@@ -81,7 +94,24 @@ def _sql_literal(s: str) -> str:
 
 
 def connect(out_dir: str | os.PathLike[str]):  # -> duckdb.DuckDBPyConnection
-    """A locked, read-only in-memory DuckDB connection with one view per dataset."""
+    """A locked, read-only in-memory DuckDB connection with one view per dataset (the files
+    are listed again once if a run removed one of them meanwhile)."""
+    return _again(out_dir, lambda: _connect(out_dir))
+
+
+def _again(out_dir: str | os.PathLike[str], fn: Callable[[], T]) -> T:
+    """``fn()``, once more if a listed file was gone (:class:`_Moved`); then a QueryError."""
+    try:
+        return fn()
+    except _Moved:
+        try:
+            return fn()
+        except _Moved:
+            raise QueryError(out_dir, "the output tables changed while they were read (a run is "
+                             "rewriting them): try again") from None
+
+
+def _connect(out_dir: str | os.PathLike[str]):  # -> duckdb.DuckDBPyConnection
     import duckdb
 
     out = Path(out_dir)
@@ -109,6 +139,8 @@ def connect(out_dir: str | os.PathLike[str]):  # -> duckdb.DuckDBPyConnection
         con.execute("SET lock_configuration = true")
     except duckdb.Error as exc:
         con.close()
+        if any(not Path(p).is_file() for p in paths):
+            raise _Moved from None
         raise QueryError(out, f"cannot open the output tables: {exc}") from None
     return con
 
@@ -165,16 +197,24 @@ def query(out_dir: str | os.PathLike[str], sql: str) -> pa.Table:
         Refused statement, SQL error (message from DuckDB, with the available views), or a
         missing directory.
     """
-    import duckdb
-
     out = Path(out_dir)
     _check_read_only(out, sql)
-    con = connect(out)
+    return _again(out, lambda: _run(out, sql))
+
+
+def _run(out: Path, sql: str) -> pa.Table:
+    import duckdb
+
+    con = _connect(out)
     try:
         rel = con.sql(sql)
         if rel is None:  # a statement without a result
             return pa.table({})
         return rel.to_arrow_table()
+    except duckdb.IOException as exc:
+        if "No such file" in str(exc) or "Cannot open file" in str(exc):
+            raise _Moved from None
+        raise QueryError(out, f"SQL error: {_first_line(exc)}") from None
     except duckdb.CatalogException as exc:
         have = ", ".join(discover_tables(out)) or "none"
         raise QueryError(out, f"SQL error: {_first_line(exc)} (tables here: {have})") from None

@@ -162,3 +162,26 @@ def test_sql_errors_exit_2_with_a_clear_message(out, capsys):
     assert "COPY statements are not allowed" in capsys.readouterr().err
     assert main(["query", str(d / "missing"), "SELECT 1"]) == 2
     assert "no such output directory" in capsys.readouterr().err
+
+
+def test_a_partition_removed_between_listing_and_reading_is_listed_again(out, tmp_path, monkeypatch):
+    """A run deleting a participant's files while a query opens its views: the query lists
+    the files again once, instead of failing with DuckDB's 'Cannot open file'."""
+    import pipeline.query as q
+
+    d, _ = out
+    real = q.discover_tables
+    calls = []
+
+    def stale(out_dir):
+        found = real(out_dir)
+        calls.append(1)
+        if len(calls) == 1:  # the first listing still names a file that is gone
+            gone = tmp_path / "cycles" / "participant=PX" / "cycles.parquet"
+            found["cycles"] = [*found["cycles"], gone]
+        return found
+
+    monkeypatch.setattr(q, "discover_tables", stale)
+    expected = real(d)
+    t = query(d, "SELECT count(*) AS n FROM cycles")
+    assert len(calls) == 2 and t.column("n")[0].as_py() == pq.ParquetDataset(expected["cycles"]).read().num_rows
