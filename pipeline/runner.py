@@ -102,12 +102,21 @@ STATE_VERSION = 2
 
 # ------------------------------------------------------------------------------ inputs
 def discover(inputs: Sequence[str | os.PathLike[str]]) -> list[Path]:
-    """MCAP files named, or found recursively in the folders named; sorted, unique."""
+    """MCAP files named, or found recursively in the folders named (following linked folders,
+    each real folder once: a link loop ends); sorted, unique."""
     found: set[Path] = set()
     for item in inputs:
         p = Path(item)
         if p.is_dir():
-            found.update(q.resolve() for q in p.rglob("*.mcap") if q.is_file())
+            seen: set[Path] = set()
+            for root, dirs, names in os.walk(p, followlinks=True):
+                real = Path(root).resolve()
+                if real in seen:
+                    dirs[:] = []
+                    continue
+                seen.add(real)
+                found.update((Path(root) / n).resolve() for n in names
+                             if n.endswith(".mcap") and (Path(root) / n).is_file())
         elif p.is_file():
             found.add(p.resolve())
         else:

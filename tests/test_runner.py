@@ -470,3 +470,13 @@ def test_a_partition_is_replaced_whole_or_not_at_all(cold, tmp_path, monkeypatch
     assert not [p for p in out.rglob("*.tmp")]
     monkeypatch.undo()
     assert runner.run([inputs0], out, config=Config.load(_cfg(out)), jobs=1).exit_code == 0
+
+
+def test_recordings_in_a_linked_folder_are_found_and_a_link_loop_ends(cold, tmp_path):
+    inputs0, _, _ = cold
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    (inputs / "P01").symlink_to(inputs0 / "P01", target_is_directory=True)
+    (inputs / "loop").symlink_to(inputs, target_is_directory=True)
+    found = runner.discover([inputs])
+    assert sorted(f.name for f in found) == ["P01_sprint1.mcap", "P01_sprint2.mcap"]
