@@ -131,8 +131,25 @@ def _bounded_submit(
                 pending[submit(nxt[1])] = nxt[0]
 
 
+def _watch_parent(parent: int) -> None:
+    """Worker initializer: end the worker when the run that started it is gone (killed with
+    SIGKILL or by a crash), instead of computing and writing on into OUT unowned; what it was
+    writing is a hidden temporary file, removed by the next run."""
+    import threading
+    import time
+
+    def watch() -> None:
+        while True:
+            time.sleep(0.5)
+            if os.getppid() != parent:
+                os._exit(70)
+
+    threading.Thread(target=watch, name="ttpipe-parent-watch", daemon=True).start()
+
+
 class LocalExecutor:
-    """A process pool (``spawn`` start method: no fork of a threaded parent)."""
+    """A process pool (``spawn`` start method: no fork of a threaded parent); each worker
+    ends by itself if the run that started it dies."""
 
     name = "local"
 
@@ -141,7 +158,8 @@ class LocalExecutor:
         from concurrent.futures import ProcessPoolExecutor
 
         self.workers = max(1, int(jobs or os.cpu_count() or 1))
-        self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"))
+        self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
+                                         initializer=_watch_parent, initargs=(os.getpid(),))
 
     def map_unordered(self, fn: Callable[[T], R], items: list[T]) -> Iterator[tuple[int, R]]:
         return _bounded_submit(

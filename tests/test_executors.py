@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import re
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -280,3 +281,55 @@ def test_tasks_compute_on_one_native_thread_and_the_caller_is_restored(kind):
     for blas, arrow in results:
         assert all(n == 1 for n in blas) and arrow == 1
     assert _native_threads(0) == before  # the calling process keeps its own settings
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL of one process is a POSIX notion")
+def test_a_worker_ends_when_its_run_is_killed(tmp_path):
+    """SIGKILL of the run's process (not of its group): the pool worker notices that its
+    parent is gone and ends within seconds, instead of computing and writing on unowned."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "parent.py"
+    pidfile = tmp_path / "worker.pid"
+    script.write_text(
+        "import os, sys, time\n"
+        "from pipeline.executors import LocalExecutor\n"
+        "def task(path):\n"
+        "    open(path, 'w').write(str(os.getpid()))\n"
+        "    time.sleep(60)\n"
+        "    return 0\n"
+        "if __name__ == '__main__':\n"
+        "    ex = LocalExecutor(1)\n"
+        f"    list(ex.map_unordered(task, [{str(pidfile)!r}]))\n"
+    )
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    parent = subprocess.Popen([sys.executable, str(script)], cwd=tmp_path,
+                              env={**os.environ, "PYTHONPATH": root})
+    try:
+        t0 = time.monotonic()
+        while not pidfile.exists() or not pidfile.read_text():
+            assert time.monotonic() - t0 < 60, "the worker never started"
+            time.sleep(0.05)
+        worker = int(pidfile.read_text())
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait(timeout=10)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 15:
+            try:
+                os.kill(worker, 0)
+                stat = f"/proc/{worker}/stat"  # Linux: a zombie (no reaper) has ended too
+                if os.path.exists(stat) and open(stat).read().split(") ")[-1].startswith("Z"):
+                    break
+            except ProcessLookupError:
+                break
+            time.sleep(0.1)
+        else:
+            os.kill(worker, signal.SIGKILL)
+            raise AssertionError("the worker outlived its run by 15 s")
+    finally:
+        if parent.poll() is None:
+            parent.kill()
