@@ -456,14 +456,14 @@ def test_a_partition_is_replaced_whole_or_not_at_all(cold, tmp_path, monkeypatch
     shutil.copytree(out0, out)
     runner.run([inputs0], out, jobs=1)
     before = {rel: b for rel, (_, b) in _snapshot(out).items()}
-    real = io_tables._Deferred.write
+    real = io_tables._open_temp
 
-    def full(self, data):
-        if self.path.name == "phase_stats.parquet":
+    def full(path, *args):
+        if path.name == "phase_stats.parquet":  # after angles, cycles... were written in full
             raise OSError(28, "No space left on device")
-        return real(self, data)
+        return real(path, *args)
 
-    monkeypatch.setattr(io_tables._Deferred, "write", full)
+    monkeypatch.setattr(io_tables, "_open_temp", full)
     with pytest.raises(OutputError, match=r"phase_stats\.parquet: cannot write \(No space left on device\)"):
         runner.run([inputs0], out, config=Config.load(_cfg(out)), jobs=1)
     assert {rel: b for rel, (_, b) in _snapshot(out).items()} == before

@@ -212,6 +212,25 @@ def safe_component(value: str, what: str = "id", file: str = "<metadata>") -> st
 _O_BINARY = getattr(os, "O_BINARY", 0)
 
 
+def _open_temp(path: Path, make_parents: bool = True) -> tuple[Path, int]:
+    """A new hidden temporary file ``.<name>.<random>.tmp`` beside ``path`` (created
+    exclusively, mode 0666 less the umask), and its descriptor; the folder is made when first
+    needed (``make_parents``), not checked each time."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | _O_BINARY
+    made = False
+    while True:
+        tmp = path.parent / f".{path.name}.{os.urandom(5).hex()}.tmp"
+        try:
+            return tmp, os.open(tmp, flags, 0o666)
+        except FileNotFoundError:
+            if not make_parents or made:  # made, and still not there (e.g. under /proc)
+                raise
+            path.parent.mkdir(parents=True, exist_ok=True)
+            made = True
+        except FileExistsError:  # pragma: no cover - 40 random bits
+            continue
+
+
 @contextlib.contextmanager
 def atomic_file(
     path: str | os.PathLike[str], durable: bool = True, make_parents: bool = True
@@ -233,20 +252,7 @@ def atomic_file(
     b'abc'
     """
     path = Path(path)
-    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | _O_BINARY
-    made = False
-    while True:
-        tmp = path.parent / f".{path.name}.{os.urandom(5).hex()}.tmp"
-        try:
-            fd = os.open(tmp, flags, 0o666)
-            break
-        except FileNotFoundError:  # the folder is made when first needed, not checked each time
-            if not make_parents or made:  # made, and still not there (e.g. under /proc)
-                raise
-            path.parent.mkdir(parents=True, exist_ok=True)
-            made = True
-        except FileExistsError:  # pragma: no cover - 40 random bits
-            continue
+    tmp, fd = _open_temp(path, make_parents)
     try:
         with os.fdopen(fd, "wb") as fh:
             yield fh
@@ -334,56 +340,26 @@ def atomic_write_bytes(
 
 def atomic_write_files(files: Mapping[Path, bytes | memoryview | pa.Buffer]) -> None:
     """Write several files so that they replace the old ones together or not at all: every
-    file is first written in full beside its target (hidden temporary names), and only then
-    are they renamed into place, so a full disk or any write error leaves every target as it
-    was (and no temporary file). Not fsynced: the caller's durability barrier follows."""
-    with contextlib.ExitStack() as stack:
-        handles = []
-        for path, data in files.items():
-            fh = stack.enter_context(_deferred_file(path))
-            fh.write(data)
-            handles.append(fh)
-        for fh in handles:
-            fh.flush()
-        for fh in handles:
-            fh.commit()
-
-
-class _Deferred:
-    """A written temporary file renamed onto its target only by :meth:`commit`."""
-
-    def __init__(self, path: Path, tmp: Path, fh: BinaryIO) -> None:
-        self.path, self.tmp, self._fh = path, tmp, fh
-
-    def write(self, data: bytes | memoryview | pa.Buffer) -> None:
-        self._fh.write(data)
-
-    def flush(self) -> None:
-        self._fh.flush()
-
-    def commit(self) -> None:
-        self._fh.close()
-        os.replace(self.tmp, self.path)
-
-
-@contextlib.contextmanager
-def _deferred_file(path: Path) -> Iterator[_Deferred]:
-    path = Path(path)
-    tmp = path.parent / f".{path.name}.{os.urandom(5).hex()}.tmp"
+    file is first written in full beside its target (:func:`_open_temp`), and only then are
+    they renamed into place, so a full disk or any write error leaves every target as it was
+    (and no temporary file). Not fsynced: the caller's durability barrier follows."""
+    written: list[tuple[Path, Path]] = []
+    path = Path()
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | _O_BINARY, 0o666)
-    except OSError as exc:
-        raise OutputError(path, f"cannot write ({exc.strerror or exc})") from None
-    d = _Deferred(path, tmp, os.fdopen(fd, "wb"))
-    try:
-        yield d
-    except OSError as exc:
-        raise OutputError(path, f"cannot write ({exc.strerror or exc})") from None
-    finally:
-        if not d._fh.closed:
-            d._fh.close()
-        tmp.unlink(missing_ok=True)  # committed: already renamed away
+        for target, data in files.items():
+            path = Path(target)
+            tmp, fd = _open_temp(path)
+            written.append((tmp, path))
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+    except BaseException as exc:
+        for tmp, _ in written:
+            tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError) and not isinstance(exc, OutputError):
+            raise OutputError(path, f"cannot write ({exc.strerror or exc})") from None
+        raise
+    for tmp, target in written:
+        os.replace(tmp, target)
 
 
 def parquet_options(table: pa.Table | pa.Schema, compression: str = "zstd") -> dict[str, Any]:
